@@ -1,0 +1,5 @@
+import sys
+
+from netcatch.cli import main
+
+sys.exit(main())

@@ -1,0 +1,45 @@
+"""The `netcatch` command: one entry point, subcommands implemented next to what they run."""
+
+from __future__ import annotations
+
+import sys
+
+USAGE = """usage: netcatch COMMAND [ARGS]   (netcatch COMMAND --help for each)
+
+commands:
+  sim rollout   run the flight model through a command sequence (INIT.json, CMDS.csv -> TRAJ.csv)
+  bench sim     two-drone simulator throughput at 1, 64, 1024 and 8192 environments
+  demo          SE(3) controller flying the model through waypoints, printing tracking error
+  params        check params.toml; generate the C header or docs/parameters.md
+"""
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = list(sys.argv[1:] if argv is None else argv)
+    if not args or args[0] in ("-h", "--help", "help"):
+        print(USAGE, end="")
+        return 0 if args else 2
+    # Imports are local so that `--help` answers without loading JAX.
+    command, rest = args[0], args[1:]
+    if command == "sim" and rest[:1] == ["rollout"]:
+        from netcatch.training import rollout
+
+        return rollout.main(rest[1:])
+    if command == "bench" and rest[:1] == ["sim"]:
+        from netcatch.training import bench_sim
+
+        return bench_sim.main(rest[1:])
+    if command == "demo":
+        from netcatch.training import demo
+
+        return demo.main(rest)
+    if command == "params":
+        from netcatch import codegen
+
+        return codegen.main(rest)
+    print(f"netcatch: unknown command {' '.join(args[:2])!r}\n\n{USAGE}", file=sys.stderr, end="")
+    return 2
+
+
+if __name__ == "__main__":
+    sys.exit(main())

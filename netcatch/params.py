@@ -1,0 +1,292 @@
+"""The parameter file (params.toml) as an immutable, typed Python object.
+
+Every number of the flight model lives in params.toml; this module defines its schema (the frozen
+dataclasses below, one per TOML table), loads and validates it, and derives the handful of
+quantities the spec states as consequences (hover speed, thrust-to-weight, mixer matrix).
+
+The objects are hashable, so they can be passed to `jax.jit` as static arguments.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import difflib
+import math
+import os
+import tomllib
+import typing
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+REPO_ROOT = Path(__file__).resolve().parents[1]
+DEFAULT_PARAMS_PATH = REPO_ROOT / "params.toml"
+PARAMS_ENV_VAR = "NETCATCH_PARAMS"
+
+Vec3 = tuple[float, float, float]
+Range = tuple[float, float]
+
+
+class ParamsError(ValueError):
+    """A parameter file that is missing keys, has unknown keys or holds ill-typed values."""
+
+
+def _doc(text: str, *, positive: bool = False) -> typing.Any:
+    return field(metadata={"doc": text, "positive": positive})
+
+
+@dataclass(frozen=True)
+class SimParams:
+    gravity_m_s2: float = _doc("gravity, along -z (ENU world frame)", positive=True)
+    dt_inner_s: float = _doc("physics and autopilot step", positive=True)
+    inner_steps_per_env_step: int = _doc("inner steps per policy step (10 ms)", positive=True)
+
+
+@dataclass(frozen=True)
+class VehicleParams:
+    mass_kg: float = _doc("vehicle mass", positive=True)
+    arm_length_m: float = _doc("l: rotors at (+-l, +-l) in the body x-y plane", positive=True)
+    inertia_diag_kg_m2: Vec3 = _doc("J = diag(Jxx, Jyy, Jzz)", positive=True)
+    thrust_coeff_n_per_rad_s2: float = _doc("k_f: rotor thrust f = k_f W^2", positive=True)
+    yaw_moment_coeff_m: float = _doc("kappa: rotor drag torque per newton of thrust", positive=True)
+    rotor_inertia_kg_m2: float = _doc("J_m: rotor inertia (yaw reaction torque)", positive=True)
+    air_density_kg_m3: float = _doc("rho, body drag", positive=True)
+    drag_coeff: float = _doc("C_d, body drag", positive=True)
+    drag_ref_area_m2: Vec3 = _doc("A_ref per body axis", positive=True)
+
+
+@dataclass(frozen=True)
+class MotorParams:
+    time_constant_s: float = _doc("tau_m: first-order motor lag", positive=True)
+    speed_min_rad_s: float = _doc("W_min", positive=True)
+    speed_max_rad_s: float = _doc("W_max", positive=True)
+    thrust_max_per_rotor_n: float = _doc("per-rotor commanded-thrust ceiling", positive=True)
+
+
+@dataclass(frozen=True)
+class AutopilotParams:
+    rate_gain_1_s: Vec3 = _doc("K_w: body-rate P gains", positive=True)
+
+
+@dataclass(frozen=True)
+class ActionParams:
+    thrust_mass_normalised_min_m_s2: float = _doc("lower bound of c = F/m", positive=True)
+    thrust_mass_normalised_max_m_s2: float = _doc("upper bound of c = F/m", positive=True)
+    body_rate_max_rad_s: Vec3 = _doc("symmetric body-rate command bound", positive=True)
+
+
+@dataclass(frozen=True)
+class DelayParams:
+    command_delay_s: float = _doc("command transmission delay (DEFAULT 20 ms)")
+    max_command_delay_s: float = _doc("capacity of the 1 kHz delay line")
+
+
+@dataclass(frozen=True)
+class RandomisationParams:
+    enabled: bool = _doc("per-episode domain randomisation on/off")
+    thrust_coeff_scale_range: Range = _doc("plant k_f scale U(lo, hi)", positive=True)
+    drag_scale_range: Range = _doc("per-axis drag scale U(lo, hi)", positive=True)
+    mass_enabled: bool = _doc("randomise mass too")
+    mass_scale_range: Range = _doc("mass scale U(lo, hi)", positive=True)
+    motor_time_constant_enabled: bool = _doc("randomise tau_m too")
+    motor_time_constant_scale_range: Range = _doc("tau_m scale U(lo, hi)", positive=True)
+    command_delay_enabled: bool = _doc("randomise the command delay too")
+    command_delay_range_s: Range = _doc("delay U(lo, hi), rounded to inner steps")
+
+
+@dataclass(frozen=True)
+class Se3Params:
+    position_gain_1_s2: Vec3 = _doc("K_p", positive=True)
+    velocity_gain_1_s: Vec3 = _doc("K_v", positive=True)
+    attitude_gain_1_s: float = _doc("k_R: body-rate command per unit attitude error", positive=True)
+    accel_max_m_s2: float = _doc("norm saturation of the desired acceleration", positive=True)
+    tilt_limit_enabled: bool = _doc("limit the tilt of the desired thrust vector")
+    tilt_max_rad: float = _doc("tilt limit, used when enabled", positive=True)
+
+
+@dataclass(frozen=True)
+class Params:
+    sim: SimParams
+    vehicle: VehicleParams
+    motor: MotorParams
+    autopilot: AutopilotParams
+    action: ActionParams
+    delay: DelayParams
+    randomisation: RandomisationParams
+    se3: Se3Params
+
+    # ---- derived quantities (vehicle.md section 4 "Derived") ----
+    @property
+    def thrust_min_per_rotor_n(self) -> float:
+        return self.vehicle.thrust_coeff_n_per_rad_s2 * self.motor.speed_min_rad_s**2
+
+    @property
+    def hover_motor_speed_rad_s(self) -> float:
+        v = self.vehicle
+        return math.sqrt(v.mass_kg * self.sim.gravity_m_s2 / (4.0 * v.thrust_coeff_n_per_rad_s2))
+
+    @property
+    def max_collective_thrust_n(self) -> float:
+        return 4.0 * self.motor.thrust_max_per_rotor_n
+
+    @property
+    def thrust_to_weight(self) -> float:
+        return self.max_collective_thrust_n / (self.vehicle.mass_kg * self.sim.gravity_m_s2)
+
+    @property
+    def dt_env_s(self) -> float:
+        return self.sim.dt_inner_s * self.sim.inner_steps_per_env_step
+
+    def delay_steps(self, delay_s: float) -> int:
+        """Delay in whole inner steps, D = round(delay / dt_ll)."""
+        return round(delay_s / self.sim.dt_inner_s)
+
+    @property
+    def command_delay_steps(self) -> int:
+        return self.delay_steps(self.delay.command_delay_s)
+
+    @property
+    def max_command_delay_steps(self) -> int:
+        return self.delay_steps(self.delay.max_command_delay_s)
+
+    def mixer_matrix(self) -> np.ndarray:
+        """A: rotor thrusts [FR, BL, BR, FL] -> [F, tau_x, tau_y, tau_z] (float64)."""
+        arm = self.vehicle.arm_length_m
+        kappa = self.vehicle.yaw_moment_coeff_m
+        return np.array(
+            [
+                [1.0, 1.0, 1.0, 1.0],
+                [-arm, arm, -arm, arm],
+                [-arm, arm, arm, -arm],
+                [-kappa, -kappa, kappa, kappa],
+            ],
+            dtype=np.float64,
+        )
+
+    def mixer_inverse(self) -> np.ndarray:
+        return np.linalg.inv(self.mixer_matrix())
+
+    def replace(self, **sections: typing.Any) -> Params:
+        """A copy with whole sections, or `section__key=value` entries, replaced."""
+        updates: dict[str, typing.Any] = {}
+        for name, value in sections.items():
+            if "__" in name:
+                section, key = name.split("__", 1)
+                base = updates.get(section, getattr(self, section))
+                updates[section] = dataclasses.replace(base, **{key: value})
+            else:
+                updates[name] = value
+        return dataclasses.replace(self, **updates)
+
+
+def _check_value(path: str, value: typing.Any, hint: typing.Any, positive: bool) -> typing.Any:
+    origin = typing.get_origin(hint)
+    if hint is bool:
+        if not isinstance(value, bool):
+            raise ParamsError(f"'{path}' must be true or false, got {value!r}")
+        return value
+    if hint is int:
+        if isinstance(value, bool) or not isinstance(value, int):
+            raise ParamsError(f"'{path}' must be an integer, got {value!r}")
+        if positive and value <= 0:
+            raise ParamsError(f"'{path}' must be positive, got {value!r}")
+        return value
+    if hint is float:
+        if isinstance(value, bool) or not isinstance(value, (int, float)):
+            raise ParamsError(f"'{path}' must be a number, got {value!r}")
+        value = float(value)
+        if not math.isfinite(value):
+            raise ParamsError(f"'{path}' must be finite, got {value!r}")
+        if positive and value <= 0.0:
+            raise ParamsError(f"'{path}' must be positive, got {value!r}")
+        if not positive and value < 0.0:
+            raise ParamsError(f"'{path}' must not be negative, got {value!r}")
+        return value
+    if origin is tuple:
+        args = typing.get_args(hint)
+        if not isinstance(value, list) or len(value) != len(args):
+            raise ParamsError(f"'{path}' must be a list of {len(args)} numbers, got {value!r}")
+        items = tuple(
+            _check_value(f"{path}[{i}]", item, arg, positive)
+            for i, (item, arg) in enumerate(zip(value, args, strict=True))
+        )
+        if hint == Range and items[0] > items[1]:
+            raise ParamsError(f"'{path}' is a range [lo, hi] with lo <= hi, got {value!r}")
+        return items
+    raise TypeError(f"unsupported schema type {hint!r} for {path}")  # a bug in the schema
+
+
+def _unknown(path: str, key: str, known: list[str]) -> ParamsError:
+    close = difflib.get_close_matches(key, known, n=1)
+    hint = f" (did you mean '{close[0]}'?)" if close else ""
+    return ParamsError(f"unknown key '{path}{key}'{hint}")
+
+
+def from_dict(data: dict[str, typing.Any], source: str = "<dict>") -> Params:
+    """Validate a parsed parameter table; every key required, no unknown keys."""
+    try:
+        sections = {}
+        hints = typing.get_type_hints(Params)
+        for key in data:
+            if key not in hints:
+                raise _unknown("", key, list(hints))
+        for section_name, section_cls in hints.items():
+            if section_name not in data:
+                raise ParamsError(f"missing table [{section_name}]")
+            table = data[section_name]
+            if not isinstance(table, dict):
+                raise ParamsError(f"'{section_name}' must be a table")
+            field_hints = typing.get_type_hints(section_cls)
+            fields = {f.name: f for f in dataclasses.fields(section_cls)}
+            for key in table:
+                if key not in fields:
+                    raise _unknown(f"{section_name}.", key, list(fields))
+            values = {}
+            for name, f in fields.items():
+                path = f"{section_name}.{name}"
+                if name not in table:
+                    raise ParamsError(f"missing key '{path}'")
+                values[name] = _check_value(path, table[name], field_hints[name], f.metadata["positive"])
+            sections[section_name] = section_cls(**values)
+        params = Params(**sections)
+        _check_consistency(params)
+        return params
+    except ParamsError as err:
+        raise ParamsError(f"{source}: {err}") from None
+
+
+def _check_consistency(p: Params) -> None:
+    if p.motor.speed_min_rad_s >= p.motor.speed_max_rad_s:
+        raise ParamsError("'motor.speed_min_rad_s' must be below 'motor.speed_max_rad_s'")
+    if p.thrust_min_per_rotor_n >= p.motor.thrust_max_per_rotor_n:
+        raise ParamsError("'motor.thrust_max_per_rotor_n' must exceed k_f * speed_min^2")
+    a = p.action
+    if a.thrust_mass_normalised_min_m_s2 >= a.thrust_mass_normalised_max_m_s2:
+        raise ParamsError("'action.thrust_mass_normalised_min_m_s2' must be below the max")
+    if p.delay.command_delay_s > p.delay.max_command_delay_s:
+        raise ParamsError("'delay.command_delay_s' exceeds 'delay.max_command_delay_s'")
+    if p.randomisation.command_delay_range_s[1] > p.delay.max_command_delay_s:
+        raise ParamsError("'randomisation.command_delay_range_s' exceeds 'delay.max_command_delay_s'")
+
+
+def load(path: str | os.PathLike[str] | None = None) -> Params:
+    """Load the parameter file: `path`, else $NETCATCH_PARAMS, else the repository's params.toml."""
+    resolved = Path(path or os.environ.get(PARAMS_ENV_VAR) or DEFAULT_PARAMS_PATH)
+    try:
+        text = resolved.read_text(encoding="utf-8")
+    except OSError as err:
+        raise ParamsError(f"cannot read parameter file {resolved}: {err.strerror}") from None
+    try:
+        data = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as err:
+        raise ParamsError(f"{resolved}: not valid TOML: {err}") from None
+    return from_dict(data, source=str(resolved))
+
+
+def iter_values(params: Params) -> typing.Iterator[tuple[str, str, typing.Any, str]]:
+    """(section, key, value, doc) for every entry, in file order: for the header and the docs."""
+    for section in dataclasses.fields(Params):
+        obj = getattr(params, section.name)
+        for f in dataclasses.fields(obj):
+            yield section.name, f.name, getattr(obj, f.name), f.metadata["doc"]

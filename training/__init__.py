@@ -1,0 +1,1 @@
+"""netcatch.training: the JAX flight model, SE(3) controller and (later) task, baselines and PPO."""

@@ -1,0 +1,183 @@
+"""`netcatch sim rollout`: replay a command sequence through the flight model.
+
+INIT.json: {"p": [x, y, z], "v": [...], "q": [w, x, y, z], "w": [...], "motors": [m1, m2, m3, m4]},
+every field optional (hover at the origin by default). CMDS.csv: columns t,c,wx,wy,wz, one row per
+10 ms step, the command issued from time t. TRAJ.csv: columns TRAJ_COLUMNS, the initial state at
+t = 0 and then the state after every 10 ms step. The C simulator offers the same interface.
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import io
+import json
+import math
+import sys
+import typing
+from pathlib import Path
+
+import numpy as np
+
+from netcatch import params as params_mod
+from netcatch.codegen import write_atomic
+
+COMMAND_COLUMNS = ("t", "c", "wx", "wy", "wz")
+TRAJ_COLUMNS = ("t", "px", "py", "pz", "vx", "vy", "vz", "qw", "qx", "qy", "qz",
+                "wx", "wy", "wz", "m1", "m2", "m3", "m4")
+INIT_FIELDS = {"p": 3, "v": 3, "q": 4, "w": 3, "motors": 4}
+QUATERNION_NORM_TOLERANCE = 1e-6
+
+
+class RolloutInputError(ValueError):
+    """An INIT.json or CMDS.csv that cannot be used; the message names the file and the problem."""
+
+
+def load_init(path: Path) -> dict[str, list[float]]:
+    try:
+        data = json.loads(path.read_text(encoding="utf-8"))
+    except OSError as err:
+        raise RolloutInputError(f"{path}: cannot read: {err.strerror}") from None
+    except json.JSONDecodeError as err:
+        raise RolloutInputError(f"{path}: not valid JSON: {err}") from None
+    if not isinstance(data, dict):
+        raise RolloutInputError(f"{path}: expected a JSON object with fields {sorted(INIT_FIELDS)}")
+    unknown = sorted(set(data) - set(INIT_FIELDS))
+    if unknown:
+        raise RolloutInputError(f"{path}: unknown field(s) {unknown}; allowed: {sorted(INIT_FIELDS)}")
+    init = {}
+    for name, size in INIT_FIELDS.items():
+        if name not in data:
+            continue
+        value = data[name]
+        ok = isinstance(value, list) and len(value) == size and all(
+            isinstance(x, (int, float)) and not isinstance(x, bool) and math.isfinite(x) for x in value
+        )
+        if not ok:
+            raise RolloutInputError(f"{path}: field '{name}' must be a list of {size} finite numbers")
+        init[name] = [float(x) for x in value]
+    if "q" in init:
+        norm = math.sqrt(sum(x * x for x in init["q"]))
+        if abs(norm - 1.0) > QUATERNION_NORM_TOLERANCE:
+            raise RolloutInputError(f"{path}: quaternion 'q' has norm {norm:.9f}, expected 1 (w, x, y, z)")
+    return init
+
+
+def load_commands(path: Path, dt_env_s: float) -> np.ndarray:
+    """Rows [t, c, wx, wy, wz] as float64; t must advance by exactly one 10 ms step per row."""
+    try:
+        text = path.read_text(encoding="utf-8")
+    except OSError as err:
+        raise RolloutInputError(f"{path}: cannot read: {err.strerror}") from None
+    reader = csv.reader(io.StringIO(text))
+    header = next(reader, None)
+    if header is None or tuple(h.strip() for h in header) != COMMAND_COLUMNS:
+        raise RolloutInputError(f"{path}: first line must be the header {','.join(COMMAND_COLUMNS)}, got {header}")
+    rows = []
+    for line_no, row in enumerate(reader, start=2):
+        if not row:
+            continue
+        if len(row) != len(COMMAND_COLUMNS):
+            raise RolloutInputError(f"{path}:{line_no}: expected {len(COMMAND_COLUMNS)} values, got {len(row)}")
+        try:
+            values = [float(x) for x in row]
+        except ValueError:
+            raise RolloutInputError(f"{path}:{line_no}: not a number in {row}") from None
+        if not all(math.isfinite(x) for x in values):
+            raise RolloutInputError(f"{path}:{line_no}: non-finite value in {row}")
+        expected_t = len(rows) * dt_env_s
+        if abs(values[0] - expected_t) > 1e-6:
+            raise RolloutInputError(
+                f"{path}:{line_no}: t = {values[0]} but row {len(rows)} must be at t = {expected_t:.3f} s"
+                f" (one row per {dt_env_s * 1e3:.0f} ms step)"
+            )
+        rows.append(values)
+    if not rows:
+        raise RolloutInputError(f"{path}: no command rows")
+    return np.asarray(rows, dtype=np.float64)
+
+
+def rollout(params: params_mod.Params, init: dict[str, list[float]], commands: np.ndarray,
+            delay_s: float | None, float64: bool) -> np.ndarray:
+    """Trajectory rows (t + 17 state values) at t = 0 and after each step, as float64."""
+    import jax
+    import jax.numpy as jnp
+
+    from netcatch.training import precision, quadrotor
+
+    dtype = precision.model_dtype(float64)
+    state = quadrotor.make_state(
+        params,
+        position_m=init.get("p"),
+        velocity_m_s=init.get("v"),
+        quaternion_wxyz=init.get("q"),
+        body_rate_rad_s=init.get("w"),
+        motor_speed_rad_s=init.get("motors"),
+        plant=quadrotor.nominal_plant(params, dtype, delay_s=delay_s),
+        dtype=dtype,
+    )
+
+    def flat(s: quadrotor.QuadState) -> jax.Array:
+        return jnp.concatenate([s.position_m, s.velocity_m_s, s.quaternion_wxyz, s.body_rate_rad_s,
+                                s.motor_speed_rad_s])
+
+    @jax.jit
+    def run(state: quadrotor.QuadState, cmds: jax.Array) -> jax.Array:
+        def body(s: quadrotor.QuadState, cmd: jax.Array) -> tuple[quadrotor.QuadState, jax.Array]:
+            s = quadrotor.step(params, s, cmd)
+            return s, flat(s)
+
+        _, traj = jax.lax.scan(body, state, cmds)
+        return jnp.concatenate([flat(state)[None], traj])
+
+    states = np.asarray(run(state, jnp.asarray(commands[:, 1:], dtype)), dtype=np.float64)
+    times = np.arange(len(states), dtype=np.float64) * params.dt_env_s
+    return np.column_stack([times, states])
+
+
+def format_csv(traj: np.ndarray, float64: bool) -> str:
+    # 17 significant digits round-trip a float64, 9 a float32: the file holds the exact values.
+    fmt = "%.17g" if float64 else "%.9g"
+    buf = io.StringIO()
+    buf.write(",".join(TRAJ_COLUMNS) + "\n")
+    for row in traj:
+        buf.write(",".join(fmt % x for x in row) + "\n")
+    return buf.getvalue()
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="netcatch sim rollout",
+        description="Run the 1 kHz flight model from an initial state through a 100 Hz command sequence.",
+        epilog=typing.cast(str, __doc__).split("\n\n", 1)[1],
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    parser.add_argument("--init", type=Path, required=True, help="INIT.json (initial state; omitted fields hover)")
+    parser.add_argument("--commands", type=Path, required=True, help="CMDS.csv with columns t,c,wx,wy,wz")
+    parser.add_argument("--out", type=Path, required=True, help="TRAJ.csv to write (atomically)")
+    parser.add_argument("--delay-ms", type=float, default=None,
+                        help="command delay in ms (default: delay.command_delay_s of the parameter file)")
+    parser.add_argument("--float64", action="store_true", help="reference run in float64 (default float32)")
+    parser.add_argument("--params", type=Path, default=None, help="parameter file (default: params.toml)")
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    if args.float64:
+        from netcatch.training import precision
+
+        precision.enable_float64()
+    try:
+        p = params_mod.load(args.params)
+        init = load_init(args.init)
+        commands = load_commands(args.commands, p.dt_env_s)
+        delay_s = None if args.delay_ms is None else args.delay_ms * 1e-3
+        traj = rollout(p, init, commands, delay_s, args.float64)
+    except (params_mod.ParamsError, RolloutInputError, ValueError) as err:
+        print(f"netcatch sim rollout: error: {err}", file=sys.stderr)
+        return 2
+    write_atomic(args.out, format_csv(traj, args.float64))
+    print(f"wrote {args.out}: {len(traj) - 1} steps of {p.dt_env_s * 1e3:.0f} ms "
+          f"({'float64' if args.float64 else 'float32'})")
+    return 0
