@@ -27,8 +27,9 @@ Array = jax.Array
 # Below this rotation angle per step the quaternion exponential uses its Taylor series: at 1e-4 rad
 # the neglected terms are ~1e-20 relative, i.e. exact even in float64, and 0/0 is avoided.
 SMALL_ANGLE_RAD = 1e-4
-# Inner steps per scan iteration. Unrolling all ten lets XLA duplicate producers across steps and
-# blows up compile time; see docs/benchmarks.md for the measured choice.
+# Inner steps per scan iteration. Measured on the 2-core CPU (docs/benchmarks.md): 1 is fastest
+# (unroll 2 and 5 are 22 % and 50 % slower), and a full Python unroll of all ten steps lets XLA
+# duplicate producers across steps until compilation takes minutes.
 INNER_UNROLL = 1
 
 

@@ -1,0 +1,56 @@
+"""Shared fixtures: the parameter file and jitted model helpers (float32 in this process).
+
+Tests that need float64 run in a subprocess (x64 is process-wide in JAX).
+"""
+
+from __future__ import annotations
+
+import functools
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import jax
+import pytest
+
+from netcatch import params as params_mod
+from netcatch.training import quadrotor
+
+REPO = Path(__file__).resolve().parents[1]
+NETCATCH = [sys.executable, "-m", "netcatch"]
+
+
+@pytest.fixture(scope="session")
+def params() -> params_mod.Params:
+    return params_mod.load()
+
+
+@functools.cache
+def jitted_step(p: params_mod.Params):
+    return jax.jit(lambda s, c: quadrotor.step(p, s, c))
+
+
+@functools.cache
+def jitted_step_inner(p: params_mod.Params):
+    return jax.jit(lambda s, c: quadrotor.step_inner(p, s, c))
+
+
+def run_steps(p: params_mod.Params, state, commands):
+    """Scan `quadrotor.step` over commands (T, ..., 4); returns (final state, states stacked over T)."""
+
+    @jax.jit
+    def run(state, commands):
+        def body(s, c):
+            s = quadrotor.step(p, s, c)
+            return s, s
+
+        return jax.lax.scan(body, state, commands)
+
+    return run(state, commands)
+
+
+def run_cli(*args: str, env: dict[str, str] | None = None, cwd: Path | None = None) -> subprocess.CompletedProcess:
+    full_env = {**os.environ, **(env or {})}
+    return subprocess.run([*NETCATCH, *args], capture_output=True, text=True, env=full_env, cwd=cwd or REPO,
+                          timeout=600)

@@ -1,0 +1,141 @@
+"""The parameter file: strict loading, derived values, and bit-exact C header and docs."""
+
+from __future__ import annotations
+
+import math
+import struct
+import subprocess
+import tomllib
+
+import pytest
+
+from netcatch import codegen
+from netcatch import params as params_mod
+from tests.conftest import REPO, run_cli
+
+
+def raw() -> dict:
+    return tomllib.loads((REPO / "params.toml").read_text())
+
+
+def test_derived_values_match_the_spec(params):
+    assert params.hover_motor_speed_rad_s == pytest.approx(1566.0, abs=0.1)
+    assert params.max_collective_thrust_n == pytest.approx(14.0)
+    assert params.thrust_to_weight == pytest.approx(7.1, abs=0.05)
+    assert params.thrust_min_per_rotor_n == pytest.approx(4.5e-3)
+    assert params.command_delay_steps == 20
+    drag = [0.5 * params.vehicle.air_density_kg_m3 * params.vehicle.drag_coeff * a
+            for a in params.vehicle.drag_ref_area_m2]
+    assert drag == pytest.approx([6.24e-4, 6.24e-4, 6.24e-3])
+
+
+def test_params_object_is_immutable_and_hashable(params):
+    with pytest.raises(AttributeError):
+        params.vehicle.mass_kg = 1.0  # type: ignore[misc]
+    assert hash(params) == hash(params_mod.load())
+    heavier = params.replace(vehicle__mass_kg=0.3)
+    assert heavier.vehicle.mass_kg == 0.3 and params.vehicle.mass_kg == 0.2
+
+
+def test_missing_key_is_named():
+    data = raw()
+    del data["vehicle"]["mass_kg"]
+    with pytest.raises(params_mod.ParamsError, match=r"missing key 'vehicle\.mass_kg'"):
+        params_mod.from_dict(data)
+
+
+def test_misspelled_key_is_named_with_a_suggestion():
+    data = raw()
+    data["motor"]["time_constnt_s"] = data["motor"].pop("time_constant_s")
+    with pytest.raises(params_mod.ParamsError, match=r"unknown key 'motor\.time_constnt_s'.*'time_constant_s'"):
+        params_mod.from_dict(data)
+
+
+def test_missing_and_unknown_tables():
+    data = raw()
+    del data["se3"]
+    with pytest.raises(params_mod.ParamsError, match=r"missing table \[se3\]"):
+        params_mod.from_dict(data)
+    data = raw()
+    data["vehicel"] = {}
+    with pytest.raises(params_mod.ParamsError, match="unknown key 'vehicel'"):
+        params_mod.from_dict(data)
+
+
+@pytest.mark.parametrize(
+    ("section", "key", "value", "message"),
+    [
+        ("vehicle", "mass_kg", "heavy", "must be a number"),
+        ("vehicle", "mass_kg", -0.2, "must be positive"),
+        ("vehicle", "inertia_diag_kg_m2", [1e-4, 1e-4], "list of 3 numbers"),
+        ("randomisation", "enabled", 1, "true or false"),
+        ("sim", "inner_steps_per_env_step", 10.0, "must be an integer"),
+        ("randomisation", "drag_scale_range", [1.5, 0.5], "lo <= hi"),
+        ("delay", "command_delay_s", 0.5, "exceeds 'delay.max_command_delay_s'"),
+    ],
+)
+def test_bad_values_are_rejected(section, key, value, message):
+    data = raw()
+    data[section][key] = value
+    with pytest.raises(params_mod.ParamsError, match=message):
+        params_mod.from_dict(data)
+
+
+def test_broken_file_exits_nonzero_naming_the_problem(tmp_path):
+    bad = tmp_path / "bad.toml"
+    bad.write_text((REPO / "params.toml").read_text().replace("mass_kg", "mas_kg"))
+    result = run_cli("params", "check", "--params", str(bad))
+    assert result.returncode == 2
+    assert "unknown key 'vehicle.mas_kg'" in result.stderr and "mass_kg" in result.stderr
+    result = run_cli("params", "check", "--params", str(tmp_path / "absent.toml"))
+    assert result.returncode == 2 and "cannot read parameter file" in result.stderr
+    bad.write_text("[vehicle\nmass_kg = 1")
+    result = run_cli("params", "check", "--params", str(bad))
+    assert result.returncode == 2 and "not valid TOML" in result.stderr
+
+
+def test_c_header_round_trips_every_value_bit_for_bit(params, tmp_path):
+    header = tmp_path / "netcatch_params.h"
+    header.write_text(codegen.render_header(params, "params.toml"))
+    entries = codegen.header_entries(params)
+    lines = ['#include <stdio.h>', '#include <string.h>', '#include <stdint.h>', '#include "netcatch_params.h"',
+             "static void f(const char *n, double v) { uint64_t b; memcpy(&b, &v, sizeof b);",
+             '  printf("%s f %016llx\\n", n, (unsigned long long)b); }',
+             'static void i(const char *n, long long v) { printf("%s i %lld\\n", n, v); }',
+             "int main(void) {", '  printf("FP %s\\n", NC_PARAMS_FINGERPRINT);']
+    for name, value in entries:
+        kind = "f" if isinstance(value, float) else "i"
+        lines.append(f'  {kind}("{name}", {name});')
+    lines.append("  { const double init[3] = NC_VEHICLE_INERTIA_DIAG_KG_M2_INIT; f(\"INIT2\", init[2]); }")
+    lines += ["  return 0;", "}"]
+    source = tmp_path / "roundtrip.c"
+    source.write_text("\n".join(lines) + "\n")
+    exe = tmp_path / "roundtrip"
+    subprocess.run(["gcc", "-std=c99", "-Wall", "-Wextra", "-Werror", "-pedantic", f"-I{tmp_path}",
+                    str(source), "-o", str(exe)], check=True)
+    out = subprocess.run([str(exe)], capture_output=True, text=True, check=True).stdout.splitlines()
+    assert out[0] == f"FP {codegen.params_fingerprint(params)}"
+    got = {line.split()[0]: line.split()[2] for line in out[1:]}
+    assert len(got) == len(entries) + 1
+    for name, value in entries:
+        if isinstance(value, float):
+            assert got[name] == struct.pack(">d", value).hex(), name
+        else:
+            assert int(got[name]) == int(value), name
+    assert got["INIT2"] == struct.pack(">d", params.vehicle.inertia_diag_kg_m2[2]).hex()
+
+
+def test_header_lists_every_parameter(params):
+    n_values = sum(len(v) if isinstance(v, tuple) else 1 for _, _, v, _ in params_mod.iter_values(params))
+    assert len(codegen.header_entries(params)) == n_values
+    assert n_values == sum(len(v) if isinstance(v, list) else 1 for t in raw().values() for v in t.values())
+
+
+def test_fingerprint_changes_with_any_value(params):
+    moved = params.replace(motor__time_constant_s=math.nextafter(params.motor.time_constant_s, 1.0))
+    assert codegen.params_fingerprint(moved) != codegen.params_fingerprint(params)
+
+
+def test_docs_are_generated_from_the_file(params):
+    committed = (REPO / "docs" / "parameters.md").read_text()
+    assert committed == codegen.render_docs(params, "params.toml"), "run `make docs`"
