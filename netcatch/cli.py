@@ -9,6 +9,7 @@ USAGE = """usage: netcatch COMMAND [ARGS]   (netcatch COMMAND --help for each)
 commands:
   sim rollout   run the flight model through a command sequence (INIT.json, CMDS.csv -> TRAJ.csv)
   bench sim     two-drone simulator throughput at 1, 64, 1024 and 8192 environments
+  eval          seeded episodes of a pursuer against an evader, with the paper's metrics
   demo          SE(3) controller flying the model through waypoints, printing tracking error
   params        check params.toml; generate the C header or docs/parameters.md
 """
@@ -29,6 +30,10 @@ def main(argv: list[str] | None = None) -> int:
         from netcatch.training import bench_sim
 
         return bench_sim.main(rest[1:])
+    if command == "eval":
+        from netcatch.training import evaluate
+
+        return evaluate.main(rest)
     if command == "demo":
         from netcatch.training import demo
 

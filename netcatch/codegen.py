@@ -92,7 +92,7 @@ def render_docs(p: params_mod.Params, source: str) -> str:
         "",
         f"Generated from `{source}` by `make docs` (`netcatch params docs`); do not edit by hand.",
         "The same values reach C through `build/include/netcatch_params.h` (`make header`).",
-        "Section numbers refer to `../shared/spec/vehicle.md`.",
+        "Section numbers refer to `../shared/spec/vehicle.md` (vehicle tables) and `interception.md` (task tables).",
         "",
         "| key | value | meaning |",
         "|---|---|---|",

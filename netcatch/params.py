@@ -24,6 +24,7 @@ REPO_ROOT = Path(__file__).resolve().parents[1]
 DEFAULT_PARAMS_PATH = REPO_ROOT / "params.toml"
 PARAMS_ENV_VAR = "NETCATCH_PARAMS"
 
+ARENAS = ("small", "large")
 Vec3 = tuple[float, float, float]
 Range = tuple[float, float]
 
@@ -106,6 +107,53 @@ class Se3Params:
 
 
 @dataclass(frozen=True)
+class TaskParams:
+    episode_s: float = _doc("episode length (timeout)", positive=True)
+    capture_distance_m: float = _doc("d_cap: evader centre to net distance that counts as a catch", positive=True)
+    pursuer_spawn_margin_m: float = _doc("pursuer spawn clearance from walls, ground and ceiling")
+    spawn_tries: int = _doc("spawn candidates drawn per reset for the separation rule", positive=True)
+    observation_clip: float = _doc("normalised observations are clipped to +-this", positive=True)
+
+
+@dataclass(frozen=True)
+class ArenaParams:
+    size_xy_m: float = _doc("L: x, y in [-L/2, L/2]", positive=True)
+    height_m: float = _doc("H: z in [0, H]", positive=True)
+    evader_zone_xy_m: float = _doc("evader zone side, centred", positive=True)
+    evader_zone_height_m: float = _doc("evader zone height, centred vertically", positive=True)
+    net_radius_m: float = _doc("R: net disc radius, centre R in front of the pursuer", positive=True)
+    body_radius_m: float = _doc("drone body radius (contact, crash)", positive=True)
+    position_scale_m: float = _doc("k_p: observation position scale", positive=True)
+    velocity_scale_m_s: float = _doc("k_v: observation velocity scale", positive=True)
+    min_spawn_separation_m: float = _doc("minimum pursuer-evader distance at reset")
+    heuristic_speed_m_s: float = _doc("v_max of Pure Pursuit and APF", positive=True)
+    apf_influence_m: float = _doc("rho_0: APF wall influence distance", positive=True)
+    apf_gain_m3: float = _doc("eta: APF wall gain", positive=True)
+
+
+@dataclass(frozen=True)
+class RewardParams:
+    catch: float = _doc("r_catch per catch")
+    distance_per_m: float = _doc("r_dist per metre evader-to-net distance, per step")
+    contact: float = _doc("r_coll per step of body contact (both agents)")
+    crash: float = _doc("r_fail for an own crash")
+    body_rate_per_rad_s: float = _doc("r_cmd per rad/s of commanded body-rate norm")
+    boundary: float = _doc("r_bnd scale (evader only)")
+    boundary_threshold_m: float = _doc("d_th: boundary penalty starts this far inside the zone", positive=True)
+    boundary_scale_m: float = _doc("s: boundary penalty length scale", positive=True)
+    boundary_exponent_max: float = _doc("boundary penalty exponent clip", positive=True)
+
+
+@dataclass(frozen=True)
+class BaselineParams:
+    frpn_gain: float = _doc("FRPN G", positive=True)
+    frpn_weight: float = _doc("FRPN W: weight of the pure-pursuit term")
+    frpn_accel_max_m_s2: float = _doc("FRPN acceleration-command saturation", positive=True)
+    apf_clearance_floor_m: float = _doc("APF clearance floor", positive=True)
+    pursuer_yaw_step_max_rad: float = _doc("pursuer yaw reference clamp around the heading", positive=True)
+
+
+@dataclass(frozen=True)
 class Params:
     sim: SimParams
     vehicle: VehicleParams
@@ -115,6 +163,21 @@ class Params:
     delay: DelayParams
     randomisation: RandomisationParams
     se3: Se3Params
+    task: TaskParams
+    arena_small: ArenaParams
+    arena_large: ArenaParams
+    reward: RewardParams
+    baselines: BaselineParams
+
+    def arena(self, name: str) -> ArenaParams:
+        """The named arena configuration: "small" or "large"."""
+        if name not in ARENAS:
+            raise ValueError(f"unknown arena {name!r}; expected one of {ARENAS}")
+        return getattr(self, f"arena_{name}")
+
+    @property
+    def episode_steps(self) -> int:
+        return round(self.task.episode_s / self.dt_env_s)
 
     # ---- derived quantities (vehicle.md section 4 "Derived") ----
     @property

@@ -4,6 +4,9 @@ Maps the vehicle state and a reference to a command [c, wx, wy, wz] in the polic
 heuristic baselines and position/velocity commands drive the same autopilot as a learned policy.
 Modes: "position" (p_d, v_d, a_d feed-forward), "velocity" (v_cmd) and "acceleration" (a_cmd).
 Works on single vehicles and on batches (leading axes), like the flight model.
+
+Limitation (Lee's attitude error): e_R vanishes for a half-turn error and flips the sign of the tilt
+correction beyond 90 degrees, so callers slew large yaw changes (the demo and the pursuer baselines do).
 """
 
 from __future__ import annotations
@@ -58,15 +61,16 @@ def _saturate_norm(x: Array, limit: float) -> Array:
     return x * jnp.minimum(1.0, limit / jnp.maximum(norm, _EPS))
 
 
-def desired_acceleration(params: Params, state: quadrotor.QuadState, ref: Reference, mode: Mode) -> Array:
+def desired_acceleration(params: Params, position_m: Array, velocity_m_s: Array, ref: Reference,
+                         mode: Mode) -> Array:
     """a_des before saturation, per mode."""
     g = params.se3
-    kp = jnp.asarray(g.position_gain_1_s2, state.position_m.dtype)
-    kv = jnp.asarray(g.velocity_gain_1_s, state.position_m.dtype)
+    kp = jnp.asarray(g.position_gain_1_s2, position_m.dtype)
+    kv = jnp.asarray(g.velocity_gain_1_s, position_m.dtype)
     if mode == "position":
-        return -kp * (state.position_m - ref.position_m) - kv * (state.velocity_m_s - ref.velocity_m_s) + ref.accel_m_s2
+        return -kp * (position_m - ref.position_m) - kv * (velocity_m_s - ref.velocity_m_s) + ref.accel_m_s2
     if mode == "velocity":
-        return kv * (ref.velocity_m_s - state.velocity_m_s)
+        return kv * (ref.velocity_m_s - velocity_m_s)
     if mode == "acceleration":
         return ref.accel_m_s2
     raise ValueError(f"unknown SE(3) mode {mode!r}; expected one of {MODES}")
@@ -74,9 +78,16 @@ def desired_acceleration(params: Params, state: quadrotor.QuadState, ref: Refere
 
 def command(params: Params, state: quadrotor.QuadState, ref: Reference, mode: Mode = "position") -> Array:
     """[c, wx, wy, wz] for the autopilot, clipped into the action box."""
+    rot = quadrotor.quat_to_rotmat(state.quaternion_wxyz)
+    return command_from_pose(params, state.position_m, state.velocity_m_s, rot, ref, mode)
+
+
+def command_from_pose(params: Params, position_m: Array, velocity_m_s: Array, rot: Array, ref: Reference,
+                      mode: Mode = "position") -> Array:
+    """`command` from position, velocity and attitude matrix alone (what a heuristic observes)."""
     g = params.se3
-    dtype = state.position_m.dtype
-    a_des = _saturate_norm(desired_acceleration(params, state, ref, mode), g.accel_max_m_s2)
+    dtype = position_m.dtype
+    a_des = _saturate_norm(desired_acceleration(params, position_m, velocity_m_s, ref, mode), g.accel_max_m_s2)
     thrust_acc = a_des + jnp.asarray([0.0, 0.0, params.sim.gravity_m_s2], dtype)  # F_d / m
     if g.tilt_limit_enabled:
         # Shrink the horizontal part so that the angle from vertical stays below tilt_max.
@@ -87,7 +98,6 @@ def command(params: Params, state: quadrotor.QuadState, ref: Reference, mode: Mo
         horizontal = horizontal * jnp.minimum(1.0, limit / jnp.maximum(norm_h, _EPS))
         thrust_acc = jnp.concatenate([horizontal, vertical], axis=-1)
 
-    rot = quadrotor.quat_to_rotmat(state.quaternion_wxyz)
     body_z = rot[..., :, 2]
     collective = jnp.sum(thrust_acc * body_z, axis=-1)  # projection on the current body z axis
 

@@ -1,0 +1,197 @@
+"""`netcatch eval`: seeded episodes of one pursuer against one evader, and their metrics.
+
+Episodes run batched (a chunk of environments at a time, vmapped, jitted, stopping as soon as
+every episode of the chunk has ended). Episode i uses the key fold_in(PRNGKey(seed), i), so the
+results do not depend on the chunk size. Metrics follow interception.md section 7.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import platform
+import sys
+import time
+import typing
+from pathlib import Path
+
+import numpy as np
+
+from netcatch import __version__
+from netcatch import params as params_mod
+from netcatch.codegen import params_fingerprint, write_atomic
+
+WILSON_Z_95 = 1.959963984540054
+
+
+def wilson_interval(successes: int, n: int, z: float = WILSON_Z_95) -> tuple[float, float]:
+    """95 % Wilson score interval of a binomial rate (sane at 0 % and 100 %, unlike the normal one)."""
+    if n == 0:
+        return (0.0, 1.0)
+    p = successes / n
+    denom = 1 + z * z / n
+    centre = (p + z * z / (2 * n)) / denom
+    half = z * math.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / denom
+    return (max(0.0, centre - half), min(1.0, centre + half))
+
+
+def summarise(reasons: np.ndarray, steps: np.ndarray, dt_env_s: float, episode_s: float) -> dict[str, typing.Any]:
+    """Rates with 95 % intervals and time-to-catch statistics from per-episode outcomes."""
+    from netcatch.training import task
+
+    n = len(reasons)
+    counts = {name: int(np.sum(reasons == i)) for i, name in enumerate(task.DONE_REASONS)}
+    if counts["running"]:
+        raise ValueError(f"{counts['running']} episodes did not end")
+    groups = {
+        "catch": counts["catch"],
+        "evade": counts["timeout"] + counts["pursuer_crash"],
+        "timeout": counts["timeout"],
+        "pursuer_crash": counts["pursuer_crash"],
+        "evader_crash": counts["evader_crash"],
+        "double_crash": counts["double_crash"],
+    }
+    out: dict[str, typing.Any] = {"episodes": n}
+    for name, k in groups.items():
+        out[f"{name}_rate"] = k / n if n else 0.0
+        out[f"{name}_rate_ci95"] = list(wilson_interval(k, n))
+    caught = reasons == task.CATCH
+    ttc = np.where(caught, steps * dt_env_s, episode_s)  # right-censored at the episode length
+    out["ttc_censored_mean_s"] = float(ttc.mean()) if n else None
+    out["ttc_censored_std_s"] = float(ttc.std()) if n else None
+    out["ttc_catches_mean_s"] = float(ttc[caught].mean()) if caught.any() else None
+    out["ttc_catches_std_s"] = float(ttc[caught].std()) if caught.any() else None
+    out["counts"] = counts
+    return out
+
+
+def run_episodes(params: params_mod.Params, arena_name: str, pursuer: typing.Any, evader: typing.Any,
+                 episodes: int, seed: int, chunk: int, progress: typing.Callable[[int], None] | None = None,
+                 ) -> tuple[np.ndarray, np.ndarray]:
+    """Per-episode (done reason, steps until done)."""
+    import jax
+    import jax.numpy as jnp
+
+    from netcatch.training import task
+
+    max_steps = params.episode_steps
+
+    @jax.jit
+    def run_chunk(keys: jax.Array) -> tuple[jax.Array, jax.Array]:
+        reset_keys = jax.vmap(lambda k: jax.random.fold_in(k, 0))(keys)
+        act_keys = jax.vmap(lambda k: jax.random.fold_in(k, 1))(keys)
+        state, obs = jax.vmap(lambda k: task.reset(params, arena_name, k))(reset_keys)
+        pol_p, pol_e = pursuer.init(obs[:, 0]), evader.init(obs[:, 1])
+        b = keys.shape[0]
+        carry = (state, obs, pol_p, pol_e, jnp.zeros(b, jnp.int32), jnp.zeros(b, jnp.int32), jnp.int32(0))
+
+        def cond(c: tuple) -> jax.Array:
+            return (c[-1] < max_steps) & jnp.any(c[4] == task.RUNNING)
+
+        def body(c: tuple) -> tuple:
+            state, obs, pol_p, pol_e, reason, length, t = c
+            k = jax.vmap(lambda kk: jax.random.fold_in(kk, t))(act_keys)
+            pol_p, a_p = pursuer.act(pol_p, obs[:, 0], k)
+            pol_e, a_e = evader.act(pol_e, obs[:, 1], k)
+            result = jax.vmap(lambda s, a: task.step(params, arena_name, s, a))(state, jnp.stack([a_p, a_e], 1))
+            newly = (reason == task.RUNNING) & result.done
+            reason = jnp.where(newly, result.reason, reason)
+            length = jnp.where(newly, t + 1, length)
+            return result.state, result.obs, pol_p, pol_e, reason, length, t + 1
+
+        out = jax.lax.while_loop(cond, body, carry)
+        return out[4], out[5]
+
+    base = jax.random.PRNGKey(seed)
+    reasons, lengths = [], []
+    for start in range(0, episodes, chunk):
+        idx = jnp.arange(start, min(start + chunk, episodes))
+        # Pad the last chunk to the full size so that it reuses the compiled program.
+        padded = jnp.concatenate([idx, jnp.full(chunk - len(idx), idx[-1])]) if len(idx) < chunk else idx
+        keys = jax.vmap(lambda i: jax.random.fold_in(base, i))(padded)
+        r, s = run_chunk(keys)
+        reasons.append(np.asarray(r)[: len(idx)])
+        lengths.append(np.asarray(s)[: len(idx)])
+        if progress:
+            progress(len(idx))
+    return np.concatenate(reasons), np.concatenate(lengths)
+
+
+def evaluate(params: params_mod.Params, arena_name: str, pursuer_spec: str, evader_spec: str, episodes: int,
+             seed: int, chunk: int = 2000, show_progress: bool = True) -> dict[str, typing.Any]:
+    """Run a pairing and return the JSON-ready metrics, with config, seed, timing and versions."""
+    import jax
+    from tqdm import tqdm
+
+    from netcatch.training import policies
+
+    pursuer = policies.load_policy(pursuer_spec, "pursuer", params, arena_name)
+    evader = policies.load_policy(evader_spec, "evader", params, arena_name)
+    chunk = max(1, min(chunk, episodes))
+    t0 = time.perf_counter()
+    with tqdm(total=episodes, desc=f"{pursuer_spec} vs {evader_spec} ({arena_name})", unit="ep",
+              disable=not show_progress, file=sys.stderr) as bar:
+        reasons, lengths = run_episodes(params, arena_name, pursuer, evader, episodes, seed, chunk, bar.update)
+    elapsed = time.perf_counter() - t0
+    metrics = summarise(reasons, lengths, params.dt_env_s, params.task.episode_s)
+    env_steps = int(lengths.sum())
+    metrics.update(
+        arena=arena_name, pursuer=pursuer_spec, evader=evader_spec, seed=seed,
+        elapsed_s=elapsed, env_steps=env_steps, env_steps_per_s=env_steps / elapsed,
+        config={"params_fingerprint": params_fingerprint(params), "arena": params.arena(arena_name).__dict__,
+                "task": params.task.__dict__, "randomisation_enabled": params.randomisation.enabled,
+                "command_delay_s": params.delay.command_delay_s, "chunk": chunk},
+        versions={"netcatch": __version__, "jax": jax.__version__, "python": platform.python_version()},
+    )
+    return metrics
+
+
+def format_summary(m: dict[str, typing.Any]) -> str:
+    def pct(name: str) -> str:
+        lo, hi = m[f"{name}_rate_ci95"]
+        return f"{100 * m[f'{name}_rate']:5.1f} % [{100 * lo:4.1f}, {100 * hi:4.1f}]"
+
+    ttc_c = m["ttc_catches_mean_s"]
+    lines = [
+        f"{m['pursuer']} vs {m['evader']}, {m['arena']} arena, {m['episodes']} episodes, seed {m['seed']}",
+        f"  catch          {pct('catch')}",
+        f"  evade          {pct('evade')}   of which timeout {pct('timeout')}",
+        f"  pursuer crash  {pct('pursuer_crash')}",
+        f"  evader crash   {pct('evader_crash')}",
+        f"  double crash   {pct('double_crash')}",
+        f"  time to catch  {m['ttc_censored_mean_s']:.2f} +- {m['ttc_censored_std_s']:.2f} s (censored at 10 s); "
+        f"over catches {'n/a' if ttc_c is None else f'{ttc_c:.2f} s'}",
+        f"  {m['elapsed_s']:.1f} s, {m['env_steps_per_s']:,.0f} env steps/s",
+    ]
+    return "\n".join(lines)
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(prog="netcatch eval", description=__doc__.split("\n\n")[0])
+    parser.add_argument("--arena", choices=params_mod.ARENAS, default="small")
+    parser.add_argument("--pursuer", default="pp", help="pp, frpn or a checkpoint path")
+    parser.add_argument("--evader", default="hover", help="hover, apf or a checkpoint path")
+    parser.add_argument("--episodes", type=int, default=1000)
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--chunk", type=int, default=2000, help="environments simulated at once (default 2000)")
+    parser.add_argument("--json", type=Path, default=None, help="write the metrics as JSON (atomically)")
+    parser.add_argument("--params", type=Path, default=None, help="parameter file (default: params.toml)")
+    parser.add_argument("--quiet", action="store_true", help="no progress bar")
+    args = parser.parse_args(argv)
+    if args.episodes < 1 or args.chunk < 1:
+        parser.error("--episodes and --chunk must be positive")
+    from netcatch.training import policies
+
+    try:
+        p = params_mod.load(args.params)
+        metrics = evaluate(p, args.arena, args.pursuer, args.evader, args.episodes, args.seed, args.chunk,
+                           show_progress=not args.quiet)
+    except (params_mod.ParamsError, policies.PolicyLoadError) as err:
+        print(f"netcatch eval: error: {err}", file=sys.stderr)
+        return 2
+    print(format_summary(metrics))
+    if args.json:
+        write_atomic(args.json, json.dumps(metrics, indent=2) + "\n")
+        print(f"wrote {args.json}")
+    return 0

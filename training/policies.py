@@ -1,0 +1,186 @@
+"""Policies: the heuristic baselines (interception.md section 6) and the interface learned ones share.
+
+A policy maps its own agent's observation (..., 24) to a normalised action (..., 4) in [-1, 1],
+carrying whatever internal state it needs:
+
+    policy_state = policy.init(obs)                     # at the start of an episode
+    policy_state, action = policy.act(policy_state, obs, key)
+
+Heuristics see exactly what a learned policy sees (the observation: own velocity and attitude, the
+opponent's relative position and velocity, wall distances, which also give the own position), and
+fly through the SE(3) controller. `load_policy` turns a CLI name or checkpoint path into a policy.
+"""
+
+from __future__ import annotations
+
+import typing
+from dataclasses import dataclass
+from pathlib import Path
+
+import jax
+import jax.numpy as jnp
+
+from netcatch.params import ArenaParams, Params
+from netcatch.training import quadrotor, se3
+
+Array = jax.Array
+PURSUER_HEURISTICS = ("pp", "frpn")
+EVADER_HEURISTICS = ("hover", "apf")
+_EPS = 1e-3
+
+
+class Policy(typing.Protocol):
+    name: str
+
+    def init(self, obs: Array) -> typing.Any: ...
+
+    def act(self, policy_state: typing.Any, obs: Array, key: Array) -> tuple[typing.Any, Array]: ...
+
+
+class PolicyLoadError(ValueError):
+    """A policy name or checkpoint that cannot be used; the message says why."""
+
+
+@dataclass(frozen=True)
+class Decoded:
+    """What an observation says, in physical units."""
+
+    position_m: Array
+    velocity_m_s: Array
+    rot: Array  # (..., 3, 3)
+    opponent_offset_m: Array  # p_o - p_i
+    opponent_velocity_m_s: Array  # v_o - v_i (relative)
+
+
+def decode(arena: ArenaParams, obs: Array) -> Decoded:
+    kp, kv = arena.position_scale_m, arena.velocity_scale_m_s
+    walls = obs[..., 18:24] * kp  # +x, -x, +y, -y, ceiling, ground
+    position = jnp.stack([0.5 * (walls[..., 1] - walls[..., 0]), 0.5 * (walls[..., 3] - walls[..., 2]),
+                          walls[..., 5]], axis=-1)
+    return Decoded(
+        position_m=position,
+        velocity_m_s=obs[..., 0:3] * kv,
+        rot=obs[..., 3:12].reshape(*obs.shape[:-1], 3, 3),
+        opponent_offset_m=obs[..., 12:15] * kp,
+        opponent_velocity_m_s=obs[..., 15:18] * kv,
+    )
+
+
+def heading(rot: Array) -> Array:
+    return jnp.arctan2(rot[..., 1, 0], rot[..., 0, 0])
+
+
+def _wrap(angle: Array) -> Array:
+    return (angle + jnp.pi) % (2 * jnp.pi) - jnp.pi
+
+
+def _net_yaw(params: Params, d: Decoded) -> Array:
+    """Yaw that points the net (body x) at the evader, clamped near the current heading so the
+    SE(3) attitude error stays in its well-behaved range."""
+    psi = heading(d.rot)
+    target = jnp.arctan2(d.opponent_offset_m[..., 1], d.opponent_offset_m[..., 0])
+    step = params.baselines.pursuer_yaw_step_max_rad
+    return psi + jnp.clip(_wrap(target - psi), -step, step)
+
+
+def _saturate(x: Array, limit: float) -> Array:
+    norm = jnp.linalg.norm(x, axis=-1, keepdims=True)
+    return x * jnp.minimum(1.0, limit / jnp.maximum(norm, 1e-9))
+
+
+def pure_pursuit_command(params: Params, arena: ArenaParams, obs: Array) -> Array:
+    d = decode(arena, obs)
+    los = d.opponent_offset_m / jnp.maximum(jnp.linalg.norm(d.opponent_offset_m, axis=-1, keepdims=True), _EPS)
+    ref = se3.reference(velocity_m_s=arena.heuristic_speed_m_s * los, yaw_rad=_net_yaw(params, d), dtype=obs.dtype)
+    return se3.command_from_pose(params, d.position_m, d.velocity_m_s, d.rot, ref, "velocity")
+
+
+def frpn_acceleration(params: Params, offset_m: Array, relative_velocity_m_s: Array) -> Array:
+    """FRPN (Pliska et al. 2024) in its singularity-free form, saturated by norm."""
+    b = params.baselines
+    dp, dv = offset_m, relative_velocity_m_s
+    range_m = jnp.maximum(jnp.linalg.norm(dp, axis=-1, keepdims=True), _EPS)
+    speed = jnp.linalg.norm(dv, axis=-1, keepdims=True)
+    a_lpn = (speed**2 / range_m**2) * dp + (speed / range_m) * dv
+    return _saturate(b.frpn_gain * ((1.0 - b.frpn_weight) * a_lpn + b.frpn_weight * dp), b.frpn_accel_max_m_s2)
+
+
+def frpn_command(params: Params, arena: ArenaParams, obs: Array) -> Array:
+    d = decode(arena, obs)
+    accel = frpn_acceleration(params, d.opponent_offset_m, d.opponent_velocity_m_s)
+    ref = se3.reference(accel_m_s2=accel, yaw_rad=_net_yaw(params, d), dtype=obs.dtype)
+    return se3.command_from_pose(params, d.position_m, d.velocity_m_s, d.rot, ref, "acceleration")
+
+
+def apf_velocity(params: Params, arena: ArenaParams, position_m: Array, offset_to_pursuer_m: Array) -> Array:
+    """APF (after DACOOP-A): away from the pursuer, pushed back from the evader-zone faces."""
+    away = -offset_to_pursuer_m / jnp.maximum(jnp.sum(offset_to_pursuer_m**2, axis=-1, keepdims=True), _EPS**2)
+    away = away / jnp.maximum(jnp.linalg.norm(away, axis=-1, keepdims=True), 1e-9)
+    half_xy, zc, hz = 0.5 * arena.evader_zone_xy_m, 0.5 * arena.height_m, 0.5 * arena.evader_zone_height_m
+    x, y, z = position_m[..., 0], position_m[..., 1], position_m[..., 2]
+    # Faces +x, -x, +y, -y, top, bottom: distance inside and inward normal.
+    distances = jnp.stack([half_xy - x, x + half_xy, half_xy - y, y + half_xy, zc + hz - z, z - (zc - hz)], -1)
+    normals = jnp.asarray([[-1, 0, 0], [1, 0, 0], [0, -1, 0], [0, 1, 0], [0, 0, -1], [0, 0, 1]], position_m.dtype)
+    rho = jnp.maximum(distances - arena.body_radius_m, params.baselines.apf_clearance_floor_m)
+    rho0, eta = arena.apf_influence_m, arena.apf_gain_m3
+    magnitude = jnp.where(rho < rho0, eta * (1.0 / rho - 1.0 / rho0) / rho**2, 0.0)
+    total = away + jnp.sum(magnitude[..., None] * normals, axis=-2)
+    return arena.heuristic_speed_m_s * total / jnp.maximum(jnp.linalg.norm(total, axis=-1, keepdims=True), 1e-9)
+
+
+def apf_command(params: Params, arena: ArenaParams, obs: Array) -> Array:
+    d = decode(arena, obs)
+    velocity = apf_velocity(params, arena, d.position_m, d.opponent_offset_m)
+    ref = se3.reference(velocity_m_s=velocity, yaw_rad=heading(d.rot), dtype=obs.dtype)
+    return se3.command_from_pose(params, d.position_m, d.velocity_m_s, d.rot, ref, "velocity")
+
+
+def hover_command(params: Params, arena: ArenaParams, obs: Array, spawn: Array) -> Array:
+    """Position hold at the spawn point; spawn = [x, y, z, yaw]."""
+    d = decode(arena, obs)
+    ref = se3.reference(position_m=spawn[..., :3], yaw_rad=spawn[..., 3], dtype=obs.dtype)
+    return se3.command_from_pose(params, d.position_m, d.velocity_m_s, d.rot, ref, "position")
+
+
+@dataclass(frozen=True)
+class HeuristicPolicy:
+    """One of pp, frpn (pursuers) and hover, apf (evaders); stateless but for Hover's spawn point."""
+
+    name: str
+    params: Params
+    arena: ArenaParams
+
+    def init(self, obs: Array) -> Array:
+        if self.name != "hover":
+            return jnp.zeros((*obs.shape[:-1], 0), obs.dtype)
+        d = decode(self.arena, obs)
+        return jnp.concatenate([d.position_m, heading(d.rot)[..., None]], axis=-1)
+
+    def act(self, policy_state: Array, obs: Array, key: Array) -> tuple[Array, Array]:
+        del key  # deterministic
+        p, a = self.params, self.arena
+        if self.name == "pp":
+            cmd = pure_pursuit_command(p, a, obs)
+        elif self.name == "frpn":
+            cmd = frpn_command(p, a, obs)
+        elif self.name == "apf":
+            cmd = apf_command(p, a, obs)
+        else:
+            cmd = hover_command(p, a, obs, policy_state)
+        return policy_state, quadrotor.normalised_from_command(p, cmd)
+
+
+def load_policy(spec: str, role: typing.Literal["pursuer", "evader"], params: Params, arena_name: str) -> Policy:
+    """A heuristic by name, or a trained checkpoint by path."""
+    names = PURSUER_HEURISTICS if role == "pursuer" else EVADER_HEURISTICS
+    if spec in names:
+        return HeuristicPolicy(spec, params, params.arena(arena_name))
+    other = EVADER_HEURISTICS if role == "pursuer" else PURSUER_HEURISTICS
+    if spec in other:
+        raise PolicyLoadError(f"'{spec}' is an {'evader' if role == 'pursuer' else 'pursuer'} heuristic; "
+                              f"{role} heuristics are {names}")
+    path = Path(spec)
+    if not path.exists():
+        raise PolicyLoadError(f"{role} '{spec}' is neither a heuristic {names} nor an existing checkpoint")
+    raise PolicyLoadError(f"{path}: learned-policy checkpoints are not supported yet (they arrive with the "
+                          "training issue, which defines the checkpoint format)")
