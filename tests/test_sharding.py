@@ -1,4 +1,4 @@
-"""The batched step runs sharded across several devices unchanged (4 XLA CPU devices here)."""
+"""The batched model and task steps run sharded across several devices unchanged (4 XLA CPU devices)."""
 
 from __future__ import annotations
 
@@ -26,6 +26,14 @@ SCRIPT = textwrap.dedent(
     assert len(sharded.position_m.sharding.device_set) == 4
     assert sharded.position_m.addressable_shards[0].data.shape == (n // 4, 3)
     for a, b in zip(jax.tree_util.tree_leaves(plain), jax.tree_util.tree_leaves(sharded)):
+        np.testing.assert_allclose(np.asarray(a), np.asarray(b), rtol=1e-6, atol=1e-7)
+    from netcatch.training import task
+    tstates, tobs = jax.vmap(lambda k: task.reset(p, "small", k))(jax.random.split(jax.random.PRNGKey(1), n))
+    acts = jax.random.uniform(jax.random.PRNGKey(2), (n, 2, 4), minval=-1.0)
+    tstep = jax.jit(jax.vmap(lambda s, a: task.step(p, "small", s, a)))
+    plain_t, sharded_t = tstep(tstates, acts), tstep(*parallel.shard_batch((tstates, acts)))
+    assert len(sharded_t.obs.sharding.device_set) == 4
+    for a, b in zip(jax.tree_util.tree_leaves(plain_t), jax.tree_util.tree_leaves(sharded_t)):
         np.testing.assert_allclose(np.asarray(a), np.asarray(b), rtol=1e-6, atol=1e-7)
     print("sharded ok")
     """

@@ -177,7 +177,7 @@ def load_policy(spec: str, role: typing.Literal["pursuer", "evader"], params: Pa
         return HeuristicPolicy(spec, params, params.arena(arena_name))
     other = EVADER_HEURISTICS if role == "pursuer" else PURSUER_HEURISTICS
     if spec in other:
-        raise PolicyLoadError(f"'{spec}' is an {'evader' if role == 'pursuer' else 'pursuer'} heuristic; "
+        raise PolicyLoadError(f"'{spec}' is {'an evader' if role == 'pursuer' else 'a pursuer'} heuristic; "
                               f"{role} heuristics are {names}")
     path = Path(spec)
     if not path.exists():
