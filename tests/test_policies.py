@@ -95,7 +95,8 @@ def test_summary_statistics():
     assert m["ttc_censored_mean_s"] == pytest.approx(ttc.mean()) and m["ttc_censored_std_s"] == pytest.approx(ttc.std())
     lo, hi = m["catch_rate_ci95"]
     assert lo < 2 / 6 < hi
-    assert evaluate.wilson_interval(0, 1000)[0] == pytest.approx(0.0, abs=1e-12) and 0.0 < evaluate.wilson_interval(0, 1000)[1] < 0.005
+    lo, hi = evaluate.wilson_interval(0, 1000)
+    assert lo == pytest.approx(0.0, abs=1e-12) and 0.0 < hi < 0.005
     assert evaluate.wilson_interval(500, 1000) == pytest.approx((0.469, 0.531), abs=1e-3)
 
 
