@@ -4,7 +4,7 @@ VENV := .venv
 NETCATCH := $(VENV)/bin/netcatch
 HEADER := build/include/netcatch_params.h
 
-.PHONY: all bootstrap test lint run demo bench header docs clean
+.PHONY: all bootstrap test lint run demo bench table header docs clean
 
 all: test
 
@@ -26,6 +26,10 @@ demo: bootstrap
 
 bench: bootstrap
 	$(NETCATCH) bench sim
+
+# The heuristic results table in both arenas, 10,000 episodes per pairing (docs/results.md).
+table: bootstrap
+	$(NETCATCH) table --arena both --episodes 10000 --out build/table
 
 header: bootstrap
 	@$(MAKE) --no-print-directory $(HEADER)

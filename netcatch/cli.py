@@ -10,6 +10,7 @@ commands:
   sim rollout   run the flight model through a command sequence (INIT.json, CMDS.csv -> TRAJ.csv)
   bench sim     two-drone simulator throughput at 1, 64, 1024 and 8192 environments
   eval          seeded episodes of a pursuer against an evader, with the paper's metrics
+  table         every pairing in one or both arenas, in the seed paper's layout, beside its numbers
   demo          SE(3) controller flying the model through waypoints, printing tracking error
   params        check params.toml; generate the C header or docs/parameters.md
 """
@@ -34,6 +35,10 @@ def main(argv: list[str] | None = None) -> int:
         from netcatch.training import evaluate
 
         return evaluate.main(rest)
+    if command == "table":
+        from netcatch.training import table
+
+        return table.main(rest)
     if command == "demo":
         from netcatch.training import demo
 
