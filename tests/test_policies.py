@@ -127,3 +127,15 @@ def test_eval_cli_writes_the_json(tmp_path):
 def test_eval_rejects_bad_policies(args, message):
     result = run_cli("eval", "--episodes", "2", *args)
     assert result.returncode == 2 and message in result.stderr
+
+
+def test_eval_plot_writes_pngs(tmp_path):
+    out = tmp_path / "plots"
+    result = run_cli("eval", "--pursuer", "pp", "--evader", "hover", "--episodes", "20", "--plot", str(out),
+                     "--plot-episodes", "2", "--quiet")
+    assert result.returncode == 0, result.stderr
+    names = sorted(p.name for p in out.iterdir())
+    assert names == ["episode_00.png", "episode_01.png", "time_to_catch.png"]
+    for p in out.iterdir():
+        data = p.read_bytes()
+        assert data[:8] == b"\x89PNG\r\n\x1a\n" and len(data) > 10_000  # a real, non-empty picture

@@ -63,7 +63,45 @@ def summarise(reasons: np.ndarray, steps: np.ndarray, dt_env_s: float, episode_s
     out["ttc_catches_mean_s"] = float(ttc[caught].mean()) if caught.any() else None
     out["ttc_catches_std_s"] = float(ttc[caught].std()) if caught.any() else None
     out["counts"] = counts
+    out["catch_times_s"] = [float(x) for x in ttc[caught]]
     return out
+
+
+def start_episodes(params: params_mod.Params, arena_name: str, pursuer: typing.Any, evader: typing.Any,
+                   keys: typing.Any) -> tuple:
+    """Reset a batch of episodes from their keys: (task state, obs, pursuer state, evader state, act keys)."""
+    import jax
+
+    from netcatch.training import task
+
+    reset_keys = jax.vmap(lambda k: jax.random.fold_in(k, 0))(keys)
+    act_keys = jax.vmap(lambda k: jax.random.fold_in(k, 1))(keys)
+    state, obs = jax.vmap(lambda k: task.reset(params, arena_name, k))(reset_keys)
+    return state, obs, pursuer.init(obs[:, 0]), evader.init(obs[:, 1]), act_keys
+
+
+def advance_episodes(params: params_mod.Params, arena_name: str, pursuer: typing.Any, evader: typing.Any,
+                     episodes: tuple, t: typing.Any) -> tuple[tuple, typing.Any]:
+    """One 10 ms step of a batch: both policies act on their observations, the task steps."""
+    import jax
+    import jax.numpy as jnp
+
+    from netcatch.training import task
+
+    state, obs, pol_p, pol_e, act_keys = episodes
+    k = jax.vmap(lambda kk: jax.random.fold_in(kk, t))(act_keys)
+    pol_p, a_p = pursuer.act(pol_p, obs[:, 0], k)
+    pol_e, a_e = evader.act(pol_e, obs[:, 1], k)
+    result = jax.vmap(lambda s, a: task.step(params, arena_name, s, a))(state, jnp.stack([a_p, a_e], 1))
+    return (result.state, result.obs, pol_p, pol_e, act_keys), result
+
+
+def episode_keys(seed: int, indices: typing.Any) -> typing.Any:
+    """Episode i's key is fold_in(PRNGKey(seed), i), whatever batch it runs in."""
+    import jax
+
+    base = jax.random.PRNGKey(seed)
+    return jax.vmap(lambda i: jax.random.fold_in(base, i))(indices)
 
 
 def run_episodes(params: params_mod.Params, arena_name: str, pursuer: typing.Any, evader: typing.Any,
@@ -79,38 +117,28 @@ def run_episodes(params: params_mod.Params, arena_name: str, pursuer: typing.Any
 
     @jax.jit
     def run_chunk(keys: jax.Array) -> tuple[jax.Array, jax.Array]:
-        reset_keys = jax.vmap(lambda k: jax.random.fold_in(k, 0))(keys)
-        act_keys = jax.vmap(lambda k: jax.random.fold_in(k, 1))(keys)
-        state, obs = jax.vmap(lambda k: task.reset(params, arena_name, k))(reset_keys)
-        pol_p, pol_e = pursuer.init(obs[:, 0]), evader.init(obs[:, 1])
         b = keys.shape[0]
-        carry = (state, obs, pol_p, pol_e, jnp.zeros(b, jnp.int32), jnp.zeros(b, jnp.int32), jnp.int32(0))
+        start = start_episodes(params, arena_name, pursuer, evader, keys)
+        carry = (start, jnp.zeros(b, jnp.int32), jnp.zeros(b, jnp.int32), jnp.int32(0))
 
         def cond(c: tuple) -> jax.Array:
-            return (c[-1] < max_steps) & jnp.any(c[4] == task.RUNNING)
+            return (c[3] < max_steps) & jnp.any(c[1] == task.RUNNING)
 
         def body(c: tuple) -> tuple:
-            state, obs, pol_p, pol_e, reason, length, t = c
-            k = jax.vmap(lambda kk: jax.random.fold_in(kk, t))(act_keys)
-            pol_p, a_p = pursuer.act(pol_p, obs[:, 0], k)
-            pol_e, a_e = evader.act(pol_e, obs[:, 1], k)
-            result = jax.vmap(lambda s, a: task.step(params, arena_name, s, a))(state, jnp.stack([a_p, a_e], 1))
+            eps, reason, length, t = c
+            eps, result = advance_episodes(params, arena_name, pursuer, evader, eps, t)
             newly = (reason == task.RUNNING) & result.done
-            reason = jnp.where(newly, result.reason, reason)
-            length = jnp.where(newly, t + 1, length)
-            return result.state, result.obs, pol_p, pol_e, reason, length, t + 1
+            return eps, jnp.where(newly, result.reason, reason), jnp.where(newly, t + 1, length), t + 1
 
         out = jax.lax.while_loop(cond, body, carry)
-        return out[4], out[5]
+        return out[1], out[2]
 
-    base = jax.random.PRNGKey(seed)
     reasons, lengths = [], []
-    for start in range(0, episodes, chunk):
-        idx = jnp.arange(start, min(start + chunk, episodes))
+    for first in range(0, episodes, chunk):
+        idx = jnp.arange(first, min(first + chunk, episodes))
         # Pad the last chunk to the full size so that it reuses the compiled program.
         padded = jnp.concatenate([idx, jnp.full(chunk - len(idx), idx[-1])]) if len(idx) < chunk else idx
-        keys = jax.vmap(lambda i: jax.random.fold_in(base, i))(padded)
-        r, s = run_chunk(keys)
+        r, s = run_chunk(episode_keys(seed, padded))
         reasons.append(np.asarray(r)[: len(idx)])
         lengths.append(np.asarray(s)[: len(idx)])
         if progress:
@@ -176,6 +204,9 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--chunk", type=int, default=2000, help="environments simulated at once (default 2000)")
     parser.add_argument("--json", type=Path, default=None, help="write the metrics as JSON (atomically)")
+    parser.add_argument("--plot", type=Path, default=None,
+                        help="write PNGs: the first --plot-episodes episodes and a time-to-catch histogram")
+    parser.add_argument("--plot-episodes", type=int, default=4, help="episodes drawn with --plot (default 4)")
     parser.add_argument("--params", type=Path, default=None, help="parameter file (default: params.toml)")
     parser.add_argument("--quiet", action="store_true", help="no progress bar")
     args = parser.parse_args(argv)
@@ -191,6 +222,12 @@ def main(argv: list[str] | None = None) -> int:
         print(f"netcatch eval: error: {err}", file=sys.stderr)
         return 2
     print(format_summary(metrics))
+    if args.plot:
+        from netcatch.training import plots
+
+        for path in plots.write_plots(p, args.arena, args.pursuer, args.evader, args.seed, args.plot_episodes,
+                                      metrics, args.plot):
+            print(f"wrote {path}")
     if args.json:
         write_atomic(args.json, json.dumps(metrics, indent=2) + "\n")
         print(f"wrote {args.json}")

@@ -1,0 +1,115 @@
+"""Pictures of an evaluation (`netcatch eval --plot DIR`): episodes in 3D with the net at the catch,
+distance to the net over time, and the time-to-catch histogram. Files are written atomically."""
+
+from __future__ import annotations
+
+import os
+import tempfile
+import typing
+from pathlib import Path
+
+import numpy as np
+
+from netcatch import params as params_mod
+
+
+def record_episodes(params: params_mod.Params, arena_name: str, pursuer_spec: str, evader_spec: str, seed: int,
+                    count: int) -> dict[str, np.ndarray]:
+    """Episodes 0..count-1 of `netcatch eval` with the same seed, step by step over the whole 10 s."""
+    import jax
+    import jax.numpy as jnp
+
+    from netcatch.training import evaluate, policies, quadrotor, task
+
+    pursuer = policies.load_policy(pursuer_spec, "pursuer", params, arena_name)
+    evader = policies.load_policy(evader_spec, "evader", params, arena_name)
+    arena = params.arena(arena_name)
+
+    @jax.jit
+    def run(keys: jax.Array) -> dict[str, jax.Array]:
+        start = evaluate.start_episodes(params, arena_name, pursuer, evader, keys)
+
+        def body(eps: tuple, t: jax.Array) -> tuple[tuple, dict[str, jax.Array]]:
+            eps, result = evaluate.advance_episodes(params, arena_name, pursuer, evader, eps, t)
+            drones = result.state.drones
+            rot_p = quadrotor.quat_to_rotmat(drones.quaternion_wxyz[:, task.PURSUER])
+            return eps, {"position": drones.position_m, "net_axis": rot_p[..., 0], "net_up": rot_p[..., 2],
+                         "distance": result.net_distance_m, "reason": result.reason}
+
+        initial = start[0].drones.position_m
+        _, rec = jax.lax.scan(body, start, jnp.arange(params.episode_steps))
+        rec["initial"] = initial
+        return rec
+
+    rec = {k: np.asarray(v) for k, v in run(evaluate.episode_keys(seed, jnp.arange(count))).items()}
+    rec["net_radius_m"] = np.asarray(arena.net_radius_m)
+    return rec
+
+
+def _save(fig: typing.Any, path: Path) -> Path:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".png")
+    os.close(fd)
+    try:
+        fig.savefig(tmp, dpi=110, format="png")
+        os.replace(tmp, path)
+    finally:
+        Path(tmp).unlink(missing_ok=True)
+    return path
+
+
+def write_plots(params: params_mod.Params, arena_name: str, pursuer_spec: str, evader_spec: str, seed: int,
+                count: int, metrics: dict[str, typing.Any], out_dir: Path) -> list[Path]:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from netcatch.training import task
+
+    rec = record_episodes(params, arena_name, pursuer_spec, evader_spec, seed, count)
+    arena = params.arena(arena_name)
+    dt = params.dt_env_s
+    written = []
+    for i in range(count):
+        reasons = rec["reason"][:, i]
+        ended = np.nonzero(reasons != task.RUNNING)[0]
+        end = int(ended[0]) if ended.size else len(reasons) - 1
+        reason = task.DONE_REASONS[int(reasons[end])]
+        pos = np.concatenate([rec["initial"][i][None], rec["position"][: end + 1, i]])
+        fig = plt.figure(figsize=(11, 4.8))
+        ax = fig.add_subplot(1, 2, 1, projection="3d")
+        ax.plot(*pos[:, 0].T, color="tab:blue", label=f"pursuer ({pursuer_spec})")
+        ax.plot(*pos[:, 1].T, color="tab:orange", label=f"evader ({evader_spec})")
+        ax.scatter(*pos[0, 0], color="tab:blue", marker="o")
+        ax.scatter(*pos[0, 1], color="tab:orange", marker="o")
+        if reason == "catch":
+            axis, up = rec["net_axis"][end, i], rec["net_up"][end, i]
+            centre = pos[-1, 0] + rec["net_radius_m"] * axis
+            side = np.cross(up, axis)
+            angle = np.linspace(0, 2 * np.pi, 60)
+            rim = centre + rec["net_radius_m"] * (np.cos(angle)[:, None] * side + np.sin(angle)[:, None] * up)
+            ax.plot(*rim.T, color="tab:green", label="net at the catch")
+        half = 0.5 * arena.size_xy_m
+        ax.set(xlim=(-half, half), ylim=(-half, half), zlim=(0, arena.height_m), xlabel="x (m)", ylabel="y (m)",
+               zlabel="z (m)", title=f"episode {i}: {reason} at {(end + 1) * dt:.2f} s")
+        ax.legend(loc="upper left", fontsize=8)
+        ax2 = fig.add_subplot(1, 2, 2)
+        t = np.arange(1, end + 2) * dt
+        ax2.plot(t, rec["distance"][: end + 1, i], color="tab:purple")
+        ax2.axhline(params.task.capture_distance_m, color="gray", linestyle="--", label="capture distance")
+        ax2.set(xlabel="time (s)", ylabel="evader to net (m)", yscale="log", title="distance to the net")
+        ax2.legend(fontsize=8)
+        fig.tight_layout()
+        written.append(_save(fig, out_dir / f"episode_{i:02d}.png"))
+        plt.close(fig)
+
+    fig, ax = plt.subplots(figsize=(6, 4))
+    times = np.asarray(metrics["catch_times_s"])
+    ax.hist(times, bins=np.arange(0, params.task.episode_s + dt, 0.25), color="tab:blue")
+    ax.set(xlabel="time to catch (s)", ylabel="episodes",
+           title=f"{pursuer_spec} vs {evader_spec} ({arena_name}): {len(times)} catches of {metrics['episodes']}")
+    fig.tight_layout()
+    written.append(_save(fig, out_dir / "time_to_catch.png"))
+    plt.close(fig)
+    return written
