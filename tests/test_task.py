@@ -122,6 +122,7 @@ def test_reward_terms_against_hand_computed_values(params):
     np.testing.assert_allclose(result.reward_terms["command"], [-2e-4 * 5.0, 0.0], atol=1e-7, rtol=1e-4)
     # The evader sits 1 m inside the +y zone face and 2 m inside the others: no boundary penalty.
     np.testing.assert_allclose(result.reward_terms["boundary"], [0.0, 0.0])
+    assert set(result.reward_terms) == set(task.REWARD_TERMS)
     total = sum(np.asarray(v) for v in result.reward_terms.values())
     np.testing.assert_allclose(result.reward, total, rtol=1e-6)
 
