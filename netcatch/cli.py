@@ -9,6 +9,7 @@ USAGE = """usage: netcatch COMMAND [ARGS]   (netcatch COMMAND --help for each)
 commands:
   sim rollout   run the flight model through a command sequence (INIT.json, CMDS.csv -> TRAJ.csv)
   bench sim     two-drone simulator throughput at 1, 64, 1024 and 8192 environments
+  train         competitive PPO of the pursuer and the evader (configs paper, cpu, smoke)
   eval          seeded episodes of a pursuer against an evader, with the paper's metrics
   table         every pairing in one or both arenas, in the seed paper's layout, beside its numbers
   demo          SE(3) controller flying the model through waypoints, printing tracking error
@@ -31,6 +32,10 @@ def main(argv: list[str] | None = None) -> int:
         from netcatch.training import bench_sim
 
         return bench_sim.main(rest[1:])
+    if command == "train":
+        from netcatch.training import train
+
+        return train.main(rest)
     if command == "eval":
         from netcatch.training import evaluate
 

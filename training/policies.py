@@ -182,5 +182,9 @@ def load_policy(spec: str, role: typing.Literal["pursuer", "evader"], params: Pa
     path = Path(spec)
     if not path.exists():
         raise PolicyLoadError(f"{role} '{spec}' is neither a heuristic {names} nor an existing checkpoint")
-    raise PolicyLoadError(f"{path}: learned-policy checkpoints are not supported yet (they arrive with the "
-                          "training issue, which defines the checkpoint format)")
+    from netcatch.training import checkpoint, train
+
+    try:
+        return train.LearnedPolicy(path, role, params, arena_name)
+    except checkpoint.CheckpointError as err:
+        raise PolicyLoadError(str(err)) from None

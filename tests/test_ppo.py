@@ -1,0 +1,171 @@
+"""PPO pieces on constructed inputs, real learning on the reach task, checkpoints and resume."""
+
+from __future__ import annotations
+
+import math
+import shutil
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from netcatch.training import checkpoint, envs, ppo, train
+from tests.conftest import run_cli
+
+
+def test_gae_against_a_hand_computed_sequence():
+    # Four steps of one agent: step 1 terminates (catch/crash), step 3 is truncated (time limit).
+    gamma, lam = 0.9, 0.8
+    rewards = np.array([1.0, 2.0, 0.5, -1.0])
+    values = np.array([0.5, 1.0, 0.2, 0.4])
+    dones = np.array([False, True, False, True])
+    truncated = np.array([False, False, False, True])
+    terminal_values = np.array([0.0, 9.0, 0.0, 3.0])  # only used where truncated
+    last_value = 7.0  # V after the last step: unused because the episode ended there
+    # Hand computation, backwards:
+    d3 = -1.0 + gamma * 3.0 - 0.4  # truncated: bootstrap from the state reached
+    a3 = d3
+    d2 = 0.5 + gamma * 0.4 - 0.2
+    a2 = d2 + gamma * lam * a3
+    d1 = 2.0 + 0.0 - 1.0  # terminated: no bootstrap, terminal value ignored
+    a1 = d1
+    d0 = 1.0 + gamma * 1.0 - 0.5
+    a0 = d0 + gamma * lam * a1
+    adv, target = ppo.gae(jnp.asarray(rewards), jnp.asarray(values), jnp.asarray(dones), jnp.asarray(truncated),
+                          jnp.asarray(terminal_values), jnp.asarray(last_value), gamma, lam)
+    np.testing.assert_allclose(adv, [a0, a1, a2, a3], rtol=1e-6)
+    np.testing.assert_allclose(target, np.array([a0, a1, a2, a3]) + values, rtol=1e-6)
+    # Without any episode end the last value is bootstrapped.
+    adv, _ = ppo.gae(jnp.asarray([1.0]), jnp.asarray([0.5]), jnp.asarray([False]), jnp.asarray([False]),
+                     jnp.asarray([0.0]), jnp.asarray(7.0), gamma, lam)
+    assert float(adv[0]) == pytest.approx(1.0 + gamma * 7.0 - 0.5)
+
+
+def test_tanh_gaussian_log_prob_is_the_density_of_the_squashed_sample():
+    mean, log_std = jnp.asarray([0.3]), jnp.asarray([math.log(0.8)])
+    # Integrates to 1 over the action interval (-1, 1) (substituting a = tanh(u), da = (1 - a^2) du).
+    u = jnp.linspace(-8.0, 8.0, 200_001)[:, None]
+    density = jnp.exp(ppo.tanh_gaussian_log_prob(u, mean, log_std))
+    a = np.tanh(np.asarray(u[:, 0]))
+    assert np.trapezoid(np.asarray(density), a) == pytest.approx(1.0, abs=2e-3)
+    # Agrees with a histogram of squashed samples.
+    samples = np.tanh(0.3 + 0.8 * np.random.default_rng(0).standard_normal(400_000))
+    hist, edges = np.histogram(samples, bins=40, range=(-0.95, 0.95), density=False)
+    centres = 0.5 * (edges[1:] + edges[:-1])
+    pdf = np.exp(np.asarray(ppo.tanh_gaussian_log_prob(jnp.arctanh(jnp.asarray(centres))[:, None], mean, log_std)))
+    np.testing.assert_allclose(hist / (len(samples) * (edges[1] - edges[0])), pdf, rtol=0.05)
+    # Finite far in the tails, where tanh rounds to 1 in float32.
+    assert np.isfinite(float(ppo.tanh_gaussian_log_prob(jnp.asarray([[30.0]]), mean, log_std)[0]))
+
+
+def test_clipped_losses_on_a_constructed_batch():
+    cfg = train.CONFIGS["smoke"].ppo.replace(entropy_coef=0.0, value_coef=1.0)
+    actor, critic = ppo.Actor((8,)), ppo.Critic((8,))
+    obs = jnp.asarray([[0.1] * 24, [-0.2] * 24])
+    crit_in = jnp.asarray([[0.3] * 34, [0.5] * 34])
+    a_params = actor.init(jax.random.PRNGKey(0), obs[0])
+    c_params = critic.init(jax.random.PRNGKey(1), crit_in[0])
+    mean, log_std = actor.apply(a_params, obs)
+    pre_tanh = mean + 0.1
+    new_logp = ppo.tanh_gaussian_log_prob(pre_tanh, mean, log_std)
+    value_new = critic.apply(c_params, crit_in)
+    # Sample 0: advantage +1, ratio 1.5 -> clipped to 1.2. Sample 1: advantage -1, ratio 0.5 -> clipped 0.8.
+    batch = {
+        "obs": obs, "pre_tanh": pre_tanh, "critic": crit_in, "mask": jnp.ones(2),
+        "log_prob": new_logp - jnp.log(jnp.asarray([1.5, 0.5])),
+        "advantage": jnp.asarray([1.0, -1.0]),
+        # Old values 0.5 below the new ones: the clipped value moves only clip_eps = 0.2.
+        "value": value_new - 0.5,
+        "target": value_new + jnp.asarray([1.0, -1.0]),
+    }
+    total, m = ppo.ppo_loss(a_params, c_params, actor, critic, batch, cfg)
+    expected_policy = np.mean([-1.2 * 1.0, -(0.8 * -1.0)])  # -min(r A, clip(r) A) per sample
+    v_clip = np.asarray(value_new) - 0.5 + 0.2
+    target = np.asarray(batch["target"])
+    expected_value = np.mean(0.5 * np.maximum((np.asarray(value_new) - target) ** 2, (v_clip - target) ** 2))
+    assert float(m["policy_loss"]) == pytest.approx(expected_policy, rel=1e-5)
+    assert float(m["value_loss"]) == pytest.approx(expected_value, rel=1e-5)
+    assert float(total) == pytest.approx(expected_policy + expected_value, rel=1e-5)
+    assert float(m["clip_fraction"]) == pytest.approx(1.0)
+    # A masked-out sample (a heuristic acted) does not count.
+    masked = {**batch, "mask": jnp.asarray([1.0, 0.0])}
+    _, m = ppo.ppo_loss(a_params, c_params, actor, critic, masked, cfg)
+    assert float(m["clip_fraction"]) == pytest.approx(1.0)
+
+
+def test_ppo_really_learns_the_reach_task(params):
+    cfg = ppo.PPOConfig(num_envs=128, rollout_steps=64, total_env_steps=0, learning_rate=1e-3, gamma=0.99,
+                        gae_lambda=0.95, epochs=4, minibatches=4, clip_eps=0.2, entropy_coef=0.0, value_coef=0.5,
+                        max_grad_norm=0.5, hidden=(64, 64))
+    init, iteration = ppo.make_train(cfg, envs.ReachEnv(params))
+    state = init(jax.random.PRNGKey(0))
+    step = jax.jit(iteration)
+    returns, crash = [], []
+    for _ in range(60):
+        state, m = step(state)
+        returns.append(float(m["episode_return"][0]))
+        crash.append(float(m["crash_rate"]))
+    early, late = np.mean(returns[:5]), np.mean(returns[-5:])
+    assert late > early + 25.0, (early, late)  # measured: about 3 -> 45
+    assert np.mean(crash[-5:]) < 0.5 < np.mean(crash[:5])
+
+
+def smoke_cfg():
+    base = train.CONFIGS["smoke"]
+    return train.TrainConfig(**{**base.__dict__, "eval_every_iterations": 10_000, "checkpoint_every_iterations": 1})
+
+
+def test_checkpoint_round_trip_and_exact_resume(params, tmp_path):
+    cfg = smoke_cfg()
+    run = tmp_path / "run"
+    train.train(cfg, "small", run, resume=False, seed=0, p=params, max_iterations=2, show_progress=False)
+    saved = tmp_path / "at2.ckpt"
+    shutil.copy(run / train.CHECKPOINT_NAME, saved)
+    meta, _, restored = train.load_run(saved, params)
+    assert meta["iteration"] == 2 and meta["env_steps"] == 2 * cfg.ppo.steps_per_iteration
+    assert meta["config"]["name"] == "smoke" and meta["jax_version"] == jax.__version__ and meta["git_commit"]
+    a = train.train(cfg, "small", run, resume=True, seed=0, p=params, max_iterations=1, show_progress=False)
+    shutil.copy(saved, run / train.CHECKPOINT_NAME)
+    b = train.train(cfg, "small", run, resume=True, seed=0, p=params, max_iterations=1, show_progress=False)
+    assert int(a.iteration) == int(b.iteration) == 3
+    for x, y in zip(jax.tree_util.tree_leaves(a), jax.tree_util.tree_leaves(b), strict=True):
+        np.testing.assert_array_equal(np.asarray(x), np.asarray(y))
+    # The restored state equals what was saved.
+    assert int(restored.iteration) == 2
+    # Starting a fresh run over an existing checkpoint is refused, so nothing is lost.
+    with pytest.raises(checkpoint.CheckpointError, match="--resume"):
+        train.train(cfg, "small", run, resume=False, seed=0, p=params, max_iterations=1, show_progress=False)
+
+
+def test_broken_checkpoints_name_the_problem(params, tmp_path):
+    cfg = smoke_cfg()
+    run = tmp_path / "run"
+    train.train(cfg, "small", run, resume=False, seed=0, p=params, max_iterations=1, show_progress=False)
+    good = (run / train.CHECKPOINT_NAME).read_bytes()
+    bad = tmp_path / "bad.ckpt"
+    for data, message in [
+        (b"hello", "not a netcatch checkpoint"),
+        (good[: len(good) - 100], "truncated"),
+        (good[:-10] + bytes(10), "corrupted"),
+    ]:
+        bad.write_bytes(data)
+        with pytest.raises(checkpoint.CheckpointError, match=message):
+            train.load_run(bad, params)
+    # A tree of another configuration does not fit.
+    other = train.TrainConfig(**{**cfg.__dict__, "ppo": cfg.ppo.replace(hidden=(16, 16))})
+    init, _ = ppo.make_train(other.ppo, train.make_env(params, other, "small"))
+    with pytest.raises(checkpoint.CheckpointError, match="shape"):
+        checkpoint.restore(run / train.CHECKPOINT_NAME, init(jax.random.PRNGKey(0)))
+
+
+def test_eval_loads_a_trained_checkpoint(params, tmp_path):
+    run = tmp_path / "run"
+    train.train(smoke_cfg(), "small", run, resume=False, seed=0, p=params, max_iterations=1, show_progress=False)
+    ckpt = str(run / train.CHECKPOINT_NAME)
+    result = run_cli("eval", "--pursuer", ckpt, "--evader", "hover", "--episodes", "8", "--quiet")
+    assert result.returncode == 0, result.stderr
+    result = run_cli("eval", "--pursuer", "pp", "--evader", ckpt, "--episodes", "8", "--quiet")
+    assert result.returncode == 0, result.stderr
+    result = run_cli("eval", "--arena", "large", "--pursuer", ckpt, "--episodes", "8", "--quiet")
+    assert result.returncode == 2 and "trained in the small arena" in result.stderr

@@ -1,0 +1,156 @@
+"""Tasks in the shape PPO trains on (`ppo.Env`): the pursuit-evasion task with an opponent mixture,
+and a one-drone reach task that tests that PPO really learns.
+
+`PursuitEnv` samples per environment, at every reset, who flies the opponent: with probability
+`p_heuristic_evader` the pursuer meets a heuristic evader (Hover or APF), with `p_heuristic_pursuer`
+the evader meets a heuristic pursuer (PP or FRPN), otherwise both learned policies fly. The side a
+heuristic replaced has learner_mask 0 on those steps, so it never learns from actions it did not take.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import jax
+import jax.numpy as jnp
+from flax import struct
+
+from netcatch.params import Params
+from netcatch.training import policies, ppo, quadrotor, task
+
+Array = jax.Array
+BOTH_LEARNED, HEURISTIC_EVADER, HEURISTIC_PURSUER = 0, 1, 2
+INFO_KEYS = ("catch", "pursuer_crash", "evader_crash", "double_crash", "timeout")
+
+
+@struct.dataclass
+class PursuitState:
+    task_state: task.TaskState
+    obs: Array  # (2, 24)
+    mode: Array  # () int32: BOTH_LEARNED, HEURISTIC_EVADER or HEURISTIC_PURSUER
+    heuristic: Array  # () int32: 0 = pp / hover, 1 = frpn / apf
+    hover_spawn: Array  # (4,) the evader's spawn point and yaw, for the Hover heuristic
+
+
+@dataclass(frozen=True)
+class PursuitEnv:
+    params: Params
+    arena_name: str
+    p_heuristic_evader: float = 0.0
+    p_heuristic_pursuer: float = 0.0
+    n_agents: int = 2
+    obs_size: int = task.OBS_SIZE
+    critic_size: int = task.CRITIC_SIZE
+    info_keys: tuple[str, ...] = INFO_KEYS
+
+    def _episode(self, key: Array) -> PursuitState:
+        k_reset, k_mode, k_kind = jax.random.split(key, 3)
+        state, obs = task.reset(self.params, self.arena_name, k_reset)
+        u = jax.random.uniform(k_mode)
+        mode = jnp.where(u < self.p_heuristic_evader, HEURISTIC_EVADER,
+                         jnp.where(u < self.p_heuristic_evader + self.p_heuristic_pursuer, HEURISTIC_PURSUER,
+                                   BOTH_LEARNED))
+        hover = policies.HeuristicPolicy("hover", self.params, self.params.arena(self.arena_name))
+        return PursuitState(task_state=state, obs=obs, mode=mode.astype(jnp.int32),
+                            heuristic=jax.random.bernoulli(k_kind).astype(jnp.int32),
+                            hover_spawn=hover.init(obs[task.EVADER]))
+
+    def reset(self, key: Array) -> tuple[PursuitState, Array]:
+        s = self._episode(key)
+        return s, s.obs
+
+    def critic_inputs(self, state: PursuitState, actions: Array) -> Array:
+        arena = self.params.arena(self.arena_name)
+        return task.critic_inputs(self.params, arena, state.task_state.drones, actions)
+
+    def _heuristic_actions(self, state: PursuitState) -> tuple[Array, Array]:
+        p, arena = self.params, self.params.arena(self.arena_name)
+        obs_p, obs_e = state.obs[task.PURSUER], state.obs[task.EVADER]
+        pursuer_cmd = jnp.where(state.heuristic == 0, policies.pure_pursuit_command(p, arena, obs_p),
+                                policies.frpn_command(p, arena, obs_p))
+        evader_cmd = jnp.where(state.heuristic == 0, policies.hover_command(p, arena, obs_e, state.hover_spawn),
+                               policies.apf_command(p, arena, obs_e))
+        return quadrotor.normalised_from_command(p, pursuer_cmd), quadrotor.normalised_from_command(p, evader_cmd)
+
+    def step(self, state: PursuitState, actions: Array, key: Array) -> ppo.EnvStep:
+        heur_p, heur_e = self._heuristic_actions(state)
+        actions = jnp.stack([
+            jnp.where(state.mode == HEURISTIC_PURSUER, heur_p, actions[task.PURSUER]),
+            jnp.where(state.mode == HEURISTIC_EVADER, heur_e, actions[task.EVADER]),
+        ])
+        result = task.step(self.params, self.arena_name, state.task_state, actions)
+        fresh = self._episode(key)
+        running = state.replace(task_state=result.state, obs=result.obs)
+        next_state = jax.tree_util.tree_map(lambda a, b: jnp.where(result.done, a, b), fresh, running)
+        reason = result.reason
+        return ppo.EnvStep(
+            state=next_state,
+            obs=next_state.obs,
+            critic=self.critic_inputs(state, actions),
+            reward=result.reward,
+            done=result.done,
+            truncated=reason == task.TIMEOUT,
+            terminal_critic=result.critic,
+            learner_mask=jnp.stack([state.mode != HEURISTIC_PURSUER, state.mode != HEURISTIC_EVADER]).astype(
+                jnp.float32),
+            info={name: reason == task.DONE_REASONS.index(name) for name in INFO_KEYS},
+        )
+
+
+# ----------------------------------------------------------------------------------------------
+# Reach: one drone flies to a random point (a small task on which learning must show quickly)
+# ----------------------------------------------------------------------------------------------
+
+
+@struct.dataclass
+class ReachState:
+    drone: quadrotor.QuadState
+    target_m: Array  # (3,)
+    step_count: Array  # () int32
+
+
+@dataclass(frozen=True)
+class ReachEnv:
+    params: Params
+    episode_steps: int = 200
+    box_half_m: float = 3.0
+    n_agents: int = 1
+    obs_size: int = 15
+    critic_size: int = 15
+    info_keys: tuple[str, ...] = ("crash", "timeout")
+
+    def _observe(self, drone: quadrotor.QuadState, target: Array) -> Array:
+        rot = quadrotor.quat_to_rotmat(drone.quaternion_wxyz).reshape(9)
+        return jnp.clip(jnp.concatenate([(target - drone.position_m) / self.box_half_m,
+                                         drone.velocity_m_s / 4.0, rot]), -5.0, 5.0)[None]
+
+    def reset(self, key: Array) -> tuple[ReachState, Array]:
+        k_target, k_yaw = jax.random.split(key)
+        drone = quadrotor.make_state(self.params, quaternion_wxyz=quadrotor.quat_from_yaw(
+            jax.random.uniform(k_yaw, (), minval=-0.5, maxval=0.5)))
+        target = jax.random.uniform(k_target, (3,), minval=-1.5, maxval=1.5)
+        state = ReachState(drone=drone, target_m=target, step_count=jnp.zeros((), jnp.int32))
+        return state, self._observe(drone, target)
+
+    def critic_inputs(self, state: ReachState, actions: Array) -> Array:
+        del actions
+        return self._observe(state.drone, state.target_m)
+
+    def step(self, state: ReachState, actions: Array, key: Array) -> ppo.EnvStep:
+        command = quadrotor.command_from_normalised(self.params, actions[0])
+        drone = quadrotor.step(self.params, state.drone, command)
+        distance = jnp.linalg.norm(state.target_m - drone.position_m)
+        crash = jnp.any(jnp.abs(drone.position_m) > self.box_half_m) | ~jnp.all(jnp.isfinite(drone.position_m))
+        count = state.step_count + 1
+        timeout = (count >= self.episode_steps) & ~crash
+        done = crash | timeout
+        reward = (1.0 - 0.5 * jnp.minimum(distance, 2.0) - 10.0 * crash)[None]
+        terminal_obs = self._observe(drone, state.target_m)
+        fresh, fresh_obs = self.reset(key)
+        running = ReachState(drone=drone, target_m=state.target_m, step_count=count)
+        next_state = jax.tree_util.tree_map(lambda a, b: jnp.where(done, a, b), fresh, running)
+        return ppo.EnvStep(
+            state=next_state, obs=jnp.where(done, fresh_obs, terminal_obs),
+            critic=self._observe(state.drone, state.target_m), reward=reward, done=done, truncated=timeout,
+            terminal_critic=terminal_obs, learner_mask=jnp.ones(1), info={"crash": crash, "timeout": timeout},
+        )

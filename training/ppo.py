@@ -1,0 +1,331 @@
+"""Competitive PPO (interception.md section 5), in the single-file functional style of PureJaxRL.
+
+Reads top to bottom: configuration, networks (tanh-squashed Gaussian actor, critic), GAE, losses,
+and `make_train`, which returns `init` and one jitted `iteration` (rollout over all environments,
+GAE, epochs of minibatch updates). Every agent (the pursuer and the evader, or the single drone of
+a test task) has its own actor, critic and optimiser; their parameters are stacked along a leading
+agent axis and every network call is vmapped over it, so 1 and 2 agents share one code path and
+all agents update every iteration. The environment is any object with the `Env` interface below.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import typing
+from dataclasses import dataclass
+
+import flax.linen as nn
+import jax
+import jax.numpy as jnp
+import optax
+from flax import struct
+
+Array = jax.Array
+LOG_STD_MIN, LOG_STD_MAX = -5.0, 1.0
+
+
+# ----------------------------------------------------------------------------------------------
+# Configuration
+# ----------------------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class PPOConfig:
+    num_envs: int  # parallel environments (each holds one of every agent)
+    rollout_steps: int  # steps per environment per iteration
+    total_env_steps: int  # summed over environments
+    learning_rate: float
+    gamma: float
+    gae_lambda: float
+    epochs: int
+    minibatches: int
+    clip_eps: float
+    entropy_coef: float
+    value_coef: float
+    max_grad_norm: float
+    hidden: tuple[int, ...]  # MLP widths, actor and critic alike
+
+    @property
+    def steps_per_iteration(self) -> int:
+        return self.num_envs * self.rollout_steps
+
+    @property
+    def iterations(self) -> int:
+        return max(1, self.total_env_steps // self.steps_per_iteration)
+
+    def replace(self, **changes: typing.Any) -> PPOConfig:
+        return dataclasses.replace(self, **changes)
+
+
+# ----------------------------------------------------------------------------------------------
+# The environment interface PPO trains on
+# ----------------------------------------------------------------------------------------------
+
+
+@struct.dataclass
+class EnvStep:
+    state: typing.Any  # next environment state (already reset where the episode ended)
+    obs: Array  # (A, obs_size) observations of the next state
+    critic: Array  # (A, critic_size) critic inputs of the state the actions were taken in
+    reward: Array  # (A,)
+    done: Array  # () bool, episode ended on this step
+    truncated: Array  # () bool, ended by the time limit (bootstrap from terminal_critic)
+    terminal_critic: Array  # (A, critic_size) critic inputs of the state reached, before any reset
+    learner_mask: Array  # (A,) 1 where the agent's own policy acted (0 when a heuristic stood in)
+    info: dict[str, Array]  # () per-episode outcome flags, counted where done
+
+
+class Env(typing.Protocol):
+    n_agents: int
+    obs_size: int
+    critic_size: int
+    info_keys: tuple[str, ...]
+
+    def reset(self, key: Array) -> tuple[typing.Any, Array]: ...
+
+    def step(self, state: typing.Any, actions: Array, key: Array) -> EnvStep: ...
+
+    def critic_inputs(self, state: typing.Any, actions: Array) -> Array: ...
+
+
+# ----------------------------------------------------------------------------------------------
+# Networks
+# ----------------------------------------------------------------------------------------------
+
+
+class Actor(nn.Module):
+    hidden: tuple[int, ...]
+    action_size: int = 4
+
+    @nn.compact
+    def __call__(self, obs: Array) -> tuple[Array, Array]:
+        x = obs
+        for width in self.hidden:
+            x = nn.relu(nn.Dense(width, kernel_init=nn.initializers.orthogonal(math.sqrt(2)))(x))
+        mean = nn.Dense(self.action_size, kernel_init=nn.initializers.orthogonal(0.01))(x)
+        log_std = nn.Dense(self.action_size, kernel_init=nn.initializers.orthogonal(0.01),
+                           bias_init=nn.initializers.constant(-0.5))(x)
+        return mean, jnp.clip(log_std, LOG_STD_MIN, LOG_STD_MAX)
+
+
+class Critic(nn.Module):
+    hidden: tuple[int, ...]
+
+    @nn.compact
+    def __call__(self, x: Array) -> Array:
+        for width in self.hidden:
+            x = nn.relu(nn.Dense(width, kernel_init=nn.initializers.orthogonal(math.sqrt(2)))(x))
+        return nn.Dense(1, kernel_init=nn.initializers.orthogonal(1.0))(x)[..., 0]
+
+
+def tanh_gaussian_log_prob(pre_tanh: Array, mean: Array, log_std: Array) -> Array:
+    """log density of a = tanh(u), u ~ N(mean, exp(log_std)^2), summed over action dimensions.
+
+    The change of variables subtracts log(1 - tanh(u)^2) = 2 (log 2 - u - softplus(-2u)), written
+    in u so that it stays finite where tanh(u) rounds to +-1.
+    """
+    z = (pre_tanh - mean) * jnp.exp(-log_std)
+    gaussian = -0.5 * z**2 - log_std - 0.5 * math.log(2 * math.pi)
+    correction = 2.0 * (math.log(2.0) - pre_tanh - jax.nn.softplus(-2.0 * pre_tanh))
+    return jnp.sum(gaussian - correction, axis=-1)
+
+
+def gaussian_entropy(log_std: Array) -> Array:
+    """Entropy of the pre-tanh Gaussian (the squashed one has no closed form); the usual bonus."""
+    return jnp.sum(log_std + 0.5 * math.log(2 * math.pi * math.e), axis=-1)
+
+
+# ----------------------------------------------------------------------------------------------
+# Advantages and losses
+# ----------------------------------------------------------------------------------------------
+
+
+def gae(rewards: Array, values: Array, dones: Array, truncated: Array, terminal_values: Array,
+        last_value: Array, gamma: float, lam: float) -> tuple[Array, Array]:
+    """Generalised advantage estimation over time (axis 0) with terminations and truncations.
+
+    values[t] = V(s_t); last_value = V(s_T) after the last step. On a termination the next value is
+    0; on a truncation (time limit) it is V of the state reached (terminal_values[t]); in both cases
+    the advantage does not flow across the episode boundary. Returns (advantages, value targets).
+    """
+    next_values = jnp.concatenate([values[1:], last_value[None]], axis=0)
+    done = dones.astype(values.dtype)
+    trunc = truncated.astype(values.dtype)
+    next_values = (1.0 - done) * next_values + trunc * terminal_values
+    deltas = rewards + gamma * next_values - values
+
+    def backward(carry: Array, x: tuple[Array, Array]) -> tuple[Array, Array]:
+        delta, d = x
+        adv = delta + gamma * lam * (1.0 - d) * carry
+        return adv, adv
+
+    _, advantages = jax.lax.scan(backward, jnp.zeros_like(last_value), (deltas, done), reverse=True)
+    return advantages, advantages + values
+
+
+def ppo_loss(actor_params: typing.Any, critic_params: typing.Any, actor: Actor, critic: Critic, batch: dict,
+             cfg: PPOConfig) -> tuple[Array, dict[str, Array]]:
+    """Clipped PPO objective + clipped value loss - entropy bonus for one agent, masked by learner_mask."""
+    mask = batch["mask"]
+    weight = mask / jnp.maximum(mask.sum(), 1.0)
+    mean, log_std = actor.apply(actor_params, batch["obs"])
+    log_prob = tanh_gaussian_log_prob(batch["pre_tanh"], mean, log_std)
+    log_ratio = log_prob - batch["log_prob"]
+    ratio = jnp.exp(log_ratio)
+    adv = batch["advantage"]
+    adv_mean = jnp.sum(weight * adv)
+    adv = (adv - adv_mean) / (jnp.sqrt(jnp.sum(weight * (adv - adv_mean) ** 2)) + 1e-8)
+    policy_loss = -jnp.minimum(ratio * adv, jnp.clip(ratio, 1.0 - cfg.clip_eps, 1.0 + cfg.clip_eps) * adv)
+
+    value = critic.apply(critic_params, batch["critic"])
+    value_clipped = batch["value"] + jnp.clip(value - batch["value"], -cfg.clip_eps, cfg.clip_eps)
+    value_loss = 0.5 * jnp.maximum((value - batch["target"]) ** 2, (value_clipped - batch["target"]) ** 2)
+    entropy = gaussian_entropy(log_std)
+
+    total = jnp.sum(weight * (policy_loss + cfg.value_coef * value_loss - cfg.entropy_coef * entropy))
+    metrics = {
+        "policy_loss": jnp.sum(weight * policy_loss),
+        "value_loss": jnp.sum(weight * value_loss),
+        "entropy": jnp.sum(weight * entropy),
+        "approx_kl": jnp.sum(weight * ((ratio - 1.0) - log_ratio)),
+        "clip_fraction": jnp.sum(weight * (jnp.abs(ratio - 1.0) > cfg.clip_eps)),
+    }
+    return total, metrics
+
+
+# ----------------------------------------------------------------------------------------------
+# Training
+# ----------------------------------------------------------------------------------------------
+
+
+@struct.dataclass
+class TrainState:
+    params: dict[str, typing.Any]  # {"actor": ..., "critic": ...}, leading agent axis
+    opt_state: typing.Any  # leading agent axis
+    env_state: typing.Any  # leading environment axis
+    obs: Array  # (N, A, obs_size)
+    episode_return: Array  # (N, A) running returns of the current episodes
+    episode_length: Array  # (N,)
+    key: Array
+    iteration: Array  # () int32; environment steps so far = iteration * cfg.steps_per_iteration
+
+
+def make_train(cfg: PPOConfig, env: Env) -> tuple[typing.Callable, typing.Callable]:
+    """(init(key) -> TrainState, iteration(TrainState) -> (TrainState, metrics)); jit `iteration`."""
+    actor, critic = Actor(cfg.hidden), Critic(cfg.hidden)
+    optimiser = optax.chain(optax.clip_by_global_norm(cfg.max_grad_norm),
+                            optax.adam(cfg.learning_rate, eps=1e-5))
+    n_agents, n_envs = env.n_agents, cfg.num_envs
+    batch_size = cfg.num_envs * cfg.rollout_steps
+    if batch_size % cfg.minibatches:
+        raise ValueError(f"num_envs * rollout_steps = {batch_size} is not divisible by minibatches")
+
+    def agents_act(params: dict, obs: Array, key: Array) -> tuple[Array, Array, Array]:
+        """obs (N, A, O) -> actions, pre-tanh samples, log-probs (N, A, ...)."""
+        mean, log_std = jax.vmap(actor.apply, in_axes=(0, 1), out_axes=1)(params["actor"], obs)
+        pre_tanh = mean + jnp.exp(log_std) * jax.random.normal(key, mean.shape, mean.dtype)
+        return jnp.tanh(pre_tanh), pre_tanh, tanh_gaussian_log_prob(pre_tanh, mean, log_std)
+
+    def agents_value(params: dict, critic_in: Array) -> Array:
+        """critic inputs (N, A, C) -> values (N, A)."""
+        return jax.vmap(critic.apply, in_axes=(0, 1), out_axes=1)(params["critic"], critic_in)
+
+    @jax.jit
+    def init_agents(k_actor: Array, k_critic: Array) -> tuple[dict, typing.Any]:
+        obs0 = jnp.zeros((env.obs_size,), jnp.float32)
+        crit0 = jnp.zeros((env.critic_size,), jnp.float32)
+        params = {
+            "actor": jax.vmap(lambda k: actor.init(k, obs0))(jax.random.split(k_actor, n_agents)),
+            "critic": jax.vmap(lambda k: critic.init(k, crit0))(jax.random.split(k_critic, n_agents)),
+        }
+        return params, jax.vmap(optimiser.init)(params)
+
+    def init(key: Array) -> TrainState:
+        """Not jittable as a whole: XLA:CPU (jax 0.10.2) deadlocks when the network initialisers and the
+        batched reset share one program at >= 256 environments; as two programs both run fine."""
+        k_actor, k_critic, k_env, key = jax.random.split(key, 4)
+        params, opt_state = init_agents(k_actor, k_critic)
+        env_state, obs = jax.jit(jax.vmap(env.reset))(jax.random.split(k_env, n_envs))
+        return TrainState(
+            params=params, opt_state=opt_state, env_state=env_state, obs=obs,
+            episode_return=jnp.zeros((n_envs, n_agents)), episode_length=jnp.zeros(n_envs, jnp.int32),
+            key=key, iteration=jnp.zeros((), jnp.int32),
+        )
+
+    def rollout_step(ts: TrainState, _: None) -> tuple[TrainState, dict[str, Array]]:
+        key, k_act, k_env = jax.random.split(ts.key, 3)
+        actions, pre_tanh, log_prob = agents_act(ts.params, ts.obs, k_act)
+        out = jax.vmap(env.step)(ts.env_state, actions, jax.random.split(k_env, n_envs))
+        value = agents_value(ts.params, out.critic)
+        terminal_value = agents_value(ts.params, out.terminal_critic)
+        ep_return = ts.episode_return + out.reward
+        ep_length = ts.episode_length + 1
+        done_f = out.done.astype(jnp.float32)
+        transition = {
+            "obs": ts.obs, "pre_tanh": pre_tanh, "log_prob": log_prob, "value": value, "reward": out.reward,
+            "done": out.done, "truncated": out.truncated, "terminal_value": terminal_value,
+            "critic": out.critic, "mask": out.learner_mask,
+            # Finished-episode statistics, summed where an episode ended on this step.
+            "ended": done_f, "ended_return": done_f[:, None] * ep_return,
+            "ended_length": done_f * ep_length,
+            **{f"ended_{k}": done_f * v.astype(jnp.float32) for k, v in out.info.items()},
+        }
+        ts = ts.replace(
+            env_state=out.state, obs=out.obs, key=key,
+            episode_return=ep_return * (1.0 - done_f)[:, None],
+            episode_length=jnp.where(out.done, 0, ep_length),
+        )
+        return ts, transition
+
+    def update_minibatch(carry: tuple, batch: dict) -> tuple[tuple, dict[str, Array]]:
+        params, opt_state = carry
+
+        def one_agent(p: dict, o: typing.Any, b: dict) -> tuple[dict, typing.Any, dict[str, Array]]:
+            grad_fn = jax.grad(lambda pp: ppo_loss(pp["actor"], pp["critic"], actor, critic, b, cfg), has_aux=True)
+            grads, metrics = grad_fn(p)
+            updates, o = optimiser.update(grads, o, p)
+            return optax.apply_updates(p, updates), o, metrics
+
+        params, opt_state, metrics = jax.vmap(one_agent, in_axes=(0, 0, 1))(params, opt_state, batch)
+        return (params, opt_state), metrics
+
+    def iteration(ts: TrainState) -> tuple[TrainState, dict[str, Array]]:
+        ts, traj = jax.lax.scan(rollout_step, ts, None, length=cfg.rollout_steps)  # traj leaves (T, N, ...)
+
+        # Bootstrap value of the state after the last step, with the opponents' next actions.
+        key, k_last, k_perm = jax.random.split(ts.key, 3)
+        next_actions, _, _ = agents_act(ts.params, ts.obs, k_last)
+        last_critic = jax.vmap(env.critic_inputs)(ts.env_state, next_actions)
+        last_value = agents_value(ts.params, last_critic)
+        done_ta = jnp.broadcast_to(traj["done"][..., None], traj["reward"].shape)
+        trunc_ta = jnp.broadcast_to(traj["truncated"][..., None], traj["reward"].shape)
+        advantage, target = gae(traj["reward"], traj["value"], done_ta, trunc_ta, traj["terminal_value"],
+                                last_value, cfg.gamma, cfg.gae_lambda)
+
+        batch = {k: traj[k] for k in ("obs", "pre_tanh", "log_prob", "value", "critic", "mask")}
+        batch.update(advantage=advantage, target=target)
+        batch = jax.tree_util.tree_map(lambda x: x.reshape(batch_size, *x.shape[2:]), batch)  # (B, A, ...)
+
+        def epoch(carry: tuple, k: Array) -> tuple[tuple, dict[str, Array]]:
+            perm = jax.random.permutation(k, batch_size)
+            shuffled = jax.tree_util.tree_map(
+                lambda x: x[perm].reshape(cfg.minibatches, batch_size // cfg.minibatches, *x.shape[1:]), batch)
+            return jax.lax.scan(update_minibatch, carry, shuffled)
+
+        (params, opt_state), losses = jax.lax.scan(epoch, (ts.params, ts.opt_state),
+                                                   jax.random.split(k_perm, cfg.epochs))
+        ended = jnp.maximum(traj["ended"].sum(), 1.0)
+        metrics = {k: v.mean(axis=(0, 1)) for k, v in losses.items()}  # per agent
+        metrics.update(
+            episodes=traj["ended"].sum(),
+            episode_return=traj["ended_return"].sum(axis=(0, 1)) / ended,
+            episode_length=traj["ended_length"].sum() / ended,
+            reward_per_step=traj["reward"].mean(axis=(0, 1)),
+            **{k[len("ended_"):] + "_rate": traj[k].sum() / ended for k in traj
+               if k.startswith("ended_") and k not in ("ended_return", "ended_length")},
+        )
+        ts = ts.replace(params=params, opt_state=opt_state, key=key, iteration=ts.iteration + 1)
+        return ts, metrics
+
+    return init, iteration

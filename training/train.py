@@ -1,0 +1,233 @@
+"""`netcatch train`: competitive PPO of the pursuer and the evader, with checkpoints and logs.
+
+Configurations:
+- `paper`: the seed paper's hyperparameters (1024 environments, rollout 128, lr 5e-4, 15 epochs,
+  1 minibatch, clip 0.2, entropy 0.01, value 0.5, grad norm 0.5, 2 x 256 MLPs, 2e9 steps), pure
+  co-evolution (no heuristic opponents).
+- `cpu`: sized for 2 CPU cores and about 2 hours: 2 x 64 MLPs (the update costs ~16x fewer FLOPs
+  than 2 x 256), 4 epochs of 4 minibatches (PPO's usual CPU setting; 15 x 1 spends the budget
+  re-fitting one batch), 1024 x 64 steps per iteration, 3e8 steps. It gives up network capacity and
+  sample reuse for ~5x more environment steps in the budget. A quarter of the environments put the
+  pursuer against Hover/APF and a quarter the evader against PP/FRPN (the opponent pool; the paper's
+  pursuer never met a hovering target and collapsed against one).
+- `smoke`: a few iterations of a tiny configuration, for tests (well under 2 minutes).
+
+RUN_DIR receives metrics.csv (one row per iteration), eval.csv (periodic evaluation against the
+heuristics) and checkpoint.ckpt (atomic, resumable bit for bit with --resume).
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import dataclasses
+import sys
+import time
+import typing
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from netcatch import params as params_mod
+from netcatch.training import checkpoint, ppo
+
+CHECKPOINT_NAME = "checkpoint.ckpt"
+
+
+@dataclass(frozen=True)
+class TrainConfig:
+    name: str
+    ppo: ppo.PPOConfig
+    p_heuristic_evader: float  # share of environments where the pursuer meets Hover or APF
+    p_heuristic_pursuer: float  # share where the evader meets PP or FRPN
+    eval_every_iterations: int
+    eval_episodes: int
+    checkpoint_every_iterations: int
+
+    def to_dict(self) -> dict[str, typing.Any]:
+        return dataclasses.asdict(self)
+
+
+PAPER_PPO = ppo.PPOConfig(num_envs=1024, rollout_steps=128, total_env_steps=2_000_000_000, learning_rate=5e-4,
+                          gamma=0.99, gae_lambda=0.95, epochs=15, minibatches=1, clip_eps=0.2, entropy_coef=0.01,
+                          value_coef=0.5, max_grad_norm=0.5, hidden=(256, 256))
+CONFIGS = {
+    "paper": TrainConfig("paper", PAPER_PPO, 0.0, 0.0, eval_every_iterations=500, eval_episodes=1000,
+                         checkpoint_every_iterations=100),
+    "cpu": TrainConfig("cpu", PAPER_PPO.replace(rollout_steps=64, total_env_steps=300_000_000, epochs=4,
+                                                minibatches=4, hidden=(64, 64)),
+                       0.25, 0.25, eval_every_iterations=100, eval_episodes=500, checkpoint_every_iterations=20),
+    "smoke": TrainConfig("smoke", PAPER_PPO.replace(num_envs=64, rollout_steps=16, total_env_steps=64 * 16 * 4,
+                                                    epochs=2, minibatches=2, hidden=(32, 32)),
+                         0.25, 0.25, eval_every_iterations=2, eval_episodes=16, checkpoint_every_iterations=2),
+}
+
+
+def make_env(p: params_mod.Params, cfg: TrainConfig, arena: str) -> typing.Any:
+    from netcatch.training import envs
+
+    return envs.PursuitEnv(p, arena, cfg.p_heuristic_evader, cfg.p_heuristic_pursuer)
+
+
+def metadata(cfg: TrainConfig, arena: str, p: params_mod.Params, iteration: int) -> dict[str, typing.Any]:
+    import jax
+
+    from netcatch.codegen import params_fingerprint
+
+    return {"kind": "netcatch-ppo", "config": cfg.to_dict(), "arena": arena, "iteration": iteration,
+            "env_steps": iteration * cfg.ppo.steps_per_iteration, "git_commit": checkpoint.git_commit(),
+            "jax_version": jax.__version__, "params_fingerprint": params_fingerprint(p)}
+
+
+def config_from_meta(meta: dict[str, typing.Any]) -> TrainConfig:
+    c = dict(meta["config"])
+    c["ppo"] = ppo.PPOConfig(**{**c["ppo"], "hidden": tuple(c["ppo"]["hidden"])})
+    return TrainConfig(**c)
+
+
+def load_run(path: Path, p: params_mod.Params) -> tuple[dict[str, typing.Any], TrainConfig, ppo.TrainState]:
+    """A checkpoint's metadata, configuration and TrainState (shapes checked against the config)."""
+    import jax
+
+    meta, _ = checkpoint.read(path)
+    if meta.get("kind") != "netcatch-ppo":
+        raise checkpoint.CheckpointError(f"{path}: not a netcatch PPO checkpoint")
+    cfg = config_from_meta(meta)
+    init, _ = ppo.make_train(cfg.ppo, make_env(p, cfg, meta["arena"]))
+    template = jax.eval_shape(init, jax.random.PRNGKey(0))
+    template = jax.tree_util.tree_map(lambda s: np.zeros(s.shape, s.dtype), template)
+    meta, state = checkpoint.restore(path, template)
+    return meta, cfg, state
+
+
+class LearnedPolicy:
+    """A trained actor (pursuer or evader) from a checkpoint, acting deterministically: tanh(mean)."""
+
+    def __init__(self, path: Path, role: str, p: params_mod.Params, arena_name: str) -> None:
+        import jax
+
+        meta, cfg, state = load_run(path, p)
+        if meta["arena"] != arena_name:
+            raise checkpoint.CheckpointError(f"{path}: trained in the {meta['arena']} arena, not {arena_name} "
+                                             "(observations are scaled per arena)")
+        index = 0 if role == "pursuer" else 1
+        self.name = f"{path.name}:{role}"
+        self.actor = ppo.Actor(cfg.ppo.hidden)
+        self.actor_params = jax.tree_util.tree_map(lambda x: x[index], state.params["actor"])
+
+    def init(self, obs: typing.Any) -> typing.Any:
+        import jax.numpy as jnp
+
+        return jnp.zeros((*obs.shape[:-1], 0), obs.dtype)
+
+    def act(self, policy_state: typing.Any, obs: typing.Any, key: typing.Any) -> tuple[typing.Any, typing.Any]:
+        import jax.numpy as jnp
+
+        mean, _ = self.actor.apply(self.actor_params, obs)
+        return policy_state, jnp.tanh(mean)
+
+
+def evaluate_against_heuristics(run_ckpt: Path, p: params_mod.Params, arena: str, episodes: int,
+                                seed: int) -> dict[str, float]:
+    from netcatch.training import evaluate, policies, task
+
+    out = {}
+    for role, opponents in (("pursuer", policies.EVADER_HEURISTICS), ("evader", policies.PURSUER_HEURISTICS)):
+        learned = LearnedPolicy(run_ckpt, role, p, arena)
+        for opp in opponents:
+            heuristic = policies.load_policy(opp, "evader" if role == "pursuer" else "pursuer", p, arena)
+            pursuer, evader = (learned, heuristic) if role == "pursuer" else (heuristic, learned)
+            reasons, _ = evaluate.run_episodes(p, arena, pursuer, evader, episodes, seed, min(episodes, 500))
+            name = f"{'learned' if role == 'pursuer' else opp}_vs_{opp if role == 'pursuer' else 'learned'}"
+            out[f"{name}_catch"] = float(np.mean(reasons == task.CATCH))
+            out[f"{name}_pursuer_crash"] = float(np.mean((reasons == task.PURSUER_CRASH)
+                                                         | (reasons == task.DOUBLE_CRASH)))
+    return out
+
+
+def append_csv(path: Path, row: dict[str, typing.Any]) -> None:
+    new = not path.exists()
+    with path.open("a", newline="") as fh:
+        writer = csv.DictWriter(fh, fieldnames=list(row))
+        if new:
+            writer.writeheader()
+        writer.writerow(row)
+
+
+def flat_metrics(m: dict[str, typing.Any]) -> dict[str, float]:
+    out = {}
+    for k, v in m.items():
+        v = np.asarray(v)
+        if v.ndim == 0:
+            out[k] = float(v)
+        else:
+            for i, name in enumerate(("pursuer", "evader")[: v.shape[0]]):
+                out[f"{name}_{k}"] = float(v[i])
+    return out
+
+
+def train(cfg: TrainConfig, arena: str, out: Path, resume: bool, seed: int, p: params_mod.Params,
+          max_iterations: int | None = None, show_progress: bool = True) -> ppo.TrainState:
+    import jax
+    from tqdm import tqdm
+
+    ckpt = out / CHECKPOINT_NAME
+    env = make_env(p, cfg, arena)
+    init, iteration = ppo.make_train(cfg.ppo, env)
+    if resume:
+        meta, saved_cfg, state = load_run(ckpt, p)
+        if saved_cfg != cfg or meta["arena"] != arena:
+            raise checkpoint.CheckpointError(f"{ckpt}: was written by config '{saved_cfg.name}' in the "
+                                             f"{meta['arena']} arena, not '{cfg.name}' in {arena}")
+    else:
+        if ckpt.exists():
+            raise checkpoint.CheckpointError(f"{ckpt} exists: pass --resume to continue it, or another --out")
+        state = init(jax.random.PRNGKey(seed))
+    out.mkdir(parents=True, exist_ok=True)
+    step = jax.jit(iteration)
+    start = int(state.iteration)
+    total = cfg.ppo.iterations if max_iterations is None else min(cfg.ppo.iterations, start + max_iterations)
+    per_iter = cfg.ppo.steps_per_iteration
+    with tqdm(total=total * per_iter, initial=start * per_iter, unit="step", unit_scale=True, file=sys.stderr,
+              disable=not show_progress, desc=f"train {cfg.name} {arena}") as bar:
+        for it in range(start, total):
+            t0 = time.perf_counter()
+            state, metrics = step(state)
+            flat = flat_metrics(jax.device_get(metrics))
+            elapsed = time.perf_counter() - t0
+            row = {"iteration": it + 1, "env_steps": (it + 1) * per_iter, "steps_per_s": per_iter / elapsed, **flat}
+            append_csv(out / "metrics.csv", row)
+            bar.update(per_iter)
+            bar.set_postfix(catch=f"{flat.get('catch_rate', 0):.2f}",
+                            ret_p=f"{flat.get('pursuer_episode_return', 0):.1f}")
+            last = it + 1 == total
+            if (it + 1) % cfg.checkpoint_every_iterations == 0 or last:
+                checkpoint.save(ckpt, state, metadata(cfg, arena, p, it + 1))
+            if (it + 1) % cfg.eval_every_iterations == 0 or last:
+                ev = evaluate_against_heuristics(ckpt, p, arena, cfg.eval_episodes, seed=1000 + it)
+                append_csv(out / "eval.csv", {"iteration": it + 1, "env_steps": (it + 1) * per_iter, **ev})
+                bar.write(f"eval @ {(it + 1) * per_iter:,} steps: "
+                          + ", ".join(f"{k} {v:.2f}" for k, v in ev.items() if k.endswith("catch")))
+    return state
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(prog="netcatch train", description=__doc__.split("\n\n")[0],
+                                     epilog=__doc__.split("\n\n", 1)[1],
+                                     formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--config", choices=sorted(CONFIGS), default="cpu")
+    parser.add_argument("--arena", choices=params_mod.ARENAS, default="small")
+    parser.add_argument("--out", type=Path, required=True, help="run folder (checkpoint, CSV logs)")
+    parser.add_argument("--resume", action="store_true", help="continue the checkpoint in --out")
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--iterations", type=int, default=None, help="stop after this many more iterations")
+    parser.add_argument("--params", type=Path, default=None, help="parameter file (default: params.toml)")
+    args = parser.parse_args(argv)
+    try:
+        p = params_mod.load(args.params)
+        train(CONFIGS[args.config], args.arena, args.out, args.resume, args.seed, p, args.iterations)
+    except (params_mod.ParamsError, checkpoint.CheckpointError) as err:
+        print(f"netcatch train: error: {err}", file=sys.stderr)
+        return 2
+    return 0
