@@ -10,6 +10,7 @@ commands:
   sim rollout   run the flight model through a command sequence (INIT.json, CMDS.csv -> TRAJ.csv)
   bench sim     two-drone simulator throughput at 1, 64, 1024 and 8192 environments
   train         competitive PPO of the pursuer and the evader (configs paper, cpu, smoke)
+  plot          learning curves and outcome rates of a training run (PNG)
   eval          seeded episodes of a pursuer against an evader, with the paper's metrics
   table         every pairing in one or both arenas, in the seed paper's layout, beside its numbers
   demo          SE(3) controller flying the model through waypoints, printing tracking error
@@ -36,6 +37,10 @@ def main(argv: list[str] | None = None) -> int:
         from netcatch.training import train
 
         return train.main(rest)
+    if command == "plot":
+        from netcatch.training import plot_run
+
+        return plot_run.main(rest)
     if command == "eval":
         from netcatch.training import evaluate
 

@@ -169,3 +169,15 @@ def test_eval_loads_a_trained_checkpoint(params, tmp_path):
     assert result.returncode == 0, result.stderr
     result = run_cli("eval", "--arena", "large", "--pursuer", ckpt, "--episodes", "8", "--quiet")
     assert result.returncode == 2 and "trained in the small arena" in result.stderr
+
+
+def test_plot_writes_the_learning_curves(params, tmp_path):
+    run = tmp_path / "run"
+    train.train(smoke_cfg(), "small", run, resume=False, seed=0, p=params, max_iterations=3, show_progress=False)
+    result = run_cli("plot", str(run))
+    assert result.returncode == 0, result.stderr
+    for name in ("learning_curves.png", "rates.png"):
+        data = (run / name).read_bytes()
+        assert data[:8] == b"\x89PNG\r\n\x1a\n" and len(data) > 10_000
+    result = run_cli("plot", str(tmp_path / "nothing"))
+    assert result.returncode == 2 and "not found" in result.stderr

@@ -1,0 +1,88 @@
+"""`netcatch plot RUN_DIR`: learning curves of a training run, as PNG.
+
+learning_curves.png: both agents' episode return and the episode length over environment steps
+(the seed paper's learning-curve figure); rates.png: catch and crash rates during training and,
+from eval.csv, the learned policies' catch rates against the heuristics.
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import sys
+from pathlib import Path
+
+import numpy as np
+
+
+def read_csv(path: Path) -> dict[str, np.ndarray]:
+    with path.open() as fh:
+        rows = list(csv.DictReader(fh))
+    if not rows:
+        return {}
+    return {k: np.asarray([float(r[k]) for r in rows]) for k in rows[0]}
+
+
+def smooth(x: np.ndarray, window: int = 10) -> np.ndarray:
+    if len(x) < window:
+        return x
+    return np.convolve(x, np.ones(window) / window, mode="valid")
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(prog="netcatch plot", description=__doc__.split("\n\n")[0],
+                                     epilog=__doc__.split("\n\n", 1)[1])
+    parser.add_argument("run_dir", type=Path, help="a `netcatch train` output folder")
+    parser.add_argument("--out", type=Path, default=None, help="folder for the PNGs (default: RUN_DIR)")
+    args = parser.parse_args(argv)
+    metrics_path = args.run_dir / "metrics.csv"
+    if not metrics_path.exists():
+        print(f"netcatch plot: error: {metrics_path} not found (is {args.run_dir} a training run?)", file=sys.stderr)
+        return 2
+    m = read_csv(metrics_path)
+    if not m:
+        print(f"netcatch plot: error: {metrics_path} has no rows yet", file=sys.stderr)
+        return 2
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from netcatch.training.plots import _save
+
+    out = args.out or args.run_dir
+    steps = m["env_steps"]
+
+    def curve(ax: plt.Axes, key: str, label: str, color: str) -> None:
+        if key in m:
+            y = smooth(m[key])
+            ax.plot(steps[len(steps) - len(y):], y, label=label, color=color)
+
+    fig, (ax1, ax2) = plt.subplots(1, 2, figsize=(11, 4))
+    curve(ax1, "pursuer_episode_return", "pursuer", "tab:blue")
+    curve(ax1, "evader_episode_return", "evader", "tab:orange")
+    ax1.set(xlabel="environment steps", ylabel="episode return", title="return (10-iteration mean)")
+    ax1.legend()
+    curve(ax2, "episode_length", "episode length", "tab:green")
+    ax2.set(xlabel="environment steps", ylabel="steps (10 ms)", title="episode length")
+    fig.tight_layout()
+    written = [_save(fig, out / "learning_curves.png")]
+    plt.close(fig)
+
+    fig, ax = plt.subplots(figsize=(7, 4))
+    for key, color in (("catch_rate", "tab:blue"), ("pursuer_crash_rate", "tab:red"),
+                       ("evader_crash_rate", "tab:orange"), ("timeout_rate", "tab:gray")):
+        curve(ax, key, f"training {key.replace('_', ' ')}", color)
+    eval_path = args.run_dir / "eval.csv"
+    if eval_path.exists():
+        ev = read_csv(eval_path)
+        for key in [k for k in ev if k.endswith("_catch")]:
+            ax.plot(ev["env_steps"], ev[key], marker="o", linestyle="--", label=f"eval {key.replace('_', ' ')}")
+    ax.set(xlabel="environment steps", ylabel="rate", ylim=(0, 1), title="outcomes during training")
+    ax.legend(fontsize=7)
+    fig.tight_layout()
+    written.append(_save(fig, out / "rates.png"))
+    plt.close(fig)
+    for path in written:
+        print(f"wrote {path}")
+    return 0
