@@ -30,3 +30,9 @@ def shard_batch(tree: typing.Any, mesh: Mesh | None = None) -> typing.Any:
         return jax.device_put(leaf, split if divisible else replicated)
 
     return jax.tree_util.tree_map(place, tree)
+
+
+def replicate(tree: typing.Any, mesh: Mesh | None = None) -> typing.Any:
+    """Place every leaf whole on every device of the mesh (parameters, optimiser state, keys)."""
+    mesh = mesh or batch_mesh()
+    return jax.device_put(tree, NamedSharding(mesh, PartitionSpec()))

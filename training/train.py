@@ -146,6 +146,26 @@ def evaluate_against_heuristics(run_ckpt: Path, p: params_mod.Params, arena: str
     return out
 
 
+def place_on_devices(state: ppo.TrainState) -> ppo.TrainState:
+    """Data parallelism: environments split over all local devices, everything else replicated.
+
+    The jitted iteration is unchanged: XLA partitions the rollout by environment and all-reduces the
+    gradients. Several hosts: call jax.distributed.initialize() first (see docs/training.md).
+    """
+    import jax
+
+    from netcatch.training import parallel
+
+    if len(jax.local_devices()) == 1:
+        return state
+    mesh = parallel.batch_mesh()
+    per_env = {"env_state", "obs", "episode_return", "episode_length"}
+    placed = {f.name: (parallel.shard_batch(getattr(state, f.name), mesh) if f.name in per_env
+                       else parallel.replicate(getattr(state, f.name), mesh))
+              for f in dataclasses.fields(state)}
+    return state.replace(**placed)
+
+
 def append_csv(path: Path, row: dict[str, typing.Any]) -> None:
     new = not path.exists()
     with path.open("a", newline="") as fh:
@@ -185,6 +205,7 @@ def train(cfg: TrainConfig, arena: str, out: Path, resume: bool, seed: int, p: p
             raise checkpoint.CheckpointError(f"{ckpt} exists: pass --resume to continue it, or another --out")
         state = init(jax.random.PRNGKey(seed))
     out.mkdir(parents=True, exist_ok=True)
+    state = place_on_devices(state)
     step = jax.jit(iteration)
     start = int(state.iteration)
     total = cfg.ppo.iterations if max_iterations is None else min(cfg.ppo.iterations, start + max_iterations)

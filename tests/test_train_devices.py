@@ -1,0 +1,49 @@
+"""One- and two-device training runs agree (two XLA CPU devices in a subprocess)."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+import textwrap
+
+import numpy as np
+
+from tests.conftest import REPO
+
+SCRIPT = textwrap.dedent(
+    """
+    import sys, jax, numpy as np
+    from netcatch import params as pm
+    from netcatch.training import train
+    p = pm.load()
+    base = train.CONFIGS["smoke"]
+    cfg = train.TrainConfig(**{**base.__dict__, "eval_every_iterations": 10_000, "checkpoint_every_iterations": 100})
+    state = train.train(cfg, "small", __import__("pathlib").Path(sys.argv[1]), False, 0, p, max_iterations=2,
+                        show_progress=False)
+    leaves = jax.tree_util.tree_leaves(state.params)
+    if len(jax.devices()) > 1:
+        assert len(state.obs.sharding.device_set) == len(jax.devices())
+    np.savez(sys.argv[2], *[np.asarray(x) for x in leaves])
+    print("devices", len(jax.devices()))
+    """
+)
+
+
+def run(tmp_path, devices: int):
+    env = {"XLA_FLAGS": f"--xla_force_host_platform_device_count={devices}", "JAX_PLATFORMS": "cpu",
+           "PATH": "/usr/bin:/bin"}
+    out = tmp_path / f"params{devices}.npz"
+    result = subprocess.run([sys.executable, "-c", SCRIPT, str(tmp_path / f"run{devices}"), str(out)],
+                            capture_output=True, text=True, env=env, cwd=REPO, timeout=600)
+    assert result.returncode == 0, result.stderr[-3000:]
+    assert f"devices {devices}" in result.stdout
+    data = np.load(out)
+    return [data[k] for k in data.files]
+
+
+def test_one_and_two_devices_agree(tmp_path):
+    one, two = run(tmp_path, 1), run(tmp_path, 2)
+    assert len(one) == len(two)
+    for a, b in zip(one, two, strict=True):
+        # Same computation, partitioned: only the order of floating-point reductions may differ.
+        np.testing.assert_allclose(a, b, rtol=1e-4, atol=1e-5)
