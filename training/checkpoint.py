@@ -45,6 +45,7 @@ def save(path: Path, tree: typing.Any, meta: dict[str, typing.Any]) -> None:
     path.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
     try:
+        os.fchmod(fd, 0o644)  # mkstemp creates 0600; a checkpoint is shared like any output file
         with os.fdopen(fd, "wb") as fh:
             fh.write(MAGIC + json.dumps(header, sort_keys=True).encode() + b"\n" + payload)
             fh.flush()

@@ -49,6 +49,7 @@ def record_episodes(params: params_mod.Params, arena_name: str, pursuer_spec: st
 def _save(fig: typing.Any, path: Path) -> Path:
     path.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".png")
+    os.fchmod(fd, 0o644)
     os.close(fd)
     try:
         fig.savefig(tmp, dpi=110, format="png")
