@@ -9,6 +9,7 @@ USAGE = """usage: netcatch COMMAND [ARGS]   (netcatch COMMAND --help for each)
 commands:
   sim rollout   run the flight model through a command sequence (INIT.json, CMDS.csv -> TRAJ.csv)
   bench sim     two-drone simulator throughput at 1, 64, 1024 and 8192 environments
+  bench train   PPO environment steps/s per configuration, against the measured matmul roof
   train         competitive PPO of the pursuer and the evader (configs paper, cpu, smoke)
   plot          learning curves and outcome rates of a training run (PNG)
   eval          seeded episodes of a pursuer against an evader, with the paper's metrics
@@ -49,6 +50,10 @@ def main(argv: list[str] | None = None) -> int:
         from netcatch.training import table
 
         return table.main(rest)
+    if command == "bench" and rest[:1] == ["train"]:
+        from netcatch.training import bench_train
+
+        return bench_train.main(rest[1:])
     if command == "demo":
         from netcatch.training import demo
 

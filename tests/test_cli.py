@@ -37,7 +37,7 @@ def aggressive(n: int, seed: int = 0) -> np.ndarray:
 @pytest.mark.parametrize(
     "command",
     [[], ["sim", "rollout"], ["bench", "sim"], ["demo"], ["params"], ["params", "header"], ["eval"], ["table"],
-     ["train"], ["plot"]],
+     ["train"], ["plot"], ["bench", "train"]],
 )
 def test_every_subcommand_has_help(command):
     result = run_cli(*command, "--help")

@@ -181,3 +181,14 @@ def test_plot_writes_the_learning_curves(params, tmp_path):
         assert data[:8] == b"\x89PNG\r\n\x1a\n" and len(data) > 10_000
     result = run_cli("plot", str(tmp_path / "nothing"))
     assert result.returncode == 2 and "not found" in result.stderr
+
+
+def test_network_flop_count():
+    from netcatch.training import bench_train
+
+    assert bench_train.mlp_flops([24, 64, 64]) == 2 * (24 * 64 + 64 * 64)
+    cfg = train.CONFIGS["cpu"]
+    actor = 2 * (24 * 64 + 64 * 64) + 2 * 2 * 64 * 4
+    critic = 2 * (34 * 64 + 64 * 64 + 64)
+    expected = 2 * (actor + 2 * critic + 4 * 3 * (actor + critic))
+    assert bench_train.network_flops_per_env_step(cfg, 24, 34, 2) == expected
