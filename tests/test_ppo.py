@@ -179,6 +179,10 @@ def test_plot_writes_the_learning_curves(params, tmp_path):
     for name in ("learning_curves.png", "rates.png"):
         data = (run / name).read_bytes()
         assert data[:8] == b"\x89PNG\r\n\x1a\n" and len(data) > 10_000
+    events = list((run / "tensorboard").glob("events.out.tfevents.*"))
+    assert len(events) == 1
+    data = events[0].read_bytes()
+    assert b"train/pursuer_episode_return" in data and b"train/catch_rate" in data and b"train/steps_per_s" in data
     result = run_cli("plot", str(tmp_path / "nothing"))
     assert result.returncode == 2 and "not found" in result.stderr
 

@@ -13,7 +13,8 @@ Configurations:
 - `smoke`: a few iterations of a tiny configuration, for tests (well under 2 minutes).
 
 RUN_DIR receives metrics.csv (one row per iteration), eval.csv (periodic evaluation against the
-heuristics) and checkpoint.ckpt (atomic, resumable bit for bit with --resume).
+heuristics), the same scalars for TensorBoard in tensorboard/, and checkpoint.ckpt (atomic,
+resumable bit for bit with --resume).
 """
 
 from __future__ import annotations
@@ -210,7 +211,10 @@ def train(cfg: TrainConfig, arena: str, out: Path, resume: bool, seed: int, p: p
     start = int(state.iteration)
     total = cfg.ppo.iterations if max_iterations is None else min(cfg.ppo.iterations, start + max_iterations)
     per_iter = cfg.ppo.steps_per_iteration
-    with tqdm(total=total * per_iter, initial=start * per_iter, unit="step", unit_scale=True, file=sys.stderr,
+    from tensorboardX import SummaryWriter
+
+    board = SummaryWriter(str(out / "tensorboard"))
+    with board, tqdm(total=total * per_iter, initial=start * per_iter, unit="step", unit_scale=True, file=sys.stderr,
               disable=not show_progress, desc=f"train {cfg.name} {arena}") as bar:
         for it in range(start, total):
             t0 = time.perf_counter()
@@ -219,6 +223,9 @@ def train(cfg: TrainConfig, arena: str, out: Path, resume: bool, seed: int, p: p
             elapsed = time.perf_counter() - t0
             row = {"iteration": it + 1, "env_steps": (it + 1) * per_iter, "steps_per_s": per_iter / elapsed, **flat}
             append_csv(out / "metrics.csv", row)
+            for key, value in row.items():
+                if key not in ("iteration", "env_steps"):
+                    board.add_scalar(f"train/{key}", value, row["env_steps"])
             bar.update(per_iter)
             bar.set_postfix(catch=f"{flat.get('catch_rate', 0):.2f}",
                             ret_p=f"{flat.get('pursuer_episode_return', 0):.1f}")
@@ -228,6 +235,8 @@ def train(cfg: TrainConfig, arena: str, out: Path, resume: bool, seed: int, p: p
             if (it + 1) % cfg.eval_every_iterations == 0 or last:
                 ev = evaluate_against_heuristics(ckpt, p, arena, cfg.eval_episodes, seed=1000 + it)
                 append_csv(out / "eval.csv", {"iteration": it + 1, "env_steps": (it + 1) * per_iter, **ev})
+                for key, value in ev.items():
+                    board.add_scalar(f"eval/{key}", value, (it + 1) * per_iter)
                 bar.write(f"eval @ {(it + 1) * per_iter:,} steps: "
                           + ", ".join(f"{k} {v:.2f}" for k, v in ev.items() if k.endswith("catch")))
     return state
