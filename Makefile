@@ -4,7 +4,7 @@ VENV := .venv
 NETCATCH := $(VENV)/bin/netcatch
 HEADER := build/include/netcatch_params.h
 
-.PHONY: all bootstrap test lint run demo bench table header docs clean
+.PHONY: all bootstrap test lint run demo bench table train header docs clean
 
 all: test
 
@@ -31,6 +31,11 @@ bench: bootstrap
 # The heuristic results table in both arenas, 10,000 episodes per pairing (docs/results.md).
 table: bootstrap
 	$(NETCATCH) table --arena both --episodes 10000 --out build/table
+
+# Train (or continue) the cpu configuration in the small arena: about 1 h 45 min on 2 cores.
+RUN_DIR ?= runs/cpu_small
+train: bootstrap
+	$(NETCATCH) train --config cpu --arena small --out $(RUN_DIR) $(if $(wildcard $(RUN_DIR)/checkpoint.ckpt),--resume)
 
 header: bootstrap
 	@$(MAKE) --no-print-directory $(HEADER)
