@@ -260,7 +260,3 @@ def step_autoreset(params: Params, arena_name: str, state: TaskState, actions: A
         state=jax.tree_util.tree_map(pick, fresh_state, result.state),
         obs=pick(fresh_obs, result.obs),
     )
-
-
-def reason_name(reason: int) -> str:
-    return DONE_REASONS[int(reason)]
