@@ -128,14 +128,28 @@ def test_reward_terms_against_hand_computed_values(params):
 
 
 def test_boundary_penalty_zero_inside_threshold_growing_outside(params):
-    arena = params.arena_small  # zone: |x|, |y| <= 3, z in [0.5, 4.5]; d_th = 0.5, s = 0.25
+    # The spec's shape with its original DEFAULTs, where the numbers are easy to check by hand.
+    p = params.replace(reward__boundary_threshold_m=0.5, reward__boundary_scale_m=0.25,
+                       reward__boundary_exponent_max=5.0)
+    arena = p.arena_small  # zone: |x|, |y| <= 3, z in [0.5, 4.5]
     def phi(x):
-        return float(task.boundary_penalty(params, arena, jnp.asarray([x, 0.0, 2.5])))
+        return float(task.boundary_penalty(p, arena, jnp.asarray([x, 0.0, 2.5])))
     assert phi(0.0) == 0.0 and phi(2.49) == 0.0
     assert phi(2.75) == pytest.approx(np.exp(1.0) - 1.0, rel=1e-5)  # d = 0.25: exp((0.5 - 0.25) / 0.25) - 1
     assert phi(3.0) == pytest.approx(np.exp(2.0) - 1.0, rel=1e-5)  # on the face
     assert phi(3.2) > phi(3.0) > phi(2.75) > phi(2.6) > 0.0  # keeps growing outside
     assert phi(10.0) == pytest.approx(np.exp(5.0) - 1.0, rel=1e-5)  # exponent clipped at 5
+
+
+def test_shipped_boundary_penalty_never_makes_crashing_pay(params):
+    """Staying outside the zone forever must cost less than a crash (the evader crashed itself at 147/step)."""
+    from netcatch.training import train
+
+    arena = params.arena_small
+    phi_max = float(task.boundary_penalty(params, arena, jnp.asarray([100.0, 0.0, 2.5])))
+    gamma = max(c.ppo.gamma for c in train.CONFIGS.values())
+    assert params.reward.boundary * phi_max / (1.0 - gamma) < params.reward.crash
+    assert phi_max > 0.0
 
 
 def test_observation_layout_and_normalisation(params):

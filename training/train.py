@@ -10,6 +10,9 @@ Configurations:
   sample reuse for ~5x more environment steps in the budget. A quarter of the environments put the
   pursuer against Hover/APF and a quarter the evader against PP/FRPN (the opponent pool; the paper's
   pursuer never met a hovering target and collapsed against one).
+  Both actors start from a behaviour-cloned heuristic (pursuer: PP, evader: APF; see
+  training/imitation.py): the sparse catch reward gives a random pursuer almost nothing to learn
+  from in 3e8 steps (measured: 5 % catch against Hover after 7e7 steps from a random start).
 - `smoke`: a few iterations of a tiny configuration, for tests (well under 2 minutes).
 
 RUN_DIR receives metrics.csv (one row per iteration), eval.csv (periodic evaluation against the
@@ -31,7 +34,7 @@ from pathlib import Path
 import numpy as np
 
 from netcatch import params as params_mod
-from netcatch.training import checkpoint, ppo
+from netcatch.training import checkpoint, imitation, ppo
 
 CHECKPOINT_NAME = "checkpoint.ckpt"
 
@@ -45,6 +48,7 @@ class TrainConfig:
     eval_every_iterations: int
     eval_episodes: int
     checkpoint_every_iterations: int
+    imitation: imitation.ImitationConfig | None = None  # warm start from heuristics (None: random init)
 
     def to_dict(self) -> dict[str, typing.Any]:
         return dataclasses.asdict(self)
@@ -58,10 +62,14 @@ CONFIGS = {
                          checkpoint_every_iterations=100),
     "cpu": TrainConfig("cpu", PAPER_PPO.replace(rollout_steps=64, total_env_steps=300_000_000, epochs=4,
                                                 minibatches=4, hidden=(64, 64)),
-                       0.25, 0.25, eval_every_iterations=100, eval_episodes=500, checkpoint_every_iterations=20),
+                       0.25, 0.25, eval_every_iterations=100, eval_episodes=500, checkpoint_every_iterations=20,
+                       imitation=imitation.ImitationConfig("pp", "apf", episodes_per_pairing=1024, fit_steps=8000,
+                                                           batch_size=4096, learning_rate=1e-3)),
     "smoke": TrainConfig("smoke", PAPER_PPO.replace(num_envs=64, rollout_steps=16, total_env_steps=64 * 16 * 4,
                                                     epochs=2, minibatches=2, hidden=(32, 32)),
-                         0.25, 0.25, eval_every_iterations=2, eval_episodes=16, checkpoint_every_iterations=2),
+                         0.25, 0.25, eval_every_iterations=2, eval_episodes=16, checkpoint_every_iterations=2,
+                         imitation=imitation.ImitationConfig("pp", "apf", episodes_per_pairing=4, fit_steps=20,
+                                                             batch_size=256, learning_rate=1e-3)),
 }
 
 
@@ -82,9 +90,15 @@ def metadata(cfg: TrainConfig, arena: str, p: params_mod.Params, iteration: int)
 
 
 def config_from_meta(meta: dict[str, typing.Any]) -> TrainConfig:
-    c = dict(meta["config"])
-    c["ppo"] = ppo.PPOConfig(**{**c["ppo"], "hidden": tuple(c["ppo"]["hidden"])})
-    return TrainConfig(**c)
+    try:
+        c = dict(meta["config"])
+        c["ppo"] = ppo.PPOConfig(**{**c["ppo"], "hidden": tuple(c["ppo"]["hidden"])})
+        if c.get("imitation") is not None:
+            c["imitation"] = imitation.ImitationConfig(**c["imitation"])
+        return TrainConfig(**c)
+    except (KeyError, TypeError) as err:
+        raise checkpoint.CheckpointError(f"checkpoint configuration does not match this netcatch version: {err}") \
+            from None
 
 
 def load_run(path: Path, p: params_mod.Params) -> tuple[dict[str, typing.Any], TrainConfig, ppo.TrainState]:
@@ -205,6 +219,9 @@ def train(cfg: TrainConfig, arena: str, out: Path, resume: bool, seed: int, p: p
         if ckpt.exists():
             raise checkpoint.CheckpointError(f"{ckpt} exists: pass --resume to continue it, or another --out")
         state = init(jax.random.PRNGKey(seed))
+        if cfg.imitation is not None:
+            state = imitation.warm_start(state, cfg.ppo.hidden, p, arena, cfg.imitation, seed,
+                                         log=lambda m: print(m, file=sys.stderr) if show_progress else None)
     out.mkdir(parents=True, exist_ok=True)
     state = place_on_devices(state)
     step = jax.jit(iteration)
