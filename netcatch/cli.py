@@ -15,6 +15,7 @@ commands:
   eval          seeded episodes of a pursuer against an evader, with the paper's metrics
   table         every pairing in one or both arenas, in the seed paper's layout, beside its numbers
   demo          SE(3) controller flying the model through waypoints, printing tracking error
+  export        a checkpoint's actor as C (float32 or integer-only int8), with self-test vectors
   params        check params.toml; generate the C header or docs/parameters.md
 """
 
@@ -58,6 +59,10 @@ def main(argv: list[str] | None = None) -> int:
         from netcatch.training import demo
 
         return demo.main(rest)
+    if command == "export":
+        from netcatch.export import exporter
+
+        return exporter.main(rest)
     if command == "params":
         from netcatch import codegen
 

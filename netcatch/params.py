@@ -154,6 +154,16 @@ class BaselineParams:
 
 
 @dataclass(frozen=True)
+class FirmwareParams:
+    control_period_s: float = _doc("flight-computer control step (the policy runs once per period)", positive=True)
+    stale_input_periods: int = _doc("no fresh state for this many periods: failsafe", positive=True)
+    failsafe_hover_s: float = _doc("failsafe holds a level hover command this long, then motors off", positive=True)
+    position_limit_m: float = _doc("a state farther than this from the origin is out of range", positive=True)
+    velocity_limit_m_s: float = _doc("a speed above this is out of range", positive=True)
+    quaternion_norm_tolerance: float = _doc("| |q| - 1 | above this is out of range", positive=True)
+
+
+@dataclass(frozen=True)
 class Params:
     sim: SimParams
     vehicle: VehicleParams
@@ -168,6 +178,7 @@ class Params:
     arena_large: ArenaParams
     reward: RewardParams
     baselines: BaselineParams
+    firmware: FirmwareParams
 
     def arena(self, name: str) -> ArenaParams:
         """The named arena configuration: "small" or "large"."""

@@ -146,6 +146,33 @@ def run_episodes(params: params_mod.Params, arena_name: str, pursuer: typing.Any
     return np.concatenate(reasons), np.concatenate(lengths)
 
 
+def record_episodes(params: params_mod.Params, arena_name: str, pursuer: typing.Any, evader: typing.Any,
+                    episodes: int, seed: int) -> tuple[typing.Any, typing.Any, typing.Any]:
+    """Whole seeded episodes with every step kept: observations (T, B, 2, 24), the actions both policies
+    took (T, B, 2, 4) and alive (T, B), False from the step after an episode ended."""
+    import jax
+    import jax.numpy as jnp
+
+    @jax.jit
+    def run(keys: jax.Array) -> tuple[jax.Array, jax.Array, jax.Array]:
+        start = start_episodes(params, arena_name, pursuer, evader, keys)
+
+        def body(carry: tuple, t: jax.Array) -> tuple[tuple, tuple[jax.Array, jax.Array, jax.Array]]:
+            eps, alive = carry
+            _, obs, pol_p, pol_e, act_keys = eps
+            k = jax.vmap(lambda kk: jax.random.fold_in(kk, t))(act_keys)
+            _, a_p = pursuer.act(pol_p, obs[:, 0], k)
+            _, a_e = evader.act(pol_e, obs[:, 1], k)
+            eps, result = advance_episodes(params, arena_name, pursuer, evader, eps, t)
+            return (eps, alive & ~result.done), (obs, jnp.stack([a_p, a_e], 1), alive)
+
+        alive0 = jnp.ones(keys.shape[0], bool)
+        _, recorded = jax.lax.scan(body, (start, alive0), jnp.arange(params.episode_steps))
+        return recorded
+
+    return run(episode_keys(seed, jnp.arange(episodes)))
+
+
 def evaluate(params: params_mod.Params, arena_name: str, pursuer_spec: str, evader_spec: str, episodes: int,
              seed: int, chunk: int = 2000, show_progress: bool = True) -> dict[str, typing.Any]:
     """Run a pairing and return the JSON-ready metrics, with config, seed, timing and versions."""

@@ -54,35 +54,13 @@ def demonstrations(params: Params, arena_name: str, pursuer_teacher: str, evader
                    for q in policies.PURSUER_HEURISTICS])
     out: dict[str, list] = {"pursuer_obs": [], "pursuer_action": [], "evader_obs": [], "evader_action": []}
     for index, (role, pursuer, evader) in enumerate(pairings):
-        obs, actions, alive = _record(params, arena_name, pursuer, evader, episodes_per_pairing, seed + index)
+        obs, actions, alive = evaluate.record_episodes(params, arena_name, pursuer, evader, episodes_per_pairing,
+                                                      seed + index)
         column = task.PURSUER if role == "pursuer" else task.EVADER
         keep = np.asarray(alive).reshape(-1)
         out[f"{role}_obs"].append(np.asarray(obs[:, :, column]).reshape(-1, task.OBS_SIZE)[keep])
         out[f"{role}_action"].append(np.asarray(actions[:, :, column]).reshape(-1, 4)[keep])
     return {k: np.concatenate(v) for k, v in out.items()}
-
-
-def _record(params: Params, arena_name: str, pursuer: typing.Any, evader: typing.Any, episodes: int,
-            seed: int) -> tuple[Array, Array, Array]:
-    """(obs (T, B, 2, 24), actions (T, B, 2, 4), alive (T, B)) of B seeded episodes."""
-
-    @jax.jit
-    def run(keys: Array) -> tuple[Array, Array, Array]:
-        start = evaluate.start_episodes(params, arena_name, pursuer, evader, keys)
-
-        def body(carry: tuple, t: Array) -> tuple[tuple, tuple[Array, Array, Array]]:
-            eps, alive = carry
-            _, obs, pol_p, pol_e, act_keys = eps
-            _, a_p = pursuer.act(pol_p, obs[:, 0], act_keys)
-            _, a_e = evader.act(pol_e, obs[:, 1], act_keys)
-            eps, result = evaluate.advance_episodes(params, arena_name, pursuer, evader, eps, t)
-            return (eps, alive & ~result.done), (obs, jnp.stack([a_p, a_e], 1), alive)
-
-        alive0 = jnp.ones(keys.shape[0], bool)
-        _, recorded = jax.lax.scan(body, (start, alive0), jnp.arange(params.episode_steps))
-        return recorded
-
-    return run(evaluate.episode_keys(seed, jnp.arange(episodes)))
 
 
 def fit(actor: ppo.Actor, actor_params: typing.Any, obs: np.ndarray, actions: np.ndarray, cfg: ImitationConfig,

@@ -1,0 +1,359 @@
+"""`netcatch export`: a trained checkpoint's actor as portable C, float32 or integer-only (export.md).
+
+DIR receives nc_model.h (every constant: weights as hex floats or integers, scales, shapes, the model
+fingerprint, the source config, self-test vectors, flash and RAM bytes), the policy kernel of the
+variant with its interface (copied from firmware/policy/, the one source of that code), model.json
+(the same numbers for the Python twin and `netcatch eval --pursuer DIR`) and calibration.json (where
+the int8 scales came from). The same checkpoint gives byte-identical files.
+"""
+
+from __future__ import annotations
+
+import argparse
+import hashlib
+import json
+import sys
+import typing
+import zlib
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from netcatch import params as params_mod
+from netcatch.codegen import params_fingerprint, write_atomic
+from netcatch.export import fixed_point
+
+REPO = Path(__file__).resolve().parents[1]
+KERNEL_DIR = REPO / "firmware" / "policy"
+VARIANTS = ("float", "int8")
+SELFTEST_N = 8
+FLT_MIN = np.float32(1.17549435e-38)
+
+
+class ExportError(ValueError):
+    """A checkpoint or export directory that cannot be used; the message names the problem."""
+
+
+@dataclass(frozen=True)
+class FloatActor:
+    """The deployed part of an actor: MLP kernels (n_in, n_out) and biases, the mean head last (4 outputs)."""
+
+    kernels: tuple[np.ndarray, ...]
+    biases: tuple[np.ndarray, ...]
+    hidden: tuple[int, ...]
+    source: dict[str, typing.Any]  # checkpoint provenance
+
+
+def flush_denormals(x: np.ndarray) -> np.ndarray:
+    x = np.asarray(x, np.float32)
+    return np.where(np.abs(x) < FLT_MIN, np.float32(0.0) * x, x).astype(np.float32)
+
+
+def load_actor(checkpoint_path: Path, role: str, p: params_mod.Params) -> FloatActor:
+    from netcatch.training import checkpoint, train
+
+    try:
+        meta, cfg, state = train.load_run(checkpoint_path, p)
+    except (checkpoint.CheckpointError, OSError) as err:
+        raise ExportError(str(err)) from None
+    actor = state.params["actor"]["params"]
+    index = 0 if role == "pursuer" else 1
+    layers = [f"Dense_{i}" for i in range(len(cfg.ppo.hidden) + 1)]
+    if set(actor) != {*layers, f"Dense_{len(layers)}"}:
+        raise ExportError(f"{checkpoint_path}: actor layers {sorted(actor)} are not an MLP of "
+                          f"{cfg.ppo.hidden} with mean and log-std heads")
+    kernels = tuple(flush_denormals(np.asarray(actor[n]["kernel"])[index]) for n in layers)
+    biases = tuple(flush_denormals(np.asarray(actor[n]["bias"])[index]) for n in layers)
+    if kernels[0].shape[0] != 24 or kernels[-1].shape[1] != 4:
+        raise ExportError(f"{checkpoint_path}: actor maps {kernels[0].shape[0]} -> {kernels[-1].shape[1]} values, "
+                          "the firmware needs 24 observations -> 4 action means")
+    source = {"checkpoint": checkpoint_path.name, "sha256": hashlib.sha256(checkpoint_path.read_bytes()).hexdigest(),
+              "role": role, "arena": meta["arena"], "env_steps": meta["env_steps"], "config": meta["config"]["name"],
+              "git_commit": meta["git_commit"], "jax_version": meta["jax_version"],
+              "params_fingerprint": meta["params_fingerprint"], "export_params_fingerprint": params_fingerprint(p)}
+    return FloatActor(kernels, biases, tuple(cfg.ppo.hidden), source)
+
+
+def float_reference(actor: FloatActor, p: params_mod.Params) -> typing.Callable[[np.ndarray], np.ndarray]:
+    """Batch-1 jax.jit of obs (24,) -> command (4,): the function the float kernel equals bit for bit."""
+    import jax
+    import jax.numpy as jnp
+
+    from netcatch.training import quadrotor
+
+    kernels = [jnp.asarray(k) for k in actor.kernels]
+    biases = [jnp.asarray(b) for b in actor.biases]
+
+    @jax.jit
+    def command(obs: jax.Array) -> jax.Array:
+        x = obs
+        for k, b in zip(kernels[:-1], biases[:-1], strict=True):
+            x = jax.nn.relu(jnp.dot(x, k) + b)
+        mean = jnp.dot(x, kernels[-1]) + biases[-1]
+        return quadrotor.command_from_normalised(p, jnp.tanh(mean))
+
+    return lambda obs: np.asarray(command(jnp.asarray(obs, jnp.float32)))
+
+
+def calibration_observations(checkpoint_path: Path, role: str, p: params_mod.Params, arena: str,
+                             episodes: int, seed: int) -> tuple[np.ndarray, dict[str, typing.Any]]:
+    """Observations the float policy sees in evaluation rollouts against both heuristics of the other role."""
+    from netcatch.training import evaluate, policies, train
+
+    learned = train.LearnedPolicy(checkpoint_path, role, p, arena)
+    opponents = policies.EVADER_HEURISTICS if role == "pursuer" else policies.PURSUER_HEURISTICS
+    column = 0 if role == "pursuer" else 1
+    chunks = []
+    for i, name in enumerate(opponents):
+        other = policies.HeuristicPolicy(name, p, p.arena(arena))
+        pursuer, evader = (learned, other) if role == "pursuer" else (other, learned)
+        obs, _, alive = evaluate.record_episodes(p, arena, pursuer, evader, episodes, seed + i)
+        chunks.append(np.asarray(obs)[:, :, column][np.asarray(alive)])
+    obs = np.concatenate(chunks).astype(np.float32)
+    provenance = {"source": "evaluation rollouts of the float policy", "role": role, "arena": arena,
+                  "opponents": list(opponents), "episodes_per_opponent": episodes, "seed": seed,
+                  "samples": len(obs)}
+    return obs, provenance
+
+
+# ----------------------------------------------------------------------------------------------
+# C emission
+# ----------------------------------------------------------------------------------------------
+
+
+def _hex_floats(values: np.ndarray) -> list[str]:
+    return [f"{float(v).hex()}f" if v != 0 or not np.signbit(v) else "-0x0p+0f" for v in
+            np.asarray(values, np.float32).reshape(-1)]
+
+
+def _ints(values: np.ndarray) -> list[str]:
+    return [str(int(v)) for v in np.asarray(values).reshape(-1)]
+
+
+def _array(ctype: str, name: str, items: list[str], row: int | None = None) -> str:
+    """A static const C array; with `row`, two-dimensional [len / row][row], one braced row per line."""
+    if row is not None:
+        rows = [items[i:i + row] for i in range(0, len(items), row)]
+        text = ",\n".join("    {" + ", ".join(r) + "}" for r in rows)
+        return f"static const {ctype} {name}[{len(rows)}][{row}] = {{\n{text}\n}};\n"
+    lines, line = [], "   "
+    for item in items:
+        if len(line) + len(item) + 2 > 110:
+            lines.append(line)
+            line = "   "
+        line += f" {item},"
+    lines.append(line)
+    return f"static const {ctype} {name}[{len(items)}] = {{\n" + "\n".join(lines) + "\n};\n"
+
+
+def _blob_bytes(arrays: list[np.ndarray]) -> bytes:
+    return b"".join(np.ascontiguousarray(a).astype(a.dtype.newbyteorder("<")).tobytes() for a in arrays)
+
+
+def _c_string(text: str) -> str:
+    return json.dumps(text)  # a JSON string literal is a valid C string literal for ASCII text
+
+
+@dataclass(frozen=True)
+class Export:
+    files: dict[str, str]  # name -> content
+    flash_bytes: int
+    ram_bytes: int
+    fingerprint: str
+
+
+def build_float(actor: FloatActor, p: params_mod.Params, selftest_obs: np.ndarray) -> Export:
+    from netcatch.training import quadrotor
+
+    low, high = (np.asarray(v, np.float32) for v in quadrotor.action_low_high(p))
+    span = (high - low).astype(np.float32)  # float32 subtraction, as jnp does on the constants
+    weights = [np.ascontiguousarray(k.T) for k in actor.kernels]  # (n_out, n_in)
+    weights[-1], biases = weights[-1][:4], [*actor.biases[:-1], actor.biases[-1][:4]]
+    reference = float_reference(actor, p)
+    selftest_cmd = np.stack([reference(o) for o in selftest_obs]).astype(np.float32)
+    blobs = [a for w, b in zip(weights, biases, strict=True) for a in (w.astype(np.float32), b.astype(np.float32))]
+    blobs += [low, span, high]
+    body = []
+    layer_entries = []
+    for i, (w, b) in enumerate(zip(weights, biases, strict=True)):
+        body.append(_array("float", f"nc_model_w{i}", _hex_floats(w)))
+        body.append(_array("float", f"nc_model_b{i}", _hex_floats(b)))
+        relu = int(i < len(weights) - 1)
+        layer_entries.append(f"    {{{w.shape[1]}, {w.shape[0]}, {relu}, nc_model_w{i}, nc_model_b{i}}},")
+    body.append(_array("float", "nc_model_command_low", _hex_floats(low)))
+    body.append(_array("float", "nc_model_command_span", _hex_floats(span)))
+    body.append(_array("float", "nc_model_command_high", _hex_floats(high)))
+    body.append(_array("float", "nc_model_selftest_obs", _hex_floats(selftest_obs), 24))
+    body.append(_array("float", "nc_model_selftest_command", _hex_floats(selftest_cmd), 4))
+    body.append("static const nc_dense_f32 nc_model_layers[NC_MODEL_N_LAYERS] = {\n" + "\n".join(layer_entries)
+                + "\n};\n")
+    names = [f"nc_model_{k}{i}" for i in range(len(weights)) for k in ("w", "b")]
+    names += ["nc_model_command_low", "nc_model_command_span", "nc_model_command_high"]
+    return _assemble("float", actor, weights, blobs, names, body, selftest_obs, selftest_cmd, {}, 4)
+
+
+def build_int8(actor: FloatActor, p: params_mod.Params, model: fixed_point.Int8Model, selftest_obs: np.ndarray,
+               calibration: dict[str, typing.Any]) -> Export:
+    selftest_q16 = fixed_point.obs_to_q16(selftest_obs)
+    selftest_cmd = fixed_point.forward(model, selftest_q16)
+    span = model.command_span_q16.astype(np.int32)
+    blobs = [model.input_m0, model.input_shift]
+    names = ["nc_model_input_m0", "nc_model_input_shift"]
+    body = [_array("int32_t", "nc_model_input_m0", _ints(model.input_m0)),
+            _array("int32_t", "nc_model_input_shift", _ints(model.input_shift))]
+    layer_entries = []
+    n_layers = len(model.weights)
+    for i in range(n_layers):
+        tables = {"w": ("int8_t", model.weights[i]), "b": ("int32_t", model.biases[i]),
+                  "m0": ("int32_t", model.m0[i]), "shift": ("int32_t", model.shift[i])}
+        for key, (ctype, values) in tables.items():
+            body.append(_array(ctype, f"nc_model_{key}{i}", _ints(values)))
+            blobs.append(values)
+            names.append(f"nc_model_{key}{i}")
+        relu = int(i < n_layers - 1)
+        out_zero = model.output_zero[i] if relu else 0
+        w = model.weights[i]
+        layer_entries.append(f"    {{{w.shape[1]}, {w.shape[0]}, {relu}, {model.input_zero[i]}, {out_zero}, "
+                             f"nc_model_w{i}, nc_model_b{i}, nc_model_m0{i}, nc_model_shift{i}}},")
+    extra = {"tanh_q15": model.tanh_table, "command_low_q16": model.command_low_q16,
+             "command_span_q16": span, "command_high_q16": model.command_high_q16}
+    for key, values in extra.items():
+        body.append(_array("int32_t", f"nc_model_{key}", _ints(values)))
+        blobs.append(values.astype(np.int32))
+        names.append(f"nc_model_{key}")
+    body.append(_array("int32_t", "nc_model_selftest_obs_q16", _ints(selftest_q16), 24))
+    body.append(_array("int32_t", "nc_model_selftest_command_q16", _ints(selftest_cmd), 4))
+    body.append("static const nc_dense_i8 nc_model_layers[NC_MODEL_N_LAYERS] = {\n" + "\n".join(layer_entries)
+                + "\n};\n")
+    defines = {"NC_MODEL_TANH_TABLE_SIZE": fixed_point.TANH_TABLE_SIZE}
+    return _assemble("int8", actor, list(model.weights), blobs, names, body, selftest_obs, selftest_cmd, defines, 4,
+                     model=model, calibration=calibration)
+
+
+def _assemble(variant: str, actor: FloatActor, weights: list[np.ndarray], blobs: list[np.ndarray], names: list[str],
+              body: list[str], selftest_obs: np.ndarray, selftest_cmd: np.ndarray, defines: dict[str, int],
+              activation_bytes: int, model: fixed_point.Int8Model | None = None,
+              calibration: dict[str, typing.Any] | None = None) -> Export:
+    blob = _blob_bytes(blobs)
+    crc = zlib.crc32(blob)
+    fingerprint = hashlib.sha256(variant.encode() + blob).hexdigest()[:16]
+    max_width = max(max(w.shape) for w in weights)
+    macs = sum(int(w.size) for w in weights)
+    flash = len(blob) + selftest_obs.nbytes + selftest_cmd.nbytes
+    ram = 2 * max_width * activation_bytes
+    source = json.dumps(actor.source, sort_keys=True)
+    widths = " ".join(str(w.shape[1]) for w in weights) + f" {weights[-1].shape[0]}"
+    head = [
+        f"/* Generated by `netcatch export --variant {variant}` from {actor.source['checkpoint']}: do not edit. */",
+        "#ifndef NC_MODEL_H", "#define NC_MODEL_H", "", '#include "nc_policy.h"', "",
+        f"#define NC_MODEL_VARIANT_INT8 {int(variant == 'int8')}",
+        f"#define NC_MODEL_FINGERPRINT {_c_string(fingerprint)}",
+        f"#define NC_MODEL_SOURCE {_c_string(source)}",
+        f"#define NC_MODEL_PARAMS_FINGERPRINT {_c_string(actor.source['export_params_fingerprint'])}",
+        f"#define NC_MODEL_ARENA_LARGE {int(actor.source['arena'] == 'large')}",
+        f"#define NC_MODEL_N_LAYERS {len(weights)}",
+        f"#define NC_MODEL_LAYER_WIDTHS {_c_string(widths)}",
+        f"#define NC_MODEL_MAX_WIDTH {max_width}",
+        f"#define NC_MODEL_MACS {macs}",
+        f"#define NC_MODEL_FLASH_BYTES {flash} /* constant tables incl. self-test vectors; code not counted */",
+        f"#define NC_MODEL_RAM_BYTES {ram} /* two activation buffers */",
+        f"#define NC_MODEL_CRC32 0x{crc:08X}u",
+        f"#define NC_MODEL_SELFTEST_N {SELFTEST_N}",
+        *(f"#define {k} {v}" for k, v in defines.items()), "",
+    ]
+    blob_table = ("static const nc_blob nc_model_blobs[] = {\n"
+                  + "\n".join(f"    {{{n}, sizeof {n}}}," for n in names) + "\n};\n")
+    header = "\n".join(head) + "\n".join(body) + blob_table + "\n#endif\n"
+    model_json: dict[str, typing.Any] = {"variant": variant, "fingerprint": fingerprint, "source": actor.source,
+                                         "hidden": list(actor.hidden), "crc32": crc, "macs": macs,
+                                         "flash_bytes": flash, "ram_bytes": ram}
+    if model is not None:
+        model_json["int8"] = {
+            "input_m0": model.input_m0.tolist(), "input_shift": model.input_shift.tolist(),
+            "weights": [w.tolist() for w in model.weights], "biases": [b.tolist() for b in model.biases],
+            "m0": [m.tolist() for m in model.m0], "shift": [s.tolist() for s in model.shift],
+            "input_zero": list(model.input_zero), "output_zero": list(model.output_zero),
+            "tanh_table": model.tanh_table.tolist(), "command_low_q16": model.command_low_q16.tolist(),
+            "command_span_q16": model.command_span_q16.tolist(), "command_high_q16": model.command_high_q16.tolist(),
+            "scales": model.scales,
+        }
+    else:
+        model_json["float"] = {"kernels": [[[float(v).hex() for v in row] for row in k] for k in actor.kernels],
+                               "biases": [[float(v).hex() for v in b] for b in actor.biases]}
+    files = {"nc_model.h": header, "model.json": json.dumps(model_json, indent=1, sort_keys=True) + "\n"}
+    if calibration is not None:
+        files["calibration.json"] = json.dumps(calibration, indent=1, sort_keys=True) + "\n"
+    for name in ("nc_policy.h", f"nc_policy_{variant}.c", "nc_crc32.c"):
+        files[name] = (KERNEL_DIR / name).read_text()
+    return Export(files, flash, ram, fingerprint)
+
+
+def export(checkpoint_path: Path, variant: str, out: Path, p: params_mod.Params, role: str = "pursuer",
+           calibration_episodes: int = 64, seed: int = 0) -> Export:
+    if variant not in VARIANTS:
+        raise ExportError(f"variant {variant!r} is not one of {VARIANTS}")
+    actor = load_actor(checkpoint_path, role, p)
+    arena = actor.source["arena"]
+    obs, provenance = calibration_observations(checkpoint_path, role, p, arena, calibration_episodes, seed)
+    selftest_obs = obs[np.linspace(0, len(obs) - 1, SELFTEST_N).astype(int)]
+    if variant == "float":
+        result = build_float(actor, p, selftest_obs)
+    else:
+        from netcatch.training import quadrotor
+
+        low, high = quadrotor.action_low_high(p)
+        model = fixed_point.quantise(list(actor.kernels), list(actor.biases), obs, low, high)
+        result = build_int8(actor, p, model, selftest_obs, provenance)
+    out.mkdir(parents=True, exist_ok=True)
+    for name, text in sorted(result.files.items()):
+        write_atomic(out / name, text)
+    return result
+
+
+def load_int8(directory: Path) -> fixed_point.Int8Model:
+    """The integer model of an int8 export directory (for the Python twin and closed-loop evaluation)."""
+    path = directory / "model.json"
+    try:
+        m = json.loads(path.read_text())
+    except (OSError, json.JSONDecodeError) as err:
+        raise ExportError(f"{path}: cannot read an export's model.json ({err})") from None
+    if m.get("variant") != "int8":
+        raise ExportError(f"{path}: a {m.get('variant')!r} export, not int8")
+    q = m["int8"]
+    return fixed_point.Int8Model(
+        input_m0=np.array(q["input_m0"], np.int32), input_shift=np.array(q["input_shift"], np.int32),
+        weights=tuple(np.array(w, np.int8) for w in q["weights"]),
+        biases=tuple(np.array(b, np.int32) for b in q["biases"]),
+        m0=tuple(np.array(x, np.int32) for x in q["m0"]), shift=tuple(np.array(x, np.int32) for x in q["shift"]),
+        input_zero=tuple(q["input_zero"]), output_zero=tuple(q["output_zero"]),
+        tanh_table=np.array(q["tanh_table"], np.int32), command_low_q16=np.array(q["command_low_q16"], np.int32),
+        command_span_q16=np.array(q["command_span_q16"], np.int64),
+        command_high_q16=np.array(q["command_high_q16"], np.int32), scales=q["scales"],
+    )
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(prog="netcatch export", description=__doc__.split("\n\n")[0],
+                                     epilog=__doc__.split("\n\n", 1)[1],
+                                     formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--checkpoint", type=Path, required=True, help="training checkpoint (netcatch train)")
+    parser.add_argument("--variant", choices=VARIANTS, required=True)
+    parser.add_argument("--out", type=Path, required=True, help="output folder")
+    parser.add_argument("--role", choices=("pursuer", "evader"), default="pursuer")
+    parser.add_argument("--calibration-episodes", type=int, default=64,
+                        help="evaluation episodes per heuristic opponent for calibration and self-test vectors")
+    parser.add_argument("--params", type=Path, default=None, help="parameter file (default: params.toml)")
+    args = parser.parse_args(argv)
+    try:
+        p = params_mod.load(args.params)
+        result = export(args.checkpoint, args.variant, args.out, p, args.role, args.calibration_episodes)
+    except (params_mod.ParamsError, ExportError) as err:
+        print(f"netcatch export: error: {err}", file=sys.stderr)
+        return 2
+    for name in sorted(result.files):
+        print(f"wrote {args.out / name}")
+    print(f"{args.variant} policy {result.fingerprint}: flash {result.flash_bytes:,} bytes (constants), "
+          f"RAM {result.ram_bytes:,} bytes (activations)")
+    return 0
+

@@ -1,0 +1,45 @@
+# The flight-computer policy runtime: host and Cortex-M4F builds of one exported model.
+#   make -C firmware MODEL_DIR=../build/export/float OUT=../build/firmware/float host m4f
+# MODEL_DIR is a `netcatch export` folder (its nc_model.h); the kernels come from policy/.
+# The top-level Makefile passes the paths and the generated parameter header.
+MODEL_DIR ?= ../build/export/float
+OUT ?= ../build/firmware/$(notdir $(MODEL_DIR))
+PARAMS_INCLUDE ?= ../build/include
+VARIANT := $(shell grep -q 'NC_MODEL_VARIANT_INT8 1' $(MODEL_DIR)/nc_model.h 2>/dev/null && echo int8 || echo float)
+
+# -ffp-contract=off: the float kernel's fmaf calls are the only fused operations (bit-exactness);
+# never -ffast-math.
+WARN := -std=c99 -Wall -Wextra -Werror -pedantic -Wshadow -Wstrict-prototypes -ffp-contract=off
+INCLUDES := -Ipolicy -Icore -I$(MODEL_DIR) -I$(PARAMS_INCLUDE)
+POLICY_SRC := policy/nc_policy_$(VARIANT).c policy/nc_crc32.c
+CORE_SRC := core/nc_fc.c core/nc_vectors.c
+HOST_OPT ?= -O2
+SANITIZE := -O1 -g -fsanitize=address,undefined -fno-sanitize-recover=all -fno-omit-frame-pointer
+
+M4F_CC := arm-none-eabi-gcc
+M4F_FLAGS := -mcpu=cortex-m4 -mthumb -mfpu=fpv4-sp-d16 -mfloat-abi=hard -O2 -ffunction-sections -fdata-sections
+M4F_LINK := -T ports/m4f/m4f.ld -nostartfiles --specs=rdimon.specs -Wl,--gc-sections
+
+HOST_BINS := $(OUT)/host/nc_policy $(OUT)/host/nc_fc_test
+SAN_BINS := $(OUT)/host-sanitize/nc_policy $(OUT)/host-sanitize/nc_fc_test
+DEPS := $(POLICY_SRC) $(CORE_SRC) $(wildcard policy/*.h core/*.h) $(MODEL_DIR)/nc_model.h
+
+.PHONY: host sanitize m4f all
+all: host sanitize m4f
+host: $(HOST_BINS)
+sanitize: $(SAN_BINS)
+m4f: $(OUT)/m4f/nc_firmware.elf
+
+$(OUT)/host/%: ports/host/%_main.c $(DEPS)
+	@mkdir -p $(dir $@)
+	$(CC) $(WARN) $(HOST_OPT) $(INCLUDES) $(POLICY_SRC) $(CORE_SRC) $< -lm -o $@
+
+$(OUT)/host-sanitize/%: ports/host/%_main.c $(DEPS)
+	@mkdir -p $(dir $@)
+	$(CC) $(WARN) $(SANITIZE) $(INCLUDES) $(POLICY_SRC) $(CORE_SRC) $< -lm -o $@
+
+$(OUT)/m4f/nc_firmware.elf: ports/m4f/main.c ports/m4f/startup.c ports/m4f/m4f.ld $(DEPS)
+	@mkdir -p $(dir $@)
+	$(M4F_CC) $(WARN) $(M4F_FLAGS) $(INCLUDES) $(POLICY_SRC) $(CORE_SRC) ports/m4f/main.c ports/m4f/startup.c \
+		$(M4F_LINK) -lm -o $@
+	arm-none-eabi-size $@ | tee $(OUT)/m4f/size.txt

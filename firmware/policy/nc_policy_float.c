@@ -1,0 +1,105 @@
+/* Float32 reference kernel, bit-exact against batch-1 jax.jit (jax 0.10.2, XLA:CPU on x86-64 with FMA).
+ *
+ * The recipe (export.md section 4): each output is a sequential dot product from 0 with fmaf, the bias
+ * added after it; ReLU as max(x, 0); tanh as XLA's rational approximation (fmaf Horner steps, its clamp
+ * and small/large-argument branches); the box mapping as fmaf(0.5 (a + 1), high - low, low) then a clip.
+ * Inputs are flushed to zero below FLT_MIN like XLA:CPU (denormals-are-zero); the exporter flushes the
+ * weights. Build with -ffp-contract=off, never -ffast-math: the compiler must not re-fuse or reorder.
+ */
+#include <math.h>
+#include <string.h>
+
+#include "nc_policy.h"
+#include "nc_model.h"
+
+#if NC_MODEL_VARIANT_INT8
+#error "nc_policy_float.c needs a float export (netcatch export --variant float)"
+#endif
+
+static float nc_activation_a[NC_MODEL_MAX_WIDTH];
+static float nc_activation_b[NC_MODEL_MAX_WIDTH];
+
+static float nc_flush_denormal(float x)
+{
+    return fabsf(x) < 1.17549435e-38f ? 0.0f * x : x;
+}
+
+static float nc_bits_to_float(uint32_t bits)
+{
+    float f;
+    memcpy(&f, &bits, sizeof f);
+    return f;
+}
+
+/* XLA:CPU's tanh (its LLVM IR, with the multiply-adds the backend fuses into FMA). */
+static float nc_tanh_xla(float x)
+{
+    static const uint32_t numerator[7] = {0xA59F25C0u, 0x2A61337Eu, 0xAEBD37FFu, 0x335C0041u,
+                                          0x3779434Au, 0x3A270DEDu, 0x3BA059DCu};
+    static const uint32_t denominator[4] = {0x35A0D3D8u, 0x38F895D6u, 0x3B14AA05u, 0x3BA059DDu};
+    const float clamp = nc_bits_to_float(0x40FFF644u); /* 7.99881172 */
+    float ax = fabsf(x);
+    float xc = x < -clamp ? -clamp : x;
+    xc = xc > clamp ? clamp : xc;
+    float x2 = xc * xc;
+    float p = fmaf(x2, nc_bits_to_float(numerator[0]), nc_bits_to_float(numerator[1]));
+    for (int i = 2; i < 7; i++) p = fmaf(x2, p, nc_bits_to_float(numerator[i]));
+    p = xc * p;
+    float q = fmaf(x2, nc_bits_to_float(denominator[0]), nc_bits_to_float(denominator[1]));
+    for (int i = 2; i < 4; i++) q = fmaf(x2, q, nc_bits_to_float(denominator[i]));
+    float r = p / q;
+    if (ax < 4.0e-4f) r = x;
+    if (ax >= 20.0f) r = copysignf(1.0f, x);
+    return r;
+}
+
+static void nc_dense(const nc_dense_f32 *layer, const float *in, float *out)
+{
+    for (uint16_t o = 0; o < layer->n_out; o++) {
+        const float *w = layer->weights + (size_t)o * layer->n_in;
+        float acc = 0.0f;
+        for (uint16_t k = 0; k < layer->n_in; k++) acc = fmaf(in[k], w[k], acc);
+        acc = nc_flush_denormal(acc + layer->bias[o]);
+        out[o] = layer->relu ? (acc > 0.0f ? acc : 0.0f) : acc;
+    }
+}
+
+void nc_policy_command(const float obs[NC_OBS_SIZE], float command[NC_CMD_SIZE])
+{
+    float *in = nc_activation_a, *out = nc_activation_b;
+    for (int k = 0; k < NC_OBS_SIZE; k++) in[k] = nc_flush_denormal(obs[k]);
+    for (int l = 0; l < NC_MODEL_N_LAYERS; l++) {
+        nc_dense(&nc_model_layers[l], in, out);
+        float *t = in;
+        in = out;
+        out = t;
+    }
+    for (int j = 0; j < NC_CMD_SIZE; j++) {
+        float a = nc_tanh_xla(in[j]);
+        float c = fmaf(0.5f * (a + 1.0f), nc_model_command_span[j], nc_model_command_low[j]);
+        c = c < nc_model_command_low[j] ? nc_model_command_low[j] : c;
+        command[j] = c > nc_model_command_high[j] ? nc_model_command_high[j] : c;
+    }
+}
+
+nc_selftest_result nc_policy_selftest(uint32_t max_ulp, uint32_t *worst_ulp)
+{
+    uint32_t crc = 0;
+    for (size_t i = 0; i < sizeof nc_model_blobs / sizeof nc_model_blobs[0]; i++)
+        crc = nc_crc32(crc, nc_model_blobs[i].data, nc_model_blobs[i].size);
+    uint32_t worst = 0;
+    for (int v = 0; v < NC_MODEL_SELFTEST_N; v++) {
+        float command[NC_CMD_SIZE];
+        nc_policy_command(nc_model_selftest_obs[v], command);
+        for (int j = 0; j < NC_CMD_SIZE; j++) {
+            uint32_t d = nc_float_ulp_distance(command[j], nc_model_selftest_command[v][j]);
+            worst = d > worst ? d : worst;
+        }
+    }
+    if (worst_ulp) *worst_ulp = worst;
+    if (crc != NC_MODEL_CRC32) return NC_SELFTEST_CRC_MISMATCH;
+    return worst > max_ulp ? NC_SELFTEST_VECTOR_MISMATCH : NC_SELFTEST_OK;
+}
+
+const char *nc_policy_fingerprint(void) { return NC_MODEL_FINGERPRINT; }
+const char *nc_policy_variant(void) { return "float"; }

@@ -1,0 +1,98 @@
+/* Integer-only reference kernel: int8 weights and activations, int32 accumulators, single-rounding
+ * requantisation, Q15 tanh table, Q16 action mapping (export/fixed_point.py is its twin, bit for bit).
+ * No float instruction on the inference path (nc_policy_command_q16); nc_policy_command converts at the
+ * edges for float callers.
+ */
+#include "nc_policy.h"
+#include "nc_model.h"
+
+#if !NC_MODEL_VARIANT_INT8
+#error "nc_policy_int8.c needs an int8 export (netcatch export --variant int8)"
+#endif
+
+static int32_t nc_activation_a[NC_MODEL_MAX_WIDTH];
+static int32_t nc_activation_b[NC_MODEL_MAX_WIDTH];
+
+/* (acc * M0 + 2^(shift - 1)) >> shift: one rounding (half up), 64-bit. */
+static int64_t nc_requantise(int64_t acc, int32_t m0, int32_t shift)
+{
+    return nc_shift_right_floor(acc * (int64_t)m0 + ((int64_t)1 << (shift - 1)), shift);
+}
+
+static int64_t nc_clamp64(int64_t v, int64_t lo, int64_t hi) { return v < lo ? lo : (v > hi ? hi : v); }
+
+static void nc_dense(const nc_dense_i8 *layer, const int32_t *in, int32_t *out, int last)
+{
+    for (uint16_t o = 0; o < layer->n_out; o++) {
+        const int8_t *w = layer->weights + (size_t)o * layer->n_in;
+        int32_t acc = layer->bias[o];
+        for (uint16_t k = 0; k < layer->n_in; k++) acc += (int32_t)w[k] * (in[k] - layer->input_zero);
+        int64_t y = nc_requantise(acc, layer->m0[o], layer->shift[o]);
+        out[o] = last ? (int32_t)nc_clamp64(y, -((int64_t)1 << 30), (int64_t)1 << 30)
+                      : (int32_t)nc_clamp64(y + layer->output_zero, layer->output_zero, 127);
+    }
+}
+
+/* Q12 -> Q15 by linear interpolation in the 257-entry table over [0, 8]; odd symmetry. */
+static int32_t nc_tanh_q15(int32_t pre_q12)
+{
+    const int step_bits = 7; /* Q12 units per table step (1/32) */
+    int64_t mag = pre_q12 < 0 ? -(int64_t)pre_q12 : (int64_t)pre_q12;
+    const int64_t top = (int64_t)(NC_MODEL_TANH_TABLE_SIZE - 1) << step_bits;
+    mag = mag > top ? top : mag;
+    int64_t idx = mag >> step_bits;
+    if (idx > NC_MODEL_TANH_TABLE_SIZE - 2) idx = NC_MODEL_TANH_TABLE_SIZE - 2;
+    int64_t frac = mag - (idx << step_bits);
+    int64_t lo = nc_model_tanh_q15[idx], hi = nc_model_tanh_q15[idx + 1];
+    int64_t y = lo + (((hi - lo) * frac + (1 << (step_bits - 1))) >> step_bits); /* >= 0 here */
+    return (int32_t)(pre_q12 < 0 ? -y : y);
+}
+
+void nc_policy_command_q16(const int32_t obs_q16[NC_OBS_SIZE], int32_t command_q16[NC_CMD_SIZE])
+{
+    int32_t *in = nc_activation_a, *out = nc_activation_b;
+    for (int k = 0; k < NC_OBS_SIZE; k++) {
+        int64_t x = nc_requantise(obs_q16[k], nc_model_input_m0[k], nc_model_input_shift[k]);
+        in[k] = (int32_t)nc_clamp64(x, -127, 127);
+    }
+    for (int l = 0; l < NC_MODEL_N_LAYERS; l++) {
+        nc_dense(&nc_model_layers[l], in, out, l == NC_MODEL_N_LAYERS - 1);
+        int32_t *t = in;
+        in = out;
+        out = t;
+    }
+    for (int j = 0; j < NC_CMD_SIZE; j++) {
+        int64_t a = nc_tanh_q15(in[j]);
+        int64_t c = nc_model_command_low_q16[j]
+                    + nc_shift_right_floor((a + (1 << 15)) * nc_model_command_span_q16[j] + (1 << 15), 16);
+        command_q16[j] = (int32_t)nc_clamp64(c, nc_model_command_low_q16[j], nc_model_command_high_q16[j]);
+    }
+}
+
+void nc_policy_command(const float obs[NC_OBS_SIZE], float command[NC_CMD_SIZE])
+{
+    int32_t obs_q16[NC_OBS_SIZE], command_q16[NC_CMD_SIZE];
+    for (int k = 0; k < NC_OBS_SIZE; k++) obs_q16[k] = nc_q16_from_float(obs[k]);
+    nc_policy_command_q16(obs_q16, command_q16);
+    for (int j = 0; j < NC_CMD_SIZE; j++) command[j] = (float)command_q16[j] / 65536.0f;
+}
+
+nc_selftest_result nc_policy_selftest(uint32_t max_ulp, uint32_t *worst_ulp)
+{
+    (void)max_ulp; /* integers: always exact */
+    uint32_t crc = 0;
+    for (size_t i = 0; i < sizeof nc_model_blobs / sizeof nc_model_blobs[0]; i++)
+        crc = nc_crc32(crc, nc_model_blobs[i].data, nc_model_blobs[i].size);
+    uint32_t mismatches = 0;
+    for (int v = 0; v < NC_MODEL_SELFTEST_N; v++) {
+        int32_t command_q16[NC_CMD_SIZE];
+        nc_policy_command_q16(nc_model_selftest_obs_q16[v], command_q16);
+        for (int j = 0; j < NC_CMD_SIZE; j++) mismatches += command_q16[j] != nc_model_selftest_command_q16[v][j];
+    }
+    if (worst_ulp) *worst_ulp = mismatches;
+    if (crc != NC_MODEL_CRC32) return NC_SELFTEST_CRC_MISMATCH;
+    return mismatches ? NC_SELFTEST_VECTOR_MISMATCH : NC_SELFTEST_OK;
+}
+
+const char *nc_policy_fingerprint(void) { return NC_MODEL_FINGERPRINT; }
+const char *nc_policy_variant(void) { return "int8"; }

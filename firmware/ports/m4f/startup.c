@@ -1,0 +1,34 @@
+/* Cortex-M4F start-up for the mps2-an386 board: vector table, .data/.bss set-up, FPU enable, main. */
+#include <stdint.h>
+#include <stdlib.h>
+
+extern uint32_t _stack_top, _data_load, _data_start, _data_end, _bss_start, _bss_end;
+int main(void);
+void nc_reset_handler(void);
+void nc_fault_handler(void);
+
+/* Initial stack pointer, reset, then NMI, HardFault, MemManage, BusFault and UsageFault. */
+__attribute__((section(".vectors"), used)) static const uintptr_t nc_vectors[16] = {
+    (uintptr_t)&_stack_top, (uintptr_t)nc_reset_handler, (uintptr_t)nc_fault_handler, (uintptr_t)nc_fault_handler,
+    (uintptr_t)nc_fault_handler, (uintptr_t)nc_fault_handler, (uintptr_t)nc_fault_handler,
+};
+
+void nc_fault_handler(void)
+{
+    exit(3); /* semihosting exit: QEMU ends with a failure status instead of hanging */
+}
+
+void nc_reset_handler(void)
+{
+    volatile uint32_t *cpacr = (volatile uint32_t *)0xE000ED88u;
+    *cpacr |= 0xFu << 20; /* CP10 and CP11 full access: the FPU, before any float instruction */
+    __asm__ volatile("dsb\n\tisb");
+    const uint32_t *src = &_data_load;
+    for (uint32_t *dst = &_data_start; dst < &_data_end;) *dst++ = *src++;
+    for (uint32_t *dst = &_bss_start; dst < &_bss_end;) *dst++ = 0;
+    exit(main());
+}
+
+/* newlib's exit calls these; linked with -nostartfiles there is no crti/crtn to provide them. */
+void _init(void) {}
+void _fini(void) {}
