@@ -171,7 +171,7 @@ class HeuristicPolicy:
 
 
 def load_policy(spec: str, role: typing.Literal["pursuer", "evader"], params: Params, arena_name: str) -> Policy:
-    """A heuristic by name, or a trained checkpoint by path."""
+    """A heuristic by name, a trained checkpoint by path, or a `netcatch export` folder (float or int8)."""
     names = PURSUER_HEURISTICS if role == "pursuer" else EVADER_HEURISTICS
     if spec in names:
         return HeuristicPolicy(spec, params, params.arena(arena_name))
@@ -181,7 +181,17 @@ def load_policy(spec: str, role: typing.Literal["pursuer", "evader"], params: Pa
                               f"{role} heuristics are {names}")
     path = Path(spec)
     if not path.exists():
-        raise PolicyLoadError(f"{role} '{spec}' is neither a heuristic {names} nor an existing checkpoint")
+        raise PolicyLoadError(f"{role} '{spec}' is neither a heuristic {names} nor an existing checkpoint "
+                              "or export folder")
+    if path.is_dir():
+        from netcatch.export import deployed, exporter
+
+        if not deployed.is_export_dir(path):
+            raise PolicyLoadError(f"{role} '{spec}' is a folder without an export (model.json, nc_model.h)")
+        try:
+            return deployed.ExportedPolicy(path, role, params, arena_name)
+        except exporter.ExportError as err:
+            raise PolicyLoadError(str(err)) from None
     from netcatch.training import checkpoint, train
 
     try:

@@ -22,7 +22,7 @@ import optax
 from flax import struct
 
 Array = jax.Array
-LOG_STD_MIN, LOG_STD_MAX = -5.0, 1.0
+LOG_STD_MIN = -5.0
 
 
 # ----------------------------------------------------------------------------------------------
@@ -45,6 +45,8 @@ class PPOConfig:
     value_coef: float
     max_grad_norm: float
     hidden: tuple[int, ...]  # MLP widths, actor and critic alike
+    log_std_init: float = -0.5  # initial pre-tanh log std of the actor
+    log_std_max: float = 1.0  # upper clip of the actor's log std
 
     @property
     def steps_per_iteration(self) -> int:
@@ -97,6 +99,8 @@ class Env(typing.Protocol):
 class Actor(nn.Module):
     hidden: tuple[int, ...]
     action_size: int = 4
+    log_std_init: float = -0.5
+    log_std_max: float = 1.0
 
     @nn.compact
     def __call__(self, obs: Array) -> tuple[Array, Array]:
@@ -105,8 +109,8 @@ class Actor(nn.Module):
             x = nn.relu(nn.Dense(width, kernel_init=nn.initializers.orthogonal(math.sqrt(2)))(x))
         mean = nn.Dense(self.action_size, kernel_init=nn.initializers.orthogonal(0.01))(x)
         log_std = nn.Dense(self.action_size, kernel_init=nn.initializers.orthogonal(0.01),
-                           bias_init=nn.initializers.constant(-0.5))(x)
-        return mean, jnp.clip(log_std, LOG_STD_MIN, LOG_STD_MAX)
+                           bias_init=nn.initializers.constant(self.log_std_init))(x)
+        return mean, jnp.clip(log_std, LOG_STD_MIN, self.log_std_max)
 
 
 class Critic(nn.Module):
@@ -213,7 +217,7 @@ class TrainState:
 
 def make_train(cfg: PPOConfig, env: Env) -> tuple[typing.Callable, typing.Callable]:
     """(init(key) -> TrainState, iteration(TrainState) -> (TrainState, metrics)); jit `iteration`."""
-    actor, critic = Actor(cfg.hidden), Critic(cfg.hidden)
+    actor, critic = Actor(cfg.hidden, log_std_init=cfg.log_std_init, log_std_max=cfg.log_std_max), Critic(cfg.hidden)
     optimiser = optax.chain(optax.clip_by_global_norm(cfg.max_grad_norm),
                             optax.adam(cfg.learning_rate, eps=1e-5))
     n_agents, n_envs = env.n_agents, cfg.num_envs

@@ -13,6 +13,10 @@ Configurations:
   Both actors start from a behaviour-cloned heuristic (pursuer: PP, evader: APF; see
   training/imitation.py): the sparse catch reward gives a random pursuer almost nothing to learn
   from in 3e8 steps (measured: 5 % catch against Hover after 7e7 steps from a random start).
+  Exploration noise is capped (pre-tanh std <= e^-1 = 0.37, starting at 0.22, no entropy bonus):
+  with the paper's entropy bonus and a std allowed up to e^1 the pursuer's std went to the cap
+  within 2e6 steps, the stochastic policy caught 60 % of its training episodes by saturating tanh
+  at random, and the deployed deterministic policy tanh(mean) crashed 97 % of episodes against Hover.
 - `smoke`: a few iterations of a tiny configuration, for tests (well under 2 minutes).
 
 RUN_DIR receives metrics.csv (one row per iteration), eval.csv (periodic evaluation against the
@@ -61,7 +65,8 @@ CONFIGS = {
     "paper": TrainConfig("paper", PAPER_PPO, 0.0, 0.0, eval_every_iterations=500, eval_episodes=1000,
                          checkpoint_every_iterations=100),
     "cpu": TrainConfig("cpu", PAPER_PPO.replace(rollout_steps=64, total_env_steps=300_000_000, epochs=4,
-                                                minibatches=4, hidden=(64, 64)),
+                                                minibatches=4, hidden=(64, 64), entropy_coef=0.0,
+                                                log_std_init=-1.5, log_std_max=-1.0),
                        0.25, 0.25, eval_every_iterations=100, eval_episodes=500, checkpoint_every_iterations=20,
                        imitation=imitation.ImitationConfig("pp", "apf", episodes_per_pairing=1024, fit_steps=8000,
                                                            batch_size=4096, learning_rate=1e-3)),
