@@ -4,15 +4,16 @@ VENV := .venv
 NETCATCH := $(VENV)/bin/netcatch
 HEADER := build/include/netcatch_params.h
 
-.PHONY: all bootstrap test lint run demo bench table train header docs clean
+.PHONY: all bootstrap test lint run demo bench table train header docs clean firmware goldens
 
 all: test
 
 bootstrap:
 	@scripts/bootstrap.sh
 
-# Every test: lint, then pytest (which also compiles the C header round-trip check).
-test: bootstrap header
+# Every test: lint, then pytest (which also compiles the C header round-trip check and runs the
+# exported policy on the host and on the Cortex-M4F build under QEMU).
+test: bootstrap header firmware
 	$(VENV)/bin/ruff check .
 	$(VENV)/bin/python -m pytest
 
@@ -36,6 +37,23 @@ table: bootstrap
 RUN_DIR ?= runs/cpu_small
 train: bootstrap
 	$(NETCATCH) train --config cpu --arena small --out $(RUN_DIR) $(if $(wildcard $(RUN_DIR)/checkpoint.ckpt),--resume)
+
+# The shipped policy (pursuer and evader of the small arena), exported as C and built into the firmware
+# for the host (plain and sanitised) and for Cortex-M4F.
+POLICY := policies/small.ckpt
+EXPORT_DEPS := $(POLICY) $(wildcard export/*.py) $(wildcard firmware/policy/*) params.toml
+build/export/%/nc_model.h: $(EXPORT_DEPS)
+	$(NETCATCH) export --checkpoint $(POLICY) --variant $* --out build/export/$*
+
+firmware: bootstrap header build/export/float/nc_model.h build/export/int8/nc_model.h
+	@for v in float int8; do \
+	  $(MAKE) --no-print-directory -C firmware MODEL_DIR=../build/export/$$v OUT=../build/firmware/$$v all || exit 1; \
+	done
+
+# Deliberately regenerate the regression goldens (tests/goldens/) from the shipped policy.
+goldens: firmware
+	$(VENV)/bin/python -m netcatch.export.goldens --checkpoint $(POLICY) --float-export build/export/float \
+	  --int8-export build/export/int8
 
 header: bootstrap
 	@$(MAKE) --no-print-directory $(HEADER)

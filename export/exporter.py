@@ -93,7 +93,10 @@ def float_reference(actor: FloatActor, p: params_mod.Params) -> typing.Callable[
         mean = jnp.dot(x, kernels[-1]) + biases[-1]
         return quadrotor.command_from_normalised(p, jnp.tanh(mean))
 
-    return lambda obs: np.asarray(command(jnp.asarray(obs, jnp.float32)))
+    # Compiled ahead of time for one (24,) input: the same executable as a batch-1 jit call, without the
+    # dispatch cost (100k regression inputs in seconds).
+    compiled = command.lower(jax.ShapeDtypeStruct((24,), jnp.float32)).compile()
+    return lambda obs: np.asarray(compiled(np.asarray(obs, np.float32)))
 
 
 def calibration_observations(checkpoint_path: Path, role: str, p: params_mod.Params, arena: str,

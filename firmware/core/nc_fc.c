@@ -1,5 +1,6 @@
 #include "nc_fc.h"
 
+#include <math.h>
 #include <string.h>
 
 #include "nc_model.h"
@@ -49,10 +50,12 @@ void nc_fc_observe(const nc_fc_state *s, float obs[NC_OBS_SIZE])
 {
     const float w = s->quaternion_wxyz[0], x = s->quaternion_wxyz[1], y = s->quaternion_wxyz[2],
                 z = s->quaternion_wxyz[3];
+    /* R(q) as XLA:CPU evaluates quadrotor.quat_to_rotmat: each a*b + c*d contracted to fmaf(a, b, c*d)
+     * (measured: bit-identical on every test state). */
     const float rot[9] = {
-        1 - 2 * (y * y + z * z), 2 * (x * y - w * z),     2 * (x * z + w * y),
-        2 * (x * y + w * z),     1 - 2 * (x * x + z * z), 2 * (y * z - w * x),
-        2 * (x * z - w * y),     2 * (y * z + w * x),     1 - 2 * (x * x + y * y),
+        1 - 2 * fmaf(y, y, z * z), 2 * fmaf(x, y, -(w * z)),  2 * fmaf(x, z, w * y),
+        2 * fmaf(x, y, w * z),     1 - 2 * fmaf(x, x, z * z), 2 * fmaf(y, z, -(w * x)),
+        2 * fmaf(x, z, -(w * y)),  2 * fmaf(y, z, w * x),     1 - 2 * fmaf(x, x, y * y),
     };
     const float *p = s->position_m;
     for (int i = 0; i < 3; i++) obs[i] = s->velocity_m_s[i] / nc_kv;

@@ -27,16 +27,20 @@ static unsigned int nc_ticks_of(void (*fn)(void))
 
 static volatile float nc_sink;
 
-static void nc_one_inference(void)
+#define NC_TIMING_REPS 16
+
+static void nc_timed_inferences(void)
 {
+    for (int rep = 0; rep < NC_TIMING_REPS; rep++) {
 #if NC_MODEL_VARIANT_INT8
-    int32_t command[NC_CMD_SIZE];
-    nc_policy_command_q16(nc_model_selftest_obs_q16[0], command);
+        int32_t command[NC_CMD_SIZE];
+        nc_policy_command_q16(nc_model_selftest_obs_q16[rep % NC_MODEL_SELFTEST_N], command);
 #else
-    float command[NC_CMD_SIZE];
-    nc_policy_command(nc_model_selftest_obs[0], command);
+        float command[NC_CMD_SIZE];
+        nc_policy_command(nc_model_selftest_obs[rep % NC_MODEL_SELFTEST_N], command);
 #endif
-    nc_sink = (float)command[0];
+        nc_sink = (float)command[0];
+    }
 }
 
 static void nc_calibration_loop(void)
@@ -52,8 +56,8 @@ int main(void)
     nc_selftest_result r = nc_policy_selftest(NC_POLICY_SELFTEST_MAX_ULP, &worst);
     printf("selftest %s result %d worst %lu variant %s fingerprint %s\n", r == NC_SELFTEST_OK ? "ok" : "FAILED",
            (int)r, (unsigned long)worst, nc_policy_variant(), nc_policy_fingerprint());
-    printf("ticks calibration_4000_instructions %u inference %u\n", nc_ticks_of(nc_calibration_loop),
-           nc_ticks_of(nc_one_inference));
+    printf("ticks calibration_4000_instructions %u inferences_%d %u\n", nc_ticks_of(nc_calibration_loop),
+           NC_TIMING_REPS, nc_ticks_of(nc_timed_inferences));
     long n = nc_vectors_run("nc_vectors_in.bin", "nc_vectors_out.bin");
     printf("vectors %ld\n", n);
     return r == NC_SELFTEST_OK && n >= 0 ? 0 : 1;

@@ -1,0 +1,133 @@
+"""The regression inputs of export.md section 4 and the goldens that pin their outputs.
+
+Inputs (the same for every tier): seeded random observations at several scales, edge cases (zeros,
+signed zeros, denormals, the clip limits, one feature at a time at its extremes) and observations
+recorded from evaluation rollouts of the shipped policy (stored in tests/goldens/recorded_obs.f32,
+so the set does not depend on this machine's simulator). int8 tiers take the same observations in
+Q16 plus raw int32 extremes.
+
+`make goldens` (python -m netcatch.export.goldens) rewrites tests/goldens/policy.json: the sha256 of the
+float outputs (batch-1 jax.jit, which the host C equals) and of the int8 outputs (the numpy twin,
+which host C and QEMU equal), with the jax version, the checkpoint and the export fingerprints they
+came from. Regenerating is deliberate: a changed hash means the deployed arithmetic changed.
+"""
+
+from __future__ import annotations
+
+import argparse
+import hashlib
+import json
+import sys
+from pathlib import Path
+
+import numpy as np
+
+from netcatch import params as params_mod
+from netcatch.codegen import write_atomic
+
+GOLDEN_DIR = Path(__file__).resolve().parents[1] / "tests" / "goldens"
+RECORDED = "recorded_obs.f32"
+RECORDED_N = 4096
+RANDOM_N = 100_000
+SEED = 20261214
+OBS_SIZE = 24
+
+
+def edge_cases(clip: float) -> np.ndarray:
+    rows = [np.zeros(OBS_SIZE), -np.zeros(OBS_SIZE), np.full(OBS_SIZE, clip), np.full(OBS_SIZE, -clip),
+            np.full(OBS_SIZE, 1e-40), np.full(OBS_SIZE, -1e-40), np.full(OBS_SIZE, np.finfo(np.float32).tiny)]
+    for value in (clip, -clip, 1e3, -1e3, 0.5, -0.5, 1e-40):
+        for k in range(OBS_SIZE):
+            row = np.zeros(OBS_SIZE)
+            row[k] = value
+            rows.append(row)
+    return np.asarray(rows, np.float32)
+
+
+def random_obs(n: int, clip: float, seed: int = SEED) -> np.ndarray:
+    rng = np.random.default_rng(seed)
+    scales = np.array([0.01, 0.3, 1.0, 3.0, 10.0])
+    normal = rng.normal(size=(n, OBS_SIZE)) * scales[rng.integers(0, len(scales), size=(n, 1))]
+    uniform_rows = n // 4
+    normal[:uniform_rows] = rng.uniform(-clip, clip, size=(uniform_rows, OBS_SIZE))
+    return normal.astype(np.float32)
+
+
+def regression_obs(directory: Path = GOLDEN_DIR, clip: float = 10.0, n_random: int = RANDOM_N) -> np.ndarray:
+    recorded = np.fromfile(directory / RECORDED, np.float32).reshape(-1, OBS_SIZE)
+    return np.concatenate([edge_cases(clip), recorded, random_obs(n_random, clip)])
+
+
+def int8_inputs(obs: np.ndarray) -> np.ndarray:
+    from netcatch.export import fixed_point
+
+    extremes = np.array([[np.iinfo(np.int32).max] * OBS_SIZE, [np.iinfo(np.int32).min] * OBS_SIZE,
+                         [1] * OBS_SIZE, [-1] * OBS_SIZE], np.int32)
+    return np.concatenate([extremes, fixed_point.obs_to_q16(obs)])
+
+
+def sha256(a: np.ndarray) -> str:
+    return hashlib.sha256(np.ascontiguousarray(a).tobytes()).hexdigest()
+
+
+def float_outputs(export_dir: Path, obs: np.ndarray, p: params_mod.Params) -> np.ndarray:
+    """Batch-1 jax.jit outputs of the float policy in an export folder (its model.json weights)."""
+    from netcatch.export import exporter
+
+    meta = json.loads((export_dir / "model.json").read_text())
+    kernels = tuple(np.array([[float.fromhex(v) for v in row] for row in k], np.float32)
+                    for k in meta["float"]["kernels"])
+    biases = tuple(np.array([float.fromhex(v) for v in b], np.float32) for b in meta["float"]["biases"])
+    actor = exporter.FloatActor(kernels, biases, tuple(meta["hidden"]), meta["source"])
+    reference = exporter.float_reference(actor, p)
+    return np.stack([reference(o) for o in obs]).astype(np.float32)
+
+
+def int8_outputs(export_dir: Path, inputs_q16: np.ndarray) -> np.ndarray:
+    from netcatch.export import exporter, fixed_point
+
+    return fixed_point.forward(exporter.load_int8(export_dir), inputs_q16)
+
+
+def record(checkpoint_path: Path, p: params_mod.Params, n: int = RECORDED_N) -> np.ndarray:
+    from netcatch.export import exporter
+
+    obs, _ = exporter.calibration_observations(checkpoint_path, "pursuer", p, "small", 32, SEED)
+    return obs[np.linspace(0, len(obs) - 1, n).astype(int)]
+
+
+def main(argv: list[str] | None = None) -> int:
+    import jax
+
+    parser = argparse.ArgumentParser(prog="python -m netcatch.export.goldens", description=__doc__.split("\n\n")[0])
+    parser.add_argument("--checkpoint", type=Path, required=True)
+    parser.add_argument("--float-export", type=Path, required=True)
+    parser.add_argument("--int8-export", type=Path, required=True)
+    parser.add_argument("--out", type=Path, default=GOLDEN_DIR)
+    args = parser.parse_args(argv)
+    p = params_mod.load(None)
+    args.out.mkdir(parents=True, exist_ok=True)
+    recorded = record(args.checkpoint, p)
+    tmp = args.out / f".{RECORDED}.tmp"
+    recorded.astype("<f4").tofile(tmp)
+    tmp.replace(args.out / RECORDED)
+    obs = regression_obs(args.out, p.task.observation_clip)
+    f_out = float_outputs(args.float_export, obs, p)
+    i_out = int8_outputs(args.int8_export, int8_inputs(obs))
+    fingerprints = {v: json.loads((d / "model.json").read_text())["fingerprint"]
+                    for v, d in (("float", args.float_export), ("int8", args.int8_export))}
+    golden = {
+        "jax_version": jax.__version__, "checkpoint_sha256": hashlib.sha256(args.checkpoint.read_bytes()).hexdigest(),
+        "export_fingerprints": fingerprints, "inputs": len(obs), "random_seed": SEED,
+        "recorded_sha256": sha256(recorded), "float_outputs_sha256": sha256(f_out),
+        "int8_outputs_sha256": sha256(i_out),
+        "float_first_outputs_hex": [[float(v).hex() for v in row] for row in f_out[:4]],
+        "int8_first_outputs": i_out[:4].tolist(),
+    }
+    write_atomic(args.out / "policy.json", json.dumps(golden, indent=1) + "\n")
+    print(f"wrote {args.out / 'policy.json'} and {args.out / RECORDED} ({len(obs):,} inputs per tier)", file=sys.stderr)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

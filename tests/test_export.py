@@ -1,0 +1,270 @@
+"""Export and firmware: the three bit-exactness tiers (export.md section 4), the self-test, the failsafe
+runtime in C (plain and under ASan/UBSan), the Cortex-M4F build under QEMU, and the exporter's contract.
+
+The shipped policy's exports and firmware builds come from `make firmware` (run here if needed).
+"""
+
+from __future__ import annotations
+
+import json
+import re
+import shutil
+import subprocess
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from netcatch.export import exporter, fixed_point, goldens, target
+from netcatch.training import quadrotor, task
+
+from .conftest import NETCATCH, REPO
+
+POLICY = REPO / "policies" / "small.ckpt"
+EXPORT = REPO / "build" / "export"
+FIRMWARE = REPO / "build" / "firmware"
+VARIANTS = ("float", "int8")
+
+
+@pytest.fixture(scope="module")
+def built() -> None:
+    subprocess.run(["make", "-s", "firmware"], cwd=REPO, check=True, capture_output=True, timeout=900)
+
+
+@pytest.fixture(scope="module")
+def obs(params) -> np.ndarray:
+    return goldens.regression_obs(clip=params.task.observation_clip)
+
+
+@pytest.fixture(scope="module")
+def golden() -> dict:
+    return json.loads((goldens.GOLDEN_DIR / "policy.json").read_text())
+
+
+def bits(a: np.ndarray) -> np.ndarray:
+    return np.ascontiguousarray(a).view(np.uint32)
+
+
+# ----------------------------------------------------------------------------------------------
+# Tier 1: integer exact, host C == QEMU C == numpy twin, >= 100,000 inputs
+# ----------------------------------------------------------------------------------------------
+
+
+def test_int8_exact_host_qemu_twin(built, obs, golden):
+    inputs = goldens.int8_inputs(obs)
+    assert len(inputs) >= 100_000
+    twin = goldens.int8_outputs(EXPORT / "int8", inputs)
+    host = target.run_host(FIRMWARE / "int8" / "host" / "nc_policy", "int8", inputs)
+    qemu = target.run_qemu(FIRMWARE / "int8" / "m4f" / "nc_firmware.elf", "int8", inputs)
+    assert qemu.selftest_ok, qemu.stdout
+    np.testing.assert_array_equal(host, twin)
+    np.testing.assert_array_equal(qemu.outputs, twin)
+    assert goldens.sha256(twin) == golden["int8_outputs_sha256"], "int8 outputs changed: `make goldens` if meant"
+    # The outputs span the action box (the test would pass vacuously on a constant policy otherwise).
+    assert len(np.unique(twin[:, 0])) > 1000
+
+
+# ----------------------------------------------------------------------------------------------
+# Tier 2: float strict, host C == batch-1 jax.jit bit for bit (pinned jax, x86-64 with FMA)
+# ----------------------------------------------------------------------------------------------
+
+
+def test_float_strict_host_equals_jax_batch1(built, obs, golden, params):
+    assert golden["jax_version"] == jax.__version__, "goldens come from another jax: `make goldens` deliberately"
+    reference = goldens.float_outputs(EXPORT / "float", obs, params)
+    host = target.run_host(FIRMWARE / "float" / "host" / "nc_policy", "float", obs)
+    mismatched = np.flatnonzero(np.any(bits(host) != bits(reference), axis=1))
+    assert mismatched.size == 0, f"{mismatched.size} of {len(obs)} inputs differ, first {mismatched[:5]}"
+    assert goldens.sha256(reference) == golden["float_outputs_sha256"], "float outputs changed: `make goldens`"
+
+
+# ----------------------------------------------------------------------------------------------
+# Tier 3: float portable, Cortex-M4F under QEMU against the host reference, measured ulp bound
+# ----------------------------------------------------------------------------------------------
+
+FLOAT_PORTABLE_MAX_ULP = 4
+
+
+def test_float_portable_qemu_ulp_bound(built, obs):
+    host = target.run_host(FIRMWARE / "float" / "host" / "nc_policy", "float", obs)
+    qemu = target.run_qemu(FIRMWARE / "float" / "m4f" / "nc_firmware.elf", "float", obs)
+    assert qemu.selftest_ok, qemu.stdout
+    assert qemu.outputs.shape == host.shape
+    ordered = [np.where(bits(a).astype(np.int64) >= 2**31, 2**31 - bits(a).astype(np.int64), bits(a).astype(np.int64))
+               for a in (host, qemu.outputs)]
+    worst = int(np.max(np.abs(ordered[0] - ordered[1])))
+    print(f"float portable tier: worst difference Cortex-M4F (QEMU) vs x86-64 = {worst} ulp over {len(obs)} inputs")
+    assert worst <= FLOAT_PORTABLE_MAX_ULP
+
+
+# ----------------------------------------------------------------------------------------------
+# The full observation -> action step beyond the network
+# ----------------------------------------------------------------------------------------------
+
+
+def test_firmware_observation_matches_training(built, params, tmp_path):
+    """nc_fc_observe (C) against task.observe (JAX) on random states, pursuer's view."""
+    rng = np.random.default_rng(3)
+    n = 5000
+    q = rng.normal(size=(n, 4))
+    q /= np.linalg.norm(q, axis=1, keepdims=True)
+    states = np.concatenate([rng.uniform(-4, 4, (n, 3)), rng.normal(0, 3, (n, 3)), q,
+                             rng.uniform(-4, 4, (n, 3)), rng.normal(0, 3, (n, 3))], axis=1).astype(np.float32)
+    states[:, 2] += 2.5
+    states.tofile(tmp_path / "states.bin")
+    subprocess.run([FIRMWARE / "float" / "host" / "nc_fc_test", "observe", tmp_path / "states.bin",
+                    tmp_path / "obs.bin"], check=True, timeout=60)
+    c_obs = np.fromfile(tmp_path / "obs.bin", np.float32).reshape(n, 24)
+
+    def jax_obs(s):
+        drones = quadrotor.make_state(params, position_m=jnp.stack([s[0:3], s[10:13]]),
+                                      velocity_m_s=jnp.stack([s[3:6], s[13:16]]),
+                                      quaternion_wxyz=jnp.stack([s[6:10], jnp.asarray([1.0, 0, 0, 0])]))
+        return task.observe(params, params.arena_small, drones)[task.PURSUER]
+
+    j_obs = np.asarray(jax.jit(jax.vmap(jax_obs))(jnp.asarray(states)))
+    differ = np.flatnonzero(np.any(bits(c_obs) != bits(j_obs), axis=1))
+    assert differ.size == 0, f"{differ.size} of {n} observations differ, e.g. state {differ[:3]}"
+
+
+# ----------------------------------------------------------------------------------------------
+# Self-test, failsafe runtime, builds
+# ----------------------------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize("variant", VARIANTS)
+def test_runtime_failsafe_plain_and_sanitised(built, variant):
+    for build in ("host", "host-sanitize"):
+        out = subprocess.run([FIRMWARE / variant / build / "nc_fc_test"], capture_output=True, text=True, timeout=120)
+        assert out.returncode == 0 and "ok (0 failures)" in out.stdout, out.stdout + out.stderr
+        out = subprocess.run([FIRMWARE / variant / build / "nc_policy", "selftest"], capture_output=True, text=True,
+                             timeout=60)
+        assert out.returncode == 0 and "selftest ok" in out.stdout, out.stdout + out.stderr
+
+
+def _build_host_policy(model_dir, out_dir, opt="-O2"):
+    return subprocess.run(["make", "-s", "-C", REPO / "firmware", f"MODEL_DIR={model_dir}", f"OUT={out_dir}",
+                           f"HOST_OPT={opt}", f"{out_dir}/host/nc_policy"], capture_output=True, text=True, timeout=300)
+
+
+@pytest.mark.parametrize("variant", VARIANTS)
+def test_selftest_fails_when_one_weight_flips(built, variant, tmp_path):
+    model = tmp_path / "model"
+    shutil.copytree(EXPORT / variant, model)
+    header = (model / "nc_model.h").read_text()
+    # Flip the sign of the first nonzero entry of the mean head (last layer weights).
+    last = max(int(m) for m in re.findall(r"nc_model_w(\d+)\[", header))
+    start = header.index(f"nc_model_w{last}[")
+    body_start = header.index("{", start) + 1
+    token = re.compile(r"-?(0x[0-9a-f.]+p[+-]\d+f|\d+)")
+    for m in token.finditer(header, body_start):
+        if m.group(0).lstrip("-") not in ("0", "0x0.0p+0f"):
+            flipped = m.group(0)[1:] if m.group(0).startswith("-") else "-" + m.group(0)
+            header = header[:m.start()] + flipped + header[m.end():]
+            break
+    (model / "nc_model.h").write_text(header)
+    build = _build_host_policy(model, tmp_path / "fw")
+    assert build.returncode == 0, build.stderr
+    out = subprocess.run([tmp_path / "fw" / "host" / "nc_policy", "selftest"], capture_output=True, text=True)
+    assert out.returncode == 1 and "FAILED: result 1" in out.stdout  # checksum mismatch
+    # The embedded vectors are checked too: a wrong expected output (tables intact) fails as a mismatch.
+    original = (EXPORT / variant / "nc_model.h").read_text()
+    name = "nc_model_selftest_command_q16" if variant == "int8" else "nc_model_selftest_command"
+    row_start = original.index("{", original.index("{", original.index(f"{name}[")) + 1) + 1
+    first = token.match(original, row_start)
+    assert first
+    value = first.group(0)
+    wrong = str(int(value) + 1) if variant == "int8" else ("-" + value if not value.startswith("-") else value[1:])
+    (model / "nc_model.h").write_text(original[:first.start()] + wrong + original[first.end():])
+    build = _build_host_policy(model, tmp_path / "fw2")
+    assert build.returncode == 0, build.stderr
+    out = subprocess.run([tmp_path / "fw2" / "host" / "nc_policy", "selftest"], capture_output=True, text=True)
+    assert out.returncode == 1 and "FAILED: result 2" in out.stdout, out.stdout
+
+
+@pytest.mark.parametrize("opt", ["-O0", "-O2"])
+def test_host_builds_warning_free_at_each_optimisation(built, opt, tmp_path):
+    for variant in VARIANTS:
+        build = _build_host_policy(EXPORT / variant, tmp_path / variant, opt)
+        assert build.returncode == 0, build.stderr
+        out = subprocess.run([tmp_path / variant / "host" / "nc_policy", "selftest"], capture_output=True, text=True)
+        assert out.returncode == 0, out.stdout
+
+
+@pytest.mark.parametrize("variant", VARIANTS)
+def test_m4f_build_reports_size_and_boots(built, variant):
+    size = (FIRMWARE / variant / "m4f" / "size.txt").read_text()
+    text, _data, bss = (int(v) for v in size.splitlines()[1].split()[:3])
+    assert 0 < text < 1 << 20 and bss < 1 << 20
+    run = target.run_qemu(FIRMWARE / variant / "m4f" / "nc_firmware.elf", variant, np.zeros((1, 24)))
+    assert run.selftest_ok and f"variant {variant}" in run.stdout
+    assert run.instructions_per_inference and 1_000 < run.instructions_per_inference < 1_000_000
+
+
+# ----------------------------------------------------------------------------------------------
+# The exporter
+# ----------------------------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize("variant", VARIANTS)
+def test_export_is_deterministic(params, variant, tmp_path):
+    for name in ("a", "b"):
+        exporter.export(POLICY, variant, tmp_path / name, params, calibration_episodes=4)
+    files = sorted(p.name for p in (tmp_path / "a").iterdir())
+    assert "nc_model.h" in files and f"nc_policy_{variant}.c" in files
+    for f in files:
+        assert (tmp_path / "a" / f).read_bytes() == (tmp_path / "b" / f).read_bytes(), f
+
+
+def test_export_cli_reports_sizes_and_rejects_bad_input(tmp_path):
+    bad = tmp_path / "bad.ckpt"
+    bad.write_bytes(POLICY.read_bytes()[:5000])
+    out = subprocess.run([*NETCATCH, "export", "--checkpoint", str(bad), "--variant", "int8", "--out",
+                          str(tmp_path / "x")], capture_output=True, text=True, timeout=300)
+    assert out.returncode == 2 and "truncated" in out.stderr and not (tmp_path / "x").exists()
+    out = subprocess.run([*NETCATCH, "export", "--checkpoint", str(POLICY), "--variant", "int4", "--out",
+                          str(tmp_path / "x")], capture_output=True, text=True, timeout=300)
+    assert out.returncode == 2 and "int4" in out.stderr
+    out = subprocess.run([*NETCATCH, "export", "--checkpoint", str(POLICY), "--variant", "int8", "--out",
+                          str(tmp_path / "ok"), "--calibration-episodes", "4"], capture_output=True, text=True,
+                         timeout=300)
+    assert out.returncode == 0 and re.search(r"flash [\d,]+ bytes .* RAM [\d,]+ bytes", out.stdout), out.stdout
+
+
+def test_wrong_kind_of_file_is_a_clear_error(params, tmp_path):
+    not_ckpt = tmp_path / "x.ckpt"
+    not_ckpt.write_text("hello\n")
+    with pytest.raises(exporter.ExportError, match="not a netcatch checkpoint"):
+        exporter.export(not_ckpt, "float", tmp_path / "o", params)
+
+
+# ----------------------------------------------------------------------------------------------
+# Fixed-point helpers
+# ----------------------------------------------------------------------------------------------
+
+
+def test_rounding_helpers_differ_from_numpy_round_where_they_should():
+    x = np.array([0.5, 1.5, 2.5, -0.5, -1.5, -2.5, 0.49999997])
+    np.testing.assert_array_equal(fixed_point.round_half_away(x), [1, 2, 3, -1, -2, -3, 0])
+    assert not np.array_equal(np.round(x), fixed_point.round_half_away(x))  # numpy rounds half to even
+
+
+def test_requantise_single_rounding_and_floor_shift():
+    m0, shift = fixed_point.quantise_multiplier(0.25)
+    assert m0 == 1 << 30 and shift == 32  # 0.25 = 2^30 / 2^32
+    acc = np.array([2, 6, -2, -6, -7, 7])
+    # acc * 0.25 rounded half up (towards +inf): 0.5 -> 1, 1.5 -> 2, -0.5 -> 0, -1.5 -> -1, -1.75 -> -2
+    np.testing.assert_array_equal(fixed_point.requantise(acc, m0, shift), [1, 2, 0, -1, -2, 2])
+    m0, shift = fixed_point.quantise_multiplier(0.3)
+    assert abs(m0 / 2.0**shift - 0.3) < 1e-9
+
+
+def test_int8_policy_tracks_the_float_policy(built, obs, params):
+    """Quantisation error on recorded observations: small against the action box."""
+    reference = goldens.float_outputs(EXPORT / "float", obs[:2000], params)
+    quant = goldens.int8_outputs(EXPORT / "int8", fixed_point.obs_to_q16(obs[:2000])) / fixed_point.Q16
+    low, high = (np.asarray(v) for v in quadrotor.action_low_high(params))
+    err = np.abs(quant - reference) / (high - low)
+    recorded = slice(len(goldens.edge_cases(params.task.observation_clip)), 2000)
+    assert np.median(err[recorded]) < 0.01 and np.percentile(err[recorded], 99) < 0.1
