@@ -14,13 +14,16 @@ INCLUDES := -Ipolicy -Icore -I$(MODEL_DIR) -I$(PARAMS_INCLUDE)
 POLICY_SRC := policy/nc_policy_$(VARIANT).c policy/nc_crc32.c
 CORE_SRC := core/nc_fc.c core/nc_vectors.c
 HOST_OPT ?= -O2
+# The host build uses the build machine's instructions (FMA: fmaf inline, not a libm call). Portable
+# builds can pass HOST_ARCH=; results do not change (fmaf is exact either way), only speed.
+HOST_ARCH ?= -march=native
 SANITIZE := -O1 -g -fsanitize=address,undefined -fno-sanitize-recover=all -fno-omit-frame-pointer
 
 M4F_CC := arm-none-eabi-gcc
 M4F_FLAGS := -mcpu=cortex-m4 -mthumb -mfpu=fpv4-sp-d16 -mfloat-abi=hard -O2 -ffunction-sections -fdata-sections
 M4F_LINK := -T ports/m4f/m4f.ld -nostartfiles --specs=rdimon.specs -Wl,--gc-sections
 
-HOST_BINS := $(OUT)/host/nc_policy $(OUT)/host/nc_fc_test
+HOST_BINS := $(OUT)/host/nc_policy $(OUT)/host/nc_fc_test $(OUT)/host/nc_bench
 SAN_BINS := $(OUT)/host-sanitize/nc_policy $(OUT)/host-sanitize/nc_fc_test
 DEPS := $(POLICY_SRC) $(CORE_SRC) $(wildcard policy/*.h core/*.h) $(MODEL_DIR)/nc_model.h
 
@@ -32,11 +35,11 @@ m4f: $(OUT)/m4f/nc_firmware.elf
 
 $(OUT)/host/%: ports/host/%_main.c $(DEPS)
 	@mkdir -p $(dir $@)
-	$(CC) $(WARN) $(HOST_OPT) $(INCLUDES) $(POLICY_SRC) $(CORE_SRC) $< -lm -o $@
+	$(CC) $(WARN) $(HOST_OPT) $(HOST_ARCH) $(INCLUDES) $(POLICY_SRC) $(CORE_SRC) $< -lm -o $@
 
 $(OUT)/host-sanitize/%: ports/host/%_main.c $(DEPS)
 	@mkdir -p $(dir $@)
-	$(CC) $(WARN) $(SANITIZE) $(INCLUDES) $(POLICY_SRC) $(CORE_SRC) $< -lm -o $@
+	$(CC) $(WARN) $(SANITIZE) $(HOST_ARCH) $(INCLUDES) $(POLICY_SRC) $(CORE_SRC) $< -lm -o $@
 
 $(OUT)/m4f/nc_firmware.elf: ports/m4f/main.c ports/m4f/startup.c ports/m4f/m4f.ld $(DEPS)
 	@mkdir -p $(dir $@)

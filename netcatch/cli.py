@@ -9,6 +9,7 @@ USAGE = """usage: netcatch COMMAND [ARGS]   (netcatch COMMAND --help for each)
 commands:
   sim rollout   run the flight model through a command sequence (INIT.json, CMDS.csv -> TRAJ.csv)
   bench sim     two-drone simulator throughput at 1, 64, 1024 and 8192 environments
+  bench policy  policy latency: float and int8 C vs onnxruntime on the host; Cortex-M4F estimate
   bench train   PPO environment steps/s per configuration, against the measured matmul roof
   train         competitive PPO of the pursuer and the evader (configs paper, cpu, smoke)
   plot          learning curves and outcome rates of a training run (PNG)
@@ -51,6 +52,10 @@ def main(argv: list[str] | None = None) -> int:
         from netcatch.training import table
 
         return table.main(rest)
+    if command == "bench" and rest[:1] == ["policy"]:
+        from netcatch.export import bench_policy
+
+        return bench_policy.main(rest[1:])
     if command == "bench" and rest[:1] == ["train"]:
         from netcatch.training import bench_train
 

@@ -53,14 +53,32 @@ static float nc_tanh_xla(float x)
     return r;
 }
 
+static float nc_finish(const nc_dense_f32 *layer, float acc, uint16_t o)
+{
+    acc = nc_flush_denormal(acc + layer->bias[o]);
+    return layer->relu ? (acc > 0.0f ? acc : 0.0f) : acc;
+}
+
+/* Outputs in blocks of NC_DENSE_BLOCK independent accumulators (instruction-level parallelism instead of
+ * one serial fmaf chain); each output still sums k = 0, 1, ... in order, so the result is unchanged. */
+#define NC_DENSE_BLOCK 8
+
 static void nc_dense(const nc_dense_f32 *layer, const float *in, float *out)
 {
-    for (uint16_t o = 0; o < layer->n_out; o++) {
-        const float *w = layer->weights + (size_t)o * layer->n_in;
+    const uint16_t n_in = layer->n_in, n_out = layer->n_out;
+    uint16_t o = 0;
+    for (; o + NC_DENSE_BLOCK <= n_out; o += NC_DENSE_BLOCK) {
+        float acc[NC_DENSE_BLOCK] = {0.0f};
+        const float *w = layer->weights + (size_t)o * n_in;
+        for (uint16_t k = 0; k < n_in; k++)
+            for (int j = 0; j < NC_DENSE_BLOCK; j++) acc[j] = fmaf(in[k], w[(size_t)j * n_in + k], acc[j]);
+        for (int j = 0; j < NC_DENSE_BLOCK; j++) out[o + j] = nc_finish(layer, acc[j], (uint16_t)(o + j));
+    }
+    for (; o < n_out; o++) {
+        const float *w = layer->weights + (size_t)o * n_in;
         float acc = 0.0f;
-        for (uint16_t k = 0; k < layer->n_in; k++) acc = fmaf(in[k], w[k], acc);
-        acc = nc_flush_denormal(acc + layer->bias[o]);
-        out[o] = layer->relu ? (acc > 0.0f ? acc : 0.0f) : acc;
+        for (uint16_t k = 0; k < n_in; k++) acc = fmaf(in[k], w[k], acc);
+        out[o] = nc_finish(layer, acc, o);
     }
 }
 

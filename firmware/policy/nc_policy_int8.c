@@ -21,15 +21,36 @@ static int64_t nc_requantise(int64_t acc, int32_t m0, int32_t shift)
 
 static int64_t nc_clamp64(int64_t v, int64_t lo, int64_t hi) { return v < lo ? lo : (v > hi ? hi : v); }
 
+static int32_t nc_finish(const nc_dense_i8 *layer, int32_t acc, uint16_t o, int last)
+{
+    int64_t y = nc_requantise(acc, layer->m0[o], layer->shift[o]);
+    return last ? (int32_t)nc_clamp64(y, -((int64_t)1 << 30), (int64_t)1 << 30)
+                : (int32_t)nc_clamp64(y + layer->output_zero, layer->output_zero, 127);
+}
+
+/* As in the float kernel: blocks of independent accumulators, each output summed in order (integers are
+ * exact in any order anyway; the blocking is for speed). The input is centred on its zero point once. */
+#define NC_DENSE_BLOCK 8
+
 static void nc_dense(const nc_dense_i8 *layer, const int32_t *in, int32_t *out, int last)
 {
-    for (uint16_t o = 0; o < layer->n_out; o++) {
-        const int8_t *w = layer->weights + (size_t)o * layer->n_in;
+    static int16_t centred[NC_MODEL_MAX_WIDTH];
+    const uint16_t n_in = layer->n_in, n_out = layer->n_out;
+    for (uint16_t k = 0; k < n_in; k++) centred[k] = (int16_t)(in[k] - layer->input_zero);
+    uint16_t o = 0;
+    for (; o + NC_DENSE_BLOCK <= n_out; o += NC_DENSE_BLOCK) {
+        int32_t acc[NC_DENSE_BLOCK];
+        for (int j = 0; j < NC_DENSE_BLOCK; j++) acc[j] = layer->bias[o + j];
+        const int8_t *w = layer->weights + (size_t)o * n_in;
+        for (uint16_t k = 0; k < n_in; k++)
+            for (int j = 0; j < NC_DENSE_BLOCK; j++) acc[j] += (int32_t)w[(size_t)j * n_in + k] * centred[k];
+        for (int j = 0; j < NC_DENSE_BLOCK; j++) out[o + j] = nc_finish(layer, acc[j], (uint16_t)(o + j), last);
+    }
+    for (; o < n_out; o++) {
+        const int8_t *w = layer->weights + (size_t)o * n_in;
         int32_t acc = layer->bias[o];
-        for (uint16_t k = 0; k < layer->n_in; k++) acc += (int32_t)w[k] * (in[k] - layer->input_zero);
-        int64_t y = nc_requantise(acc, layer->m0[o], layer->shift[o]);
-        out[o] = last ? (int32_t)nc_clamp64(y, -((int64_t)1 << 30), (int64_t)1 << 30)
-                      : (int32_t)nc_clamp64(y + layer->output_zero, layer->output_zero, 127);
+        for (uint16_t k = 0; k < n_in; k++) acc += (int32_t)w[k] * centred[k];
+        out[o] = nc_finish(layer, acc, o, last);
     }
 }
 

@@ -1,0 +1,133 @@
+"""`netcatch bench policy`: latency of one policy call (batch 1) on this host, float and int8 C, beside
+onnxruntime running the same float network single-sample; the multiply-accumulates per second against
+a roof; and the QEMU instruction count per inference of the Cortex-M4F build with a 168 MHz estimate.
+
+Uses the shipped policy's firmware builds (`make firmware`). The QEMU figure is an instruction count
+from SysTick under -icount (calibrated on a loop of known length), not a cycle measurement: the
+168 MHz time assumes one instruction per cycle and is labelled an estimate.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import re
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+from netcatch.export import target
+
+REPO = Path(__file__).resolve().parents[1]
+M4F_HZ = 168e6
+
+
+def cpu_name() -> str:
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                return line.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    return platform.processor() or "unknown"
+
+
+def cpu_mhz() -> float | None:
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("cpu MHz"):
+                return float(line.split(":", 1)[1])
+    except (OSError, ValueError):
+        pass
+    return None
+
+
+def host_latency(variant: str) -> dict[str, float]:
+    out = subprocess.run([str(REPO / "build" / "firmware" / variant / "host" / "nc_bench"), "20000", "21"],
+                         check=True, capture_output=True, text=True, timeout=300).stdout
+    m = re.search(r"macs (\d+) ns_per_call_median ([\d.]+) ns_per_call_min ([\d.]+)", out)
+    if not m:
+        raise RuntimeError(f"unexpected nc_bench output: {out}")
+    return {"macs": int(m.group(1)), "median_ns": float(m.group(2)), "min_ns": float(m.group(3))}
+
+
+def onnx_latency(export_dir: Path, calls: int = 20000, repeats: int = 11) -> float:
+    """Median ns per single-sample InferenceSession.run of the float network (one thread)."""
+    import onnxruntime as ort
+    from onnx import TensorProto, helper, numpy_helper
+
+    meta = json.loads((export_dir / "model.json").read_text())
+    kernels = [np.array([[float.fromhex(v) for v in row] for row in k], np.float32) for k in meta["float"]["kernels"]]
+    biases = [np.array([float.fromhex(v) for v in b], np.float32) for b in meta["float"]["biases"]]
+    kernels[-1], biases[-1] = kernels[-1][:, :4], biases[-1][:4]
+    nodes, inits, x = [], [], "obs"
+    for i, (k, b) in enumerate(zip(kernels, biases, strict=True)):
+        inits += [numpy_helper.from_array(k, f"w{i}"), numpy_helper.from_array(b, f"b{i}")]
+        nodes.append(helper.make_node("Gemm", [x, f"w{i}", f"b{i}"], [f"z{i}"]))
+        x = f"z{i}"
+        if i < len(kernels) - 1:
+            nodes.append(helper.make_node("Relu", [x], [f"h{i}"]))
+            x = f"h{i}"
+    nodes.append(helper.make_node("Tanh", [x], ["action"]))
+    graph = helper.make_graph(nodes, "netcatch_policy",
+                              [helper.make_tensor_value_info("obs", TensorProto.FLOAT, [1, 24])],
+                              [helper.make_tensor_value_info("action", TensorProto.FLOAT, [1, 4])], inits)
+    model = helper.make_model(graph, opset_imports=[helper.make_opsetid("", 17)])
+    options = ort.SessionOptions()
+    options.intra_op_num_threads = 1
+    options.inter_op_num_threads = 1
+    session = ort.InferenceSession(model.SerializeToString(), options, providers=["CPUExecutionProvider"])
+    obs = np.zeros((1, 24), np.float32)
+    session.run(None, {"obs": obs})
+    per_call = []
+    for _ in range(repeats):
+        t0 = time.perf_counter_ns()
+        for _ in range(calls // repeats):
+            session.run(None, {"obs": obs})
+        per_call.append((time.perf_counter_ns() - t0) / (calls // repeats))
+    return float(np.median(per_call))
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(prog="netcatch bench policy", description=__doc__.split("\n\n")[0])
+    parser.add_argument("--skip-onnx", action="store_true", help="do not run the onnxruntime comparison")
+    args = parser.parse_args(argv)
+    build = subprocess.run(["make", "-s", "firmware"], cwd=REPO, capture_output=True, text=True)
+    if build.returncode != 0:
+        print(f"netcatch bench policy: error: make firmware failed:\n{build.stderr}", file=sys.stderr)
+        return 2
+    print(f"machine: {cpu_name()}, {os.cpu_count()} cores; compiler: gcc -O2 -march=native -ffp-contract=off")
+    rows = {}
+    for variant in ("float", "int8"):
+        rows[variant] = host_latency(variant)
+        elf = REPO / "build" / "firmware" / variant / "m4f" / "nc_firmware.elf"
+        inputs = np.zeros((1, 24), np.int32 if variant == "int8" else np.float32)
+        rows[variant]["m4f_instructions"] = target.run_qemu(elf, variant, inputs).instructions_per_inference
+    ort_ns = None if args.skip_onnx else onnx_latency(REPO / "build" / "export" / "float")
+    macs = rows["float"]["macs"]
+    print(f"policy: {macs:,} multiply-accumulates per call (batch 1)")
+    print(f"{'':34s}{'float C':>12s}{'int8 C':>12s}{'onnxruntime':>14s}")
+    ort_text = f"{ort_ns / 1000:13.2f}" if ort_ns else f"{'-':>13s}"
+    print(f"{'host latency median (us)':34s}{rows['float']['median_ns'] / 1000:12.2f}"
+          f"{rows['int8']['median_ns'] / 1000:12.2f} {ort_text}")
+    print(f"{'host MAC/s (G)':34s}{macs / rows['float']['median_ns']:12.2f}{macs / rows['int8']['median_ns']:12.2f}"
+          + (f" {macs / ort_ns:13.2f}" if ort_ns else ""))
+    mhz = cpu_mhz()
+    if mhz:
+        roof = 2 * 8 * mhz / 1e3  # GMAC/s: two 8-wide FP32 FMA pipes per cycle (AVX2), one core
+        print(f"roof: one core's FP32 FMA peak ~{roof:.0f} GMAC/s (2 x 8-wide FMA at {mhz:.0f} MHz); float C reaches "
+              f"{100 * macs / rows['float']['median_ns'] / roof:.1f} % (batch 1: one pass over the weights, "
+              "4 B per MAC from L1, each output a serial sum in a fixed order for bit-exactness)")
+    for variant in ("float", "int8"):
+        n = rows[variant]["m4f_instructions"]
+        if n:
+            print(f"Cortex-M4F {variant:5s}: {n:,.0f} instructions per inference (QEMU -icount); "
+                  f"ESTIMATE at {M4F_HZ / 1e6:.0f} MHz, 1 instruction/cycle: {n / M4F_HZ * 1e3:.3f} ms")
+    if ort_ns:
+        print("onnxruntime: InferenceSession.run from Python (1 thread), which includes its per-call overhead")
+    return 0
