@@ -4,7 +4,7 @@ VENV := .venv
 NETCATCH := $(VENV)/bin/netcatch
 HEADER := build/include/netcatch_params.h
 
-.PHONY: all bootstrap test lint run demo bench table train header docs clean firmware goldens
+.PHONY: all bootstrap test lint run demo bench table train header docs clean firmware goldens sim_c
 
 all: test
 
@@ -13,7 +13,7 @@ bootstrap:
 
 # Every test: lint, then pytest (which also compiles the C header round-trip check and runs the
 # exported policy on the host and on the Cortex-M4F build under QEMU).
-test: bootstrap header firmware
+test: bootstrap header firmware sim_c
 	$(VENV)/bin/ruff check .
 	$(VENV)/bin/python -m pytest
 
@@ -50,6 +50,10 @@ firmware: bootstrap header build/export/float/nc_model.h build/export/int8/nc_mo
 	@for v in float int8; do \
 	  $(MAKE) --no-print-directory -C firmware MODEL_DIR=../build/export/$$v OUT=../build/firmware/$$v all || exit 1; \
 	done
+
+# The C simulator's shared libraries (double, float32, sanitised) for the bindings and the SIL runs.
+sim_c: header
+	@$(MAKE) --no-print-directory -C sim_c OUT=../build/sim_c all
 
 # Deliberately regenerate the regression goldens (tests/goldens/) from the shipped policy.
 goldens: firmware

@@ -83,8 +83,26 @@ def render_header(p: params_mod.Params, source: str) -> str:
             lines.append(f"#define {macro_name(section, key)}_INIT {{{items}}}")
         else:
             lines.append(f"#define {macro_name(section, key)} ({_c_scalar(value)})")
+    lines += ["", "/* Derived values (netcatch/params.py), so that C never recomputes them differently. */"]
+    lines += [f"#define {name} ({_c_scalar(value)})" for name, value in derived_entries(p)]
     lines += ["", f"#endif /* {HEADER_GUARD} */", ""]
     return "\n".join(lines)
+
+
+def derived_entries(p: params_mod.Params) -> list[tuple[str, object]]:
+    mixer_inverse = p.mixer_inverse()
+    entries: list[tuple[str, object]] = [
+        (f"{MACRO_PREFIX}DERIVED_MIXER_INVERSE_{r}_{c}", float(mixer_inverse[r, c])) for r in range(4) for c in range(4)
+    ]
+    entries += [
+        (f"{MACRO_PREFIX}DERIVED_THRUST_MIN_PER_ROTOR_N", p.thrust_min_per_rotor_n),
+        (f"{MACRO_PREFIX}DERIVED_HOVER_MOTOR_SPEED_RAD_S", p.hover_motor_speed_rad_s),
+        (f"{MACRO_PREFIX}DERIVED_COMMAND_DELAY_STEPS", p.command_delay_steps),
+        (f"{MACRO_PREFIX}DERIVED_MAX_COMMAND_DELAY_STEPS", p.max_command_delay_steps),
+        (f"{MACRO_PREFIX}DERIVED_DT_ENV_S", p.dt_env_s),
+        (f"{MACRO_PREFIX}DERIVED_EPISODE_STEPS", p.episode_steps),
+    ]
+    return entries
 
 
 def render_docs(p: params_mod.Params, source: str) -> str:

@@ -135,6 +135,23 @@ def rollout(params: params_mod.Params, init: dict[str, list[float]], commands: n
     return np.column_stack([times, states])
 
 
+def rollout_c(params: params_mod.Params, init: dict[str, list[float]], commands: np.ndarray,
+              delay_s: float | None, float64: bool) -> np.ndarray:
+    """The same trajectory from the C simulator (sim_c/, through its bindings)."""
+    from netcatch.sim_c import bindings
+
+    defaults = {"p": [0.0] * 3, "v": [0.0] * 3, "q": [1.0, 0.0, 0.0, 0.0], "w": [0.0] * 3,
+                "motors": [params.hover_motor_speed_rad_s] * 4}
+    state0 = np.concatenate([init.get(k, defaults[k]) for k in INIT_FIELDS])
+    delay = None if delay_s is None else params.delay_steps(delay_s)
+    if delay is not None and not 0 <= delay <= params.max_command_delay_steps:
+        raise ValueError(f"command delay {delay_s * 1e3:.1f} ms outside [0, "
+                         f"{params.delay.max_command_delay_s * 1e3:.1f}] ms (delay.max_command_delay_s)")
+    states, _ = bindings.rollout(state0, commands[:, 1:], delay, float32=not float64)
+    times = np.arange(len(states), dtype=np.float64) * params.dt_env_s
+    return np.column_stack([times, states])
+
+
 def format_csv(traj: np.ndarray, float64: bool) -> str:
     # 17 significant digits round-trip a float64, 9 a float32: the file holds the exact values.
     fmt = "%.17g" if float64 else "%.9g"
@@ -158,13 +175,15 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--delay-ms", type=float, default=None,
                         help="command delay in ms (default: delay.command_delay_s of the parameter file)")
     parser.add_argument("--float64", action="store_true", help="reference run in float64 (default float32)")
+    parser.add_argument("--engine", choices=("jax", "c"), default="jax",
+                        help="jax (training/quadrotor.py) or c (the C simulator in sim_c/); same model, same files")
     parser.add_argument("--params", type=Path, default=None, help="parameter file (default: params.toml)")
     return parser
 
 
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
-    if args.float64:
+    if args.float64 and args.engine == "jax":
         from netcatch.training import precision
 
         precision.enable_float64()
@@ -173,11 +192,12 @@ def main(argv: list[str] | None = None) -> int:
         init = load_init(args.init)
         commands = load_commands(args.commands, p.dt_env_s)
         delay_s = None if args.delay_ms is None else args.delay_ms * 1e-3
-        traj = rollout(p, init, commands, delay_s, args.float64)
-    except (params_mod.ParamsError, RolloutInputError, ValueError) as err:
+        engine = rollout if args.engine == "jax" else rollout_c
+        traj = engine(p, init, commands, delay_s, args.float64)
+    except (params_mod.ParamsError, RolloutInputError, ValueError, RuntimeError) as err:
         print(f"netcatch sim rollout: error: {err}", file=sys.stderr)
         return 2
     write_atomic(args.out, format_csv(traj, args.float64))
     print(f"wrote {args.out}: {len(traj) - 1} steps of {p.dt_env_s * 1e3:.0f} ms "
-          f"({'float64' if args.float64 else 'float32'})")
+          f"({'float64' if args.float64 else 'float32'}, {args.engine} engine)")
     return 0

@@ -1,0 +1,55 @@
+/* The 1 kHz quadrotor flight model of ../shared/spec/vehicle.md in C11: the same state, inner-step order
+ * and clipping as training/quadrotor.py, parameters from the generated header (no number typed twice).
+ * Double precision by default; -DNC_SIM_FLOAT32 builds it in float.
+ * Conventions: world ENU (z up), body FLU (x = net side), quaternion [w, x, y, z] body -> world, rotors
+ * [FR, BL, BR, FL], commands [c, wx, wy, wz] (mass-normalised collective thrust m/s^2, body rates rad/s).
+ */
+#ifndef NC_QUAD_H
+#define NC_QUAD_H
+
+#include "netcatch_params.h"
+
+#ifdef NC_SIM_FLOAT32
+typedef float nc_real;
+#else
+typedef double nc_real;
+#endif
+
+#define NC_QUAD_HISTORY NC_DERIVED_MAX_COMMAND_DELAY_STEPS
+
+typedef struct {
+    nc_real thrust_coeff_n_per_rad_s2; /* plant k_f (the autopilot keeps the nominal one) */
+    nc_real drag_coeff_n_s2_per_m2[3];
+    nc_real mass_kg;
+    nc_real motor_time_constant_s;
+    nc_real motor_lag_decay; /* exp(-dt / tau) */
+    int delay_steps;         /* command delay D in inner steps, 0..NC_QUAD_HISTORY */
+} nc_quad_plant;
+
+typedef struct {
+    nc_real position_m[3];
+    nc_real velocity_m_s[3];
+    nc_real quaternion_wxyz[4];
+    nc_real body_rate_rad_s[3];
+    nc_real motor_speed_rad_s[4];
+    nc_real command_history[NC_QUAD_HISTORY][4]; /* last issued commands, oldest first */
+    nc_quad_plant plant;
+} nc_quad_state;
+
+/* The nominal plant with a command delay of delay_steps (returns -1 outside 0..NC_QUAD_HISTORY). */
+int nc_quad_nominal_plant(int delay_steps, nc_quad_plant *plant);
+/* Hover at the origin (level, yaw 0, hover motor speed), delay line full of the hover command. */
+void nc_quad_hover_state(const nc_quad_plant *plant, nc_quad_state *state);
+void nc_quad_clip_command(const nc_real command[4], nc_real clipped[4]);
+/* Body-rate autopilot: measured rates and command -> desired motor speeds (nominal parameters). */
+void nc_quad_autopilot(const nc_real body_rate_rad_s[3], const nc_real command[4], nc_real motor_des[4]);
+/* One 1 ms inner step with a command issued at this step (clipped, through the delay line). */
+void nc_quad_step_inner(nc_quad_state *state, const nc_real command[4]);
+/* One 10 ms environment step: the command issued at each of the inner steps. */
+void nc_quad_step(nc_quad_state *state, const nc_real command[4]);
+/* R(q) row-major. */
+void nc_quad_rotation(const nc_real q[4], nc_real rot[9]);
+/* 1 when every value of the state is finite. */
+int nc_quad_finite(const nc_quad_state *state);
+
+#endif
