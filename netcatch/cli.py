@@ -8,6 +8,7 @@ USAGE = """usage: netcatch COMMAND [ARGS]   (netcatch COMMAND --help for each)
 
 commands:
   sim rollout   run the flight model through a command sequence (INIT.json, CMDS.csv -> TRAJ.csv)
+  sim rmse      next-state prediction error of a flight log (sim-to-real analysis)
   bench sim     two-drone simulator throughput at 1, 64, 1024 and 8192 environments
   bench policy  policy latency: float and int8 C vs onnxruntime on the host; Cortex-M4F estimate
   bench train   PPO environment steps/s per configuration, against the measured matmul roof
@@ -16,6 +17,7 @@ commands:
   eval          seeded episodes of a pursuer against an evader, with the paper's metrics
   table         every pairing in one or both arenas, in the seed paper's layout, beside its numbers
   demo          SE(3) controller flying the model through waypoints, printing tracking error
+  sil           episodes of the exported firmware policy in the loop with the C simulator
   export        a checkpoint's actor as C (float32 or integer-only int8), with self-test vectors
   params        check params.toml; generate the C header or docs/parameters.md
 """
@@ -32,6 +34,10 @@ def main(argv: list[str] | None = None) -> int:
         from netcatch.training import rollout
 
         return rollout.main(rest[1:])
+    if command == "sim" and rest[:1] == ["rmse"]:
+        from netcatch.sim_c import rmse
+
+        return rmse.main(rest[1:])
     if command == "bench" and rest[:1] == ["sim"]:
         from netcatch.training import bench_sim
 
@@ -64,6 +70,10 @@ def main(argv: list[str] | None = None) -> int:
         from netcatch.training import demo
 
         return demo.main(rest)
+    if command == "sil":
+        from netcatch.sim_c import sil
+
+        return sil.main(rest)
     if command == "export":
         from netcatch.export import exporter
 

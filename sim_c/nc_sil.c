@@ -1,0 +1,110 @@
+#include "nc_sil.h"
+
+#include <string.h>
+
+#include "nc_control.h"
+#include "nc_task.h"
+
+#ifdef NC_SIL_WITH_FIRMWARE
+#include "nc_fc.h"
+#endif
+
+int nc_sil_has_firmware(void)
+{
+#ifdef NC_SIL_WITH_FIRMWARE
+    return 1;
+#else
+    return 0;
+#endif
+}
+
+const char *nc_sil_policy_fingerprint(void)
+{
+#ifdef NC_SIL_WITH_FIRMWARE
+    return nc_policy_fingerprint();
+#else
+    return "";
+#endif
+}
+
+static void nc_sil_store(const nc_quad_state *s, double *row)
+{
+    const nc_real *groups[5] = {s->position_m, s->velocity_m_s, s->quaternion_wxyz, s->body_rate_rad_s,
+                                s->motor_speed_rad_s};
+    const int sizes[5] = {3, 3, 4, 3, 4};
+    int k = 0;
+    for (int g = 0; g < 5; g++)
+        for (int i = 0; i < sizes[g]; i++) row[k++] = (double)groups[g][i];
+}
+
+#ifdef NC_SIL_WITH_FIRMWARE
+static void nc_sil_fc_state(const nc_task *t, nc_fc_state *s)
+{
+    for (int i = 0; i < 3; i++) {
+        s->position_m[i] = (float)t->pursuer.position_m[i];
+        s->velocity_m_s[i] = (float)t->pursuer.velocity_m_s[i];
+        s->opponent_position_m[i] = (float)t->evader.position_m[i];
+        s->opponent_velocity_m_s[i] = (float)t->evader.velocity_m_s[i];
+    }
+    for (int i = 0; i < 4; i++) s->quaternion_wxyz[i] = (float)t->pursuer.quaternion_wxyz[i];
+}
+#endif
+
+int nc_sil_episode(int large, int pursuer_kind, int evader_kind, const double *spawn, int delay_steps,
+                   double *trajectory, int *steps)
+{
+    if (evader_kind != NC_HEURISTIC_HOVER && evader_kind != NC_HEURISTIC_APF) return -1;
+    if (pursuer_kind != NC_HEURISTIC_PP && pursuer_kind != NC_HEURISTIC_FRPN
+        && !(pursuer_kind == NC_SIL_FIRMWARE && nc_sil_has_firmware()))
+        return -1;
+    double sp[2][4];
+    memcpy(sp, spawn, sizeof sp);
+    static nc_task task;
+    if (nc_task_reset(&task, large, (const double(*)[4])sp, delay_steps) != 0) return -1;
+    const nc_real evader_spawn[4] = {(nc_real)sp[1][0], (nc_real)sp[1][1], (nc_real)sp[1][2], (nc_real)sp[1][3]};
+#ifdef NC_SIL_WITH_FIRMWARE
+    static nc_fc fc;
+    nc_fc_init(&fc);
+#endif
+    if (trajectory) {
+        memset(trajectory, 0, sizeof(double) * NC_SIL_TRAJECTORY_COLUMNS);
+        nc_sil_store(&task.pursuer, trajectory);
+        nc_sil_store(&task.evader, trajectory + 17);
+    }
+    int reason = 0;
+    while (reason == 0) {
+        nc_real obs_p[24], obs_e[24], cmd_p[4], cmd_e[4];
+        nc_observe(large, &task.evader, &task.pursuer, obs_e);
+        nc_heuristic_command((nc_heuristic)evader_kind, large, obs_e, evader_spawn, cmd_e);
+        if (pursuer_kind == NC_SIL_FIRMWARE) {
+#ifdef NC_SIL_WITH_FIRMWARE
+            nc_fc_state s;
+            nc_sil_fc_state(&task, &s);
+            nc_fc_input(&fc, &s);
+            if (task.step_count == 0) nc_fc_arm(&fc);
+            nc_fc_output out = nc_fc_step(&fc);
+            cmd_p[0] = out.collective_thrust_m_s2;
+            for (int i = 0; i < 3; i++) cmd_p[1 + i] = out.body_rate_rad_s[i];
+#endif
+        } else {
+            nc_observe(large, &task.pursuer, &task.evader, obs_p);
+            nc_heuristic_command((nc_heuristic)pursuer_kind, large, obs_p, evader_spawn, cmd_p);
+        }
+        if (trajectory) {
+            double *row = trajectory + (long)task.step_count * NC_SIL_TRAJECTORY_COLUMNS;
+            for (int i = 0; i < 4; i++) {
+                row[34 + i] = (double)cmd_p[i];
+                row[38 + i] = (double)cmd_e[i];
+            }
+        }
+        reason = nc_task_step(&task, cmd_p, cmd_e);
+        if (trajectory) {
+            double *row = trajectory + (long)task.step_count * NC_SIL_TRAJECTORY_COLUMNS;
+            memset(row, 0, sizeof(double) * NC_SIL_TRAJECTORY_COLUMNS);
+            nc_sil_store(&task.pursuer, row);
+            nc_sil_store(&task.evader, row + 17);
+        }
+    }
+    if (steps) *steps = task.step_count;
+    return reason;
+}
