@@ -28,6 +28,7 @@ demo: bootstrap
 bench: bootstrap
 	$(NETCATCH) bench sim
 	$(NETCATCH) bench policy
+	$(NETCATCH) bench sil
 	$(NETCATCH) bench train
 
 # The heuristic results table in both arenas, 10,000 episodes per pairing (docs/results.md).

@@ -11,6 +11,7 @@ commands:
   sim rmse      next-state prediction error of a flight log (sim-to-real analysis)
   bench sim     two-drone simulator throughput at 1, 64, 1024 and 8192 environments
   bench policy  policy latency: float and int8 C vs onnxruntime on the host; Cortex-M4F estimate
+  bench sil     a 10 s episode: C SIL (firmware in the loop) vs the JAX engine
   bench train   PPO environment steps/s per configuration, against the measured matmul roof
   train         competitive PPO of the pursuer and the evader (configs paper, cpu, smoke)
   plot          learning curves and outcome rates of a training run (PNG)
@@ -58,6 +59,10 @@ def main(argv: list[str] | None = None) -> int:
         from netcatch.training import table
 
         return table.main(rest)
+    if command == "bench" and rest[:1] == ["sil"]:
+        from netcatch.sim_c import bench_sil
+
+        return bench_sil.main(rest[1:])
     if command == "bench" and rest[:1] == ["policy"]:
         from netcatch.export import bench_policy
 

@@ -37,7 +37,8 @@ def aggressive(n: int, seed: int = 0) -> np.ndarray:
 @pytest.mark.parametrize(
     "command",
     [[], ["sim", "rollout"], ["bench", "sim"], ["demo"], ["params"], ["params", "header"], ["eval"], ["table"],
-     ["train"], ["plot"], ["bench", "train"]],
+     ["train"], ["plot"], ["bench", "train"], ["export"], ["sil"], ["sim", "rmse"], ["bench", "policy"],
+     ["bench", "sil"]],
 )
 def test_every_subcommand_has_help(command):
     result = run_cli(*command, "--help")
