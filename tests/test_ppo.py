@@ -196,3 +196,35 @@ def test_network_flop_count():
     critic = 2 * (34 * 64 + 64 * 64 + 64)
     expected = 2 * (actor + 2 * critic + 4 * 3 * (actor + critic))
     assert bench_train.network_flops_per_env_step(cfg, 24, 34, 2) == expected
+
+
+def test_snapshot_opponents_fly_frozen_and_do_not_learn(params):
+    from netcatch.training import envs, task
+
+    env = envs.PursuitEnv(params, "small", p_snapshot_evader=1.0)
+    state, _ = env.reset(jax.random.PRNGKey(0))
+    assert int(state.mode) == envs.SNAPSHOT_EVADER
+    actions = jnp.asarray([[0.1, 0.2, -0.3, 0.0], [0.5, 0.5, 0.5, 0.5]])
+    frozen = jnp.asarray([[0.9, -0.9, 0.9, -0.9], [-0.2, 0.3, -0.4, 0.1]])
+    out = env.step(state, actions, jax.random.PRNGKey(1), frozen)
+    expected = task.step(params, "small", state.task_state, jnp.stack([actions[0], frozen[1]]))
+    np.testing.assert_array_equal(out.state.task_state.drones.position_m, expected.state.drones.position_m)
+    np.testing.assert_array_equal(out.learner_mask, [1.0, 0.0])
+
+
+def test_snapshot_pool_fills_with_past_actors(params):
+    cfg = train.CONFIGS["smoke"]
+    env = train.make_env(params, cfg, "small")
+    init, iteration = ppo.make_train(cfg.ppo, env)
+    state = init(jax.random.PRNGKey(0))
+    step = jax.jit(iteration)
+    actors = []
+    for _ in range(3):
+        actors.append(state.params["actor"])
+        state, _ = step(state)
+    k = cfg.ppo.snapshot_pool_size
+    assert int(state.pool_filled) == 3 and k == 2
+    # Slot i holds the actor of the latest iteration j with j % k == i (snapshots at the start of each one).
+    for slot, it in ((0, 2), (1, 1)):
+        got = jax.tree_util.tree_map(lambda p, s=slot: p[s], state.pool)
+        jax.tree_util.tree_map(np.testing.assert_array_equal, got, actors[it])

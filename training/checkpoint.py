@@ -95,6 +95,10 @@ def restore(path: Path, template: typing.Any) -> tuple[dict[str, typing.Any], ty
 
 
 def _compare(path: Path, expected: typing.Any, got: typing.Any, where: str) -> None:
+    if isinstance(expected, dict) and isinstance(got, dict):
+        for k, v in expected.items():  # an optional part this configuration leaves empty (None)
+            if v is None and k not in got:
+                got[k] = None
     if isinstance(expected, dict):
         if not isinstance(got, dict) or set(expected) != set(got):
             missing = sorted(set(expected) - set(got or {}))

@@ -1,10 +1,12 @@
 """Tasks in the shape PPO trains on (`ppo.Env`): the pursuit-evasion task with an opponent mixture,
 and a one-drone reach task that tests that PPO really learns.
 
-`PursuitEnv` samples per environment, at every reset, who flies the opponent: with probability
-`p_heuristic_evader` the pursuer meets a heuristic evader (Hover or APF), with `p_heuristic_pursuer`
-the evader meets a heuristic pursuer (PP or FRPN), otherwise both learned policies fly. The side a
-heuristic replaced has learner_mask 0 on those steps, so it never learns from actions it did not take.
+`PursuitEnv` samples per environment, at every reset, who flies the opponent (the opponent pool): with
+probability `p_heuristic_evader` the pursuer meets a heuristic evader (Hover or APF), with
+`p_heuristic_pursuer` the evader meets a heuristic pursuer (PP or FRPN), with `p_snapshot_evader` /
+`p_snapshot_pursuer` a frozen past snapshot of the other side (ppo.py keeps the pool), otherwise both
+current policies fly. The side a stand-in replaced has learner_mask 0 on those steps, so it never
+learns from actions it did not take.
 """
 
 from __future__ import annotations
@@ -19,7 +21,7 @@ from netcatch.params import Params
 from netcatch.training import policies, ppo, quadrotor, task
 
 Array = jax.Array
-BOTH_LEARNED, HEURISTIC_EVADER, HEURISTIC_PURSUER = 0, 1, 2
+BOTH_LEARNED, HEURISTIC_EVADER, HEURISTIC_PURSUER, SNAPSHOT_EVADER, SNAPSHOT_PURSUER = 0, 1, 2, 3, 4
 INFO_KEYS = ("catch", "pursuer_crash", "evader_crash", "double_crash", "timeout")
 
 
@@ -27,7 +29,7 @@ INFO_KEYS = ("catch", "pursuer_crash", "evader_crash", "double_crash", "timeout"
 class PursuitState:
     task_state: task.TaskState
     obs: Array  # (2, 24)
-    mode: Array  # () int32: BOTH_LEARNED, HEURISTIC_EVADER or HEURISTIC_PURSUER
+    mode: Array  # () int32: BOTH_LEARNED, HEURISTIC_EVADER, HEURISTIC_PURSUER, SNAPSHOT_EVADER or SNAPSHOT_PURSUER
     heuristic: Array  # () int32: 0 = pp / hover, 1 = frpn / apf
     hover_spawn: Array  # (4,) the evader's spawn point and yaw, for the Hover heuristic
 
@@ -38,6 +40,8 @@ class PursuitEnv:
     arena_name: str
     p_heuristic_evader: float = 0.0
     p_heuristic_pursuer: float = 0.0
+    p_snapshot_evader: float = 0.0
+    p_snapshot_pursuer: float = 0.0
     n_agents: int = 2
     obs_size: int = task.OBS_SIZE
     critic_size: int = task.CRITIC_SIZE
@@ -47,9 +51,10 @@ class PursuitEnv:
         k_reset, k_mode, k_kind = jax.random.split(key, 3)
         state, obs = task.reset(self.params, self.arena_name, k_reset)
         u = jax.random.uniform(k_mode)
-        mode = jnp.where(u < self.p_heuristic_evader, HEURISTIC_EVADER,
-                         jnp.where(u < self.p_heuristic_evader + self.p_heuristic_pursuer, HEURISTIC_PURSUER,
-                                   BOTH_LEARNED))
+        edges = jnp.cumsum(jnp.asarray([self.p_heuristic_evader, self.p_heuristic_pursuer, self.p_snapshot_evader,
+                                        self.p_snapshot_pursuer]))
+        modes = jnp.asarray([HEURISTIC_EVADER, HEURISTIC_PURSUER, SNAPSHOT_EVADER, SNAPSHOT_PURSUER, BOTH_LEARNED])
+        mode = modes[jnp.sum(u >= edges)]
         hover = policies.HeuristicPolicy("hover", self.params, self.params.arena(self.arena_name))
         return PursuitState(task_state=state, obs=obs, mode=mode.astype(jnp.int32),
                             heuristic=jax.random.bernoulli(k_kind).astype(jnp.int32),
@@ -72,12 +77,17 @@ class PursuitEnv:
                                policies.apf_command(p, arena, obs_e))
         return quadrotor.normalised_from_command(p, pursuer_cmd), quadrotor.normalised_from_command(p, evader_cmd)
 
-    def step(self, state: PursuitState, actions: Array, key: Array) -> ppo.EnvStep:
+    def step(self, state: PursuitState, actions: Array, key: Array, frozen_actions: Array) -> ppo.EnvStep:
         heur_p, heur_e = self._heuristic_actions(state)
+        m = state.mode
         actions = jnp.stack([
-            jnp.where(state.mode == HEURISTIC_PURSUER, heur_p, actions[task.PURSUER]),
-            jnp.where(state.mode == HEURISTIC_EVADER, heur_e, actions[task.EVADER]),
+            jnp.where(m == HEURISTIC_PURSUER, heur_p,
+                      jnp.where(m == SNAPSHOT_PURSUER, frozen_actions[task.PURSUER], actions[task.PURSUER])),
+            jnp.where(m == HEURISTIC_EVADER, heur_e,
+                      jnp.where(m == SNAPSHOT_EVADER, frozen_actions[task.EVADER], actions[task.EVADER])),
         ])
+        pursuer_learns = (m != HEURISTIC_PURSUER) & (m != SNAPSHOT_PURSUER)
+        evader_learns = (m != HEURISTIC_EVADER) & (m != SNAPSHOT_EVADER)
         result = task.step(self.params, self.arena_name, state.task_state, actions)
         fresh = self._episode(key)
         running = state.replace(task_state=result.state, obs=result.obs)
@@ -91,8 +101,7 @@ class PursuitEnv:
             done=result.done,
             truncated=reason == task.TIMEOUT,
             terminal_critic=result.critic,
-            learner_mask=jnp.stack([state.mode != HEURISTIC_PURSUER, state.mode != HEURISTIC_EVADER]).astype(
-                jnp.float32),
+            learner_mask=jnp.stack([pursuer_learns, evader_learns]).astype(jnp.float32),
             info={name: reason == task.DONE_REASONS.index(name) for name in INFO_KEYS},
         )
 
@@ -136,7 +145,8 @@ class ReachEnv:
         del actions
         return self._observe(state.drone, state.target_m)
 
-    def step(self, state: ReachState, actions: Array, key: Array) -> ppo.EnvStep:
+    def step(self, state: ReachState, actions: Array, key: Array, frozen_actions: Array) -> ppo.EnvStep:
+        del frozen_actions  # one agent, no opponent
         command = quadrotor.command_from_normalised(self.params, actions[0])
         drone = quadrotor.step(self.params, state.drone, command)
         distance = jnp.linalg.norm(state.target_m - drone.position_m)

@@ -47,6 +47,8 @@ class PPOConfig:
     hidden: tuple[int, ...]  # MLP widths, actor and critic alike
     log_std_init: float = -0.5  # initial pre-tanh log std of the actor
     log_std_max: float = 1.0  # upper clip of the actor's log std
+    snapshot_pool_size: int = 0  # frozen past actors kept per agent (0: no pool)
+    snapshot_every_iterations: int = 0  # a snapshot of the current actors every this many iterations
 
     @property
     def steps_per_iteration(self) -> int:
@@ -74,7 +76,7 @@ class EnvStep:
     done: Array  # () bool, episode ended on this step
     truncated: Array  # () bool, ended by the time limit (bootstrap from terminal_critic)
     terminal_critic: Array  # (A, critic_size) critic inputs of the state reached, before any reset
-    learner_mask: Array  # (A,) 1 where the agent's own policy acted (0 when a heuristic stood in)
+    learner_mask: Array  # (A,) 1 where the agent's own policy acted (0 when a heuristic or snapshot stood in)
     info: dict[str, Array]  # () per-episode outcome flags, counted where done
 
 
@@ -86,7 +88,9 @@ class Env(typing.Protocol):
 
     def reset(self, key: Array) -> tuple[typing.Any, Array]: ...
 
-    def step(self, state: typing.Any, actions: Array, key: Array) -> EnvStep: ...
+    def step(self, state: typing.Any, actions: Array, key: Array, frozen_actions: Array) -> EnvStep:
+        """frozen_actions (A, 4): what each agent's frozen snapshot does here (= actions without a pool)."""
+        ...
 
     def critic_inputs(self, state: typing.Any, actions: Array) -> Array: ...
 
@@ -213,6 +217,8 @@ class TrainState:
     episode_length: Array  # (N,)
     key: Array
     iteration: Array  # () int32; environment steps so far = iteration * cfg.steps_per_iteration
+    pool: typing.Any = None  # frozen actor snapshots, leading axes (K, A); None without a pool
+    pool_filled: typing.Any = None  # () int32 snapshots taken so far (slots used: min(filled, K))
 
 
 def make_train(cfg: PPOConfig, env: Env) -> tuple[typing.Callable, typing.Callable]:
@@ -224,6 +230,8 @@ def make_train(cfg: PPOConfig, env: Env) -> tuple[typing.Callable, typing.Callab
     batch_size = cfg.num_envs * cfg.rollout_steps
     if batch_size % cfg.minibatches:
         raise ValueError(f"num_envs * rollout_steps = {batch_size} is not divisible by minibatches")
+    if cfg.snapshot_pool_size and cfg.snapshot_every_iterations < 1:
+        raise ValueError("a snapshot pool needs snapshot_every_iterations >= 1")
 
     def agents_act(params: dict, obs: Array, key: Array) -> tuple[Array, Array, Array]:
         """obs (N, A, O) -> actions, pre-tanh samples, log-probs (N, A, ...)."""
@@ -251,16 +259,23 @@ def make_train(cfg: PPOConfig, env: Env) -> tuple[typing.Callable, typing.Callab
         k_actor, k_critic, k_env, key = jax.random.split(key, 4)
         params, opt_state = init_agents(k_actor, k_critic)
         env_state, obs = jax.jit(jax.vmap(env.reset))(jax.random.split(k_env, n_envs))
+        pool, filled = None, None
+        if cfg.snapshot_pool_size:
+            pool = jax.tree_util.tree_map(lambda x: jnp.zeros((cfg.snapshot_pool_size, *x.shape), x.dtype),
+                                          params["actor"])
+            filled = jnp.zeros((), jnp.int32)
         return TrainState(
             params=params, opt_state=opt_state, env_state=env_state, obs=obs,
             episode_return=jnp.zeros((n_envs, n_agents)), episode_length=jnp.zeros(n_envs, jnp.int32),
-            key=key, iteration=jnp.zeros((), jnp.int32),
+            key=key, iteration=jnp.zeros((), jnp.int32), pool=pool, pool_filled=filled,
         )
 
-    def rollout_step(ts: TrainState, _: None) -> tuple[TrainState, dict[str, Array]]:
+    def rollout_step(ts: TrainState, frozen_actor: typing.Any) -> tuple[TrainState, dict[str, Array]]:
         key, k_act, k_env = jax.random.split(ts.key, 3)
         actions, pre_tanh, log_prob = agents_act(ts.params, ts.obs, k_act)
-        out = jax.vmap(env.step)(ts.env_state, actions, jax.random.split(k_env, n_envs))
+        frozen = actions if frozen_actor is None else agents_act({"actor": frozen_actor}, ts.obs,
+                                                                 jax.random.fold_in(k_act, 1))[0]
+        out = jax.vmap(env.step)(ts.env_state, actions, jax.random.split(k_env, n_envs), frozen)
         value = agents_value(ts.params, out.critic)
         terminal_value = agents_value(ts.params, out.terminal_critic)
         ep_return = ts.episode_return + out.reward
@@ -294,8 +309,23 @@ def make_train(cfg: PPOConfig, env: Env) -> tuple[typing.Callable, typing.Callab
         params, opt_state, metrics = jax.vmap(one_agent, in_axes=(0, 0, 1))(params, opt_state, batch)
         return (params, opt_state), metrics
 
+    def snapshot(ts: TrainState) -> tuple[TrainState, typing.Any]:
+        """Every snapshot_every_iterations (from iteration 0, i.e. the initial actors): the current actors go
+        into the pool (oldest slot replaced); then one snapshot, drawn uniformly, flies this iteration."""
+        if not cfg.snapshot_pool_size:
+            return ts, None
+        take = ts.iteration % cfg.snapshot_every_iterations == 0
+        slot = ts.pool_filled % cfg.snapshot_pool_size
+        pool = jax.tree_util.tree_map(lambda p, a: jnp.where(take, p.at[slot].set(a), p), ts.pool, ts.params["actor"])
+        filled = ts.pool_filled + take.astype(jnp.int32)
+        key, k_pick = jax.random.split(ts.key)
+        pick = jax.random.randint(k_pick, (), 0, jnp.minimum(filled, cfg.snapshot_pool_size))
+        ts = ts.replace(pool=pool, pool_filled=filled, key=key)
+        return ts, jax.tree_util.tree_map(lambda p: p[pick], pool)
+
     def iteration(ts: TrainState) -> tuple[TrainState, dict[str, Array]]:
-        ts, traj = jax.lax.scan(rollout_step, ts, None, length=cfg.rollout_steps)  # traj leaves (T, N, ...)
+        ts, frozen_actor = snapshot(ts)
+        ts, traj = jax.lax.scan(lambda t, _: rollout_step(t, frozen_actor), ts, None, length=cfg.rollout_steps)
 
         # Bootstrap value of the state after the last step, with the opponents' next actions.
         key, k_last, k_perm = jax.random.split(ts.key, 3)

@@ -53,6 +53,8 @@ class TrainConfig:
     eval_episodes: int
     checkpoint_every_iterations: int
     imitation: imitation.ImitationConfig | None = None  # warm start from heuristics (None: random init)
+    p_snapshot_evader: float = 0.0  # share where the pursuer meets a frozen past evader (needs a ppo pool)
+    p_snapshot_pursuer: float = 0.0  # share where the evader meets a frozen past pursuer
 
     def to_dict(self) -> dict[str, typing.Any]:
         return dataclasses.asdict(self)
@@ -71,17 +73,20 @@ CONFIGS = {
                        imitation=imitation.ImitationConfig("pp", "apf", episodes_per_pairing=1024, fit_steps=8000,
                                                            batch_size=4096, learning_rate=1e-3)),
     "smoke": TrainConfig("smoke", PAPER_PPO.replace(num_envs=64, rollout_steps=16, total_env_steps=64 * 16 * 4,
-                                                    epochs=2, minibatches=2, hidden=(32, 32)),
+                                                    epochs=2, minibatches=2, hidden=(32, 32), snapshot_pool_size=2,
+                                                    snapshot_every_iterations=1),
                          0.25, 0.25, eval_every_iterations=2, eval_episodes=16, checkpoint_every_iterations=2,
                          imitation=imitation.ImitationConfig("pp", "apf", episodes_per_pairing=4, fit_steps=20,
-                                                             batch_size=256, learning_rate=1e-3)),
+                                                             batch_size=256, learning_rate=1e-3),
+                         p_snapshot_evader=0.125, p_snapshot_pursuer=0.125),
 }
 
 
 def make_env(p: params_mod.Params, cfg: TrainConfig, arena: str) -> typing.Any:
     from netcatch.training import envs
 
-    return envs.PursuitEnv(p, arena, cfg.p_heuristic_evader, cfg.p_heuristic_pursuer)
+    return envs.PursuitEnv(p, arena, cfg.p_heuristic_evader, cfg.p_heuristic_pursuer, cfg.p_snapshot_evader,
+                           cfg.p_snapshot_pursuer)
 
 
 def metadata(cfg: TrainConfig, arena: str, p: params_mod.Params, iteration: int) -> dict[str, typing.Any]:
