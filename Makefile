@@ -4,7 +4,7 @@ VENV := .venv
 NETCATCH := $(VENV)/bin/netcatch
 HEADER := build/include/netcatch_params.h
 
-.PHONY: all bootstrap test lint run demo bench table train header docs clean firmware goldens sim_c
+.PHONY: all bootstrap test lint run demo bench table train header docs clean firmware goldens sim_c lcm
 
 all: test
 
@@ -13,7 +13,7 @@ bootstrap:
 
 # Every test: lint, then pytest (which also compiles the C header round-trip check and runs the
 # exported policy on the host and on the Cortex-M4F build under QEMU).
-test: bootstrap header firmware sim_c
+test: bootstrap header firmware sim_c lcm
 	$(VENV)/bin/ruff check .
 	$(VENV)/bin/python -m pytest
 
@@ -55,6 +55,17 @@ firmware: bootstrap header build/export/float/nc_model.h build/export/int8/nc_mo
 # The C simulator's shared libraries (double, float32, sanitised) for the bindings and the SIL runs.
 sim_c: header
 	@$(MAKE) --no-print-directory -C sim_c OUT=../build/sim_c all
+
+# LCM bindings (C, C++, Python) of groundstation/lcm/*.lcm, generated at build time (never committed), with the
+# lcm-gen of the pinned PyPI lcm wheel.
+LCM_TYPES := $(wildcard groundstation/lcm/*.lcm)
+lcm: bootstrap build/lcm/.stamp
+build/lcm/.stamp: $(LCM_TYPES)
+	rm -rf build/lcm && mkdir -p build/lcm/c build/lcm/cpp build/lcm/python
+	$(VENV)/bin/lcm-gen -c --c-cpath build/lcm/c --c-hpath build/lcm/c $(LCM_TYPES)
+	$(VENV)/bin/lcm-gen -x --cpp-hpath build/lcm/cpp $(LCM_TYPES)
+	$(VENV)/bin/lcm-gen -p --ppath build/lcm/python $(LCM_TYPES)
+	touch $@
 
 # Deliberately regenerate the regression goldens (tests/goldens/) from the shipped policy.
 goldens: firmware
