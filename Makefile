@@ -4,7 +4,7 @@ VENV := .venv
 NETCATCH := $(VENV)/bin/netcatch
 HEADER := build/include/netcatch_params.h
 
-.PHONY: all bootstrap test lint run demo bench table train header docs clean firmware goldens sim_c lcm
+.PHONY: all bootstrap test lint run demo bench table train header docs clean firmware goldens sim_c lcm can
 
 all: test
 
@@ -47,7 +47,12 @@ EXPORT_DEPS := $(POLICY) $(wildcard export/*.py) $(wildcard firmware/policy/*) p
 build/export/%/nc_model.h: $(EXPORT_DEPS)
 	$(NETCATCH) export --checkpoint $(POLICY) --variant $* --out build/export/$*
 
-firmware: bootstrap header build/export/float/nc_model.h build/export/int8/nc_model.h
+# The C header of the CAN frame set (groundstation/can/netcatch.dbc), for the firmware's codec.
+can: bootstrap build/include/netcatch_can.h
+build/include/netcatch_can.h: groundstation/can/netcatch.dbc groundstation/can/frames.py
+	$(VENV)/bin/python -m netcatch.groundstation.can.frames --out $@
+
+firmware: bootstrap header can build/export/float/nc_model.h build/export/int8/nc_model.h
 	@for v in float int8; do \
 	  $(MAKE) --no-print-directory -C firmware MODEL_DIR=../build/export/$$v OUT=../build/firmware/$$v all || exit 1; \
 	done

@@ -12,7 +12,7 @@ VARIANT := $(shell grep -q 'NC_MODEL_VARIANT_INT8 1' $(MODEL_DIR)/nc_model.h 2>/
 WARN := -std=c99 -Wall -Wextra -Werror -pedantic -Wshadow -Wstrict-prototypes -ffp-contract=off
 INCLUDES := -Ipolicy -Icore -I$(MODEL_DIR) -I$(PARAMS_INCLUDE)
 POLICY_SRC := policy/nc_policy_$(VARIANT).c policy/nc_crc32.c
-CORE_SRC := core/nc_fc.c core/nc_vectors.c
+CORE_SRC := core/nc_fc.c core/nc_vectors.c core/nc_can.c
 HOST_OPT ?= -O2
 # The host build uses the build machine's instructions (FMA: fmaf inline, not a libm call). Portable
 # builds can pass HOST_ARCH=; results do not change (fmaf is exact either way), only speed.
@@ -23,9 +23,9 @@ M4F_CC := arm-none-eabi-gcc
 M4F_FLAGS := -mcpu=cortex-m4 -mthumb -mfpu=fpv4-sp-d16 -mfloat-abi=hard -O2 -ffunction-sections -fdata-sections
 M4F_LINK := -T ports/m4f/m4f.ld -nostartfiles --specs=rdimon.specs -Wl,--gc-sections
 
-HOST_BINS := $(OUT)/host/nc_policy $(OUT)/host/nc_fc_test $(OUT)/host/nc_bench
-SAN_BINS := $(OUT)/host-sanitize/nc_policy $(OUT)/host-sanitize/nc_fc_test
-DEPS := $(POLICY_SRC) $(CORE_SRC) $(wildcard policy/*.h core/*.h) $(MODEL_DIR)/nc_model.h
+HOST_BINS := $(OUT)/host/nc_policy $(OUT)/host/nc_fc_test $(OUT)/host/nc_bench $(OUT)/host/nc_can_tool
+SAN_BINS := $(OUT)/host-sanitize/nc_policy $(OUT)/host-sanitize/nc_fc_test $(OUT)/host-sanitize/nc_can_tool
+DEPS := $(POLICY_SRC) $(CORE_SRC) $(wildcard policy/*.h core/*.h) $(MODEL_DIR)/nc_model.h $(PARAMS_INCLUDE)/netcatch_can.h
 
 .PHONY: host sanitize m4f all
 all: host sanitize m4f

@@ -1,0 +1,157 @@
+#include "nc_can.h"
+
+#include <math.h>
+#include <string.h>
+
+#include "netcatch_can.h"
+
+#define NC_SIG(msg, sig) NC_CAN_##msg##_##sig##_START, NC_CAN_##msg##_##sig##_LENGTH, NC_CAN_##msg##_##sig##_SIGNED
+#define NC_SCALE(msg, sig) NC_CAN_##msg##_##sig##_SCALE
+
+static uint64_t nc_can_word(const uint8_t data[8])
+{
+    uint64_t w = 0;
+    for (int i = 7; i >= 0; i--) w = (w << 8) | data[i];
+    return w;
+}
+
+int64_t nc_can_get(const uint8_t data[8], int start, int length, int is_signed)
+{
+    uint64_t mask = length >= 64 ? ~(uint64_t)0 : (((uint64_t)1 << length) - 1);
+    uint64_t raw = (nc_can_word(data) >> start) & mask;
+    if (is_signed && length < 64 && (raw >> (length - 1)) & 1u) return (int64_t)(raw | ~mask);
+    return (int64_t)raw;
+}
+
+void nc_can_put(uint8_t data[8], int start, int length, int64_t raw)
+{
+    uint64_t mask = length >= 64 ? ~(uint64_t)0 : (((uint64_t)1 << length) - 1);
+    uint64_t w = nc_can_word(data);
+    w = (w & ~(mask << start)) | (((uint64_t)raw & mask) << start);
+    for (int i = 0; i < 8; i++) data[i] = (uint8_t)(w >> (8 * i));
+}
+
+uint8_t nc_can_checksum(uint32_t id, const uint8_t data[8])
+{
+    unsigned sum = (id & 0xFFu) + ((id >> 8) & 0xFFu);
+    for (int i = 0; i < 7; i++) sum += data[i];
+    return (uint8_t)(~sum & 0xFFu);
+}
+
+/* Physical value -> raw, rounded half away from zero and saturated to the signal's range. */
+static int64_t nc_can_raw(double value, double scale, int length, int is_signed)
+{
+    double r = value / scale;
+    int64_t lo = is_signed ? -((int64_t)1 << (length - 1)) : 0;
+    int64_t hi = is_signed ? ((int64_t)1 << (length - 1)) - 1 : ((int64_t)1 << length) - 1;
+    if (!(r == r)) return 0;
+    if (r <= (double)lo) return lo;
+    if (r >= (double)hi) return hi;
+    return (int64_t)(r < 0 ? -floor(-r + 0.5) : floor(r + 0.5));
+}
+
+void nc_can_rx_init(nc_can_rx *rx)
+{
+    memset(rx, 0, sizeof *rx);
+    for (int i = 0; i < 6; i++) rx->last_counter[i] = -1;
+}
+
+uint32_t nc_can_dropped(const nc_can_rx *rx)
+{
+    return rx->bad_checksum + rx->stale_counter + rx->unknown_id + rx->bad_length;
+}
+
+/* Every state frame lays out x, y, z as signed 16-bit fields at bits 0, 16, 32 and COUNTER at 48|8
+ * (tests/test_can.py checks the DBC keeps that layout). */
+static void nc_can_vec3(const uint8_t *d, double scale, float out[3])
+{
+    for (int i = 0; i < 3; i++) out[i] = (float)((double)nc_can_get(d, 16 * i, 16, 1) * scale);
+}
+
+int nc_can_receive(nc_can_rx *rx, nc_fc *fc, const nc_can_frame *f)
+{
+    int index = (int)f->id - (int)NC_CAN_GS_OWN_POSITION_ID; /* GS frames are 0x100..0x105 */
+    if (f->id < NC_CAN_GS_OWN_POSITION_ID || index > 5) {
+        rx->unknown_id++;
+        return 0;
+    }
+    if (f->dlc != 8) {
+        rx->bad_length++;
+        return 0;
+    }
+    if (f->data[7] != nc_can_checksum(f->id, f->data)) {
+        rx->bad_checksum++;
+        return 0;
+    }
+    uint8_t counter = (uint8_t)nc_can_get(f->data, NC_SIG(GS_OWN_POSITION, COUNTER));
+    if (rx->last_counter[index] == counter) {
+        rx->stale_counter++;
+        return 0;
+    }
+    rx->last_counter[index] = counter;
+    rx->received++;
+    const uint8_t *d = f->data;
+    if (f->id == NC_CAN_GS_CONTROL_ID) {
+        int64_t request = nc_can_get(d, NC_SIG(GS_CONTROL, REQUEST));
+        if (request == 1) nc_fc_arm(fc);
+        if (request == 2) nc_fc_disarm(fc);
+        if (request == 3) nc_fc_kill(fc);
+        return 1;
+    }
+    if (rx->pending_mask && counter != rx->pending_counter) rx->pending_mask = 0; /* a frame set was lost */
+    rx->pending_counter = counter;
+    nc_fc_state *s = &rx->pending;
+    if (f->id == NC_CAN_GS_OWN_POSITION_ID) nc_can_vec3(d, NC_SCALE(GS_OWN_POSITION, PX), s->position_m);
+    if (f->id == NC_CAN_GS_OWN_VELOCITY_ID) nc_can_vec3(d, NC_SCALE(GS_OWN_VELOCITY, VX), s->velocity_m_s);
+    if (f->id == NC_CAN_GS_OPPONENT_POSITION_ID)
+        nc_can_vec3(d, NC_SCALE(GS_OPPONENT_POSITION, PX), s->opponent_position_m);
+    if (f->id == NC_CAN_GS_OPPONENT_VELOCITY_ID)
+        nc_can_vec3(d, NC_SCALE(GS_OPPONENT_VELOCITY, VX), s->opponent_velocity_m_s);
+    if (f->id == NC_CAN_GS_OWN_ATTITUDE_ID) {
+        float q[3];
+        nc_can_vec3(d, NC_SCALE(GS_OWN_ATTITUDE, QX), q);
+        float w2 = 1.0f - (q[0] * q[0] + q[1] * q[1] + q[2] * q[2]);
+        s->quaternion_wxyz[0] = sqrtf(w2 > 0.0f ? w2 : 0.0f);
+        for (int i = 0; i < 3; i++) s->quaternion_wxyz[1 + i] = q[i];
+    }
+    rx->pending_mask |= (uint8_t)(1u << index);
+    if (rx->pending_mask == 0x1Fu) {
+        rx->pending_mask = 0;
+        rx->states_completed++;
+        nc_fc_input(fc, s);
+    }
+    return 1;
+}
+
+void nc_can_command_frame(const nc_fc_output *out, uint8_t counter, nc_can_frame *f)
+{
+    memset(f, 0, sizeof *f);
+    f->id = NC_CAN_FC_COMMAND_ID;
+    f->dlc = 8;
+    nc_can_put(f->data, NC_CAN_FC_COMMAND_THRUST_START, NC_CAN_FC_COMMAND_THRUST_LENGTH,
+               nc_can_raw(out->collective_thrust_m_s2, NC_SCALE(FC_COMMAND, THRUST), NC_CAN_FC_COMMAND_THRUST_LENGTH,
+                          NC_CAN_FC_COMMAND_THRUST_SIGNED));
+    const int starts[3] = {NC_CAN_FC_COMMAND_WX_START, NC_CAN_FC_COMMAND_WY_START, NC_CAN_FC_COMMAND_WZ_START};
+    for (int i = 0; i < 3; i++)
+        nc_can_put(f->data, starts[i], NC_CAN_FC_COMMAND_WX_LENGTH,
+                   nc_can_raw(out->body_rate_rad_s[i], NC_SCALE(FC_COMMAND, WX), NC_CAN_FC_COMMAND_WX_LENGTH, 1));
+    nc_can_put(f->data, NC_CAN_FC_COMMAND_MOTORS_ENABLED_START, 1, out->motors_enabled ? 1 : 0);
+    nc_can_put(f->data, NC_CAN_FC_COMMAND_COUNTER_START, NC_CAN_FC_COMMAND_COUNTER_LENGTH, counter);
+    f->data[7] = nc_can_checksum(f->id, f->data);
+}
+
+void nc_can_status_frame(const nc_fc *fc, const nc_can_rx *rx, uint16_t heartbeat, uint8_t counter, nc_can_frame *f)
+{
+    memset(f, 0, sizeof *f);
+    f->id = NC_CAN_FC_STATUS_ID;
+    f->dlc = 8;
+    uint32_t dropped = nc_can_dropped(rx);
+    nc_can_put(f->data, NC_CAN_FC_STATUS_MODE_START, NC_CAN_FC_STATUS_MODE_LENGTH, fc->mode);
+    nc_can_put(f->data, NC_CAN_FC_STATUS_FAULTS_START, NC_CAN_FC_STATUS_FAULTS_LENGTH, fc->faults & 0xFFu);
+    nc_can_put(f->data, NC_CAN_FC_STATUS_SELFTEST_OK_START, 1, fc->selftest_ok ? 1 : 0);
+    nc_can_put(f->data, NC_CAN_FC_STATUS_HEARTBEAT_START, NC_CAN_FC_STATUS_HEARTBEAT_LENGTH, heartbeat);
+    nc_can_put(f->data, NC_CAN_FC_STATUS_RX_DROPPED_START, NC_CAN_FC_STATUS_RX_DROPPED_LENGTH,
+               dropped > 255 ? 255 : dropped);
+    nc_can_put(f->data, NC_CAN_FC_STATUS_COUNTER_START, NC_CAN_FC_STATUS_COUNTER_LENGTH, counter);
+    f->data[7] = nc_can_checksum(f->id, f->data);
+}
