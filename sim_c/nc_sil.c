@@ -9,6 +9,19 @@
 #include "nc_fc.h"
 #endif
 
+#ifdef NC_SIL_WITH_EVADER
+void nc_evader_command(const float obs[24], float command[4]);
+#endif
+
+int nc_sil_has_evader(void)
+{
+#ifdef NC_SIL_WITH_EVADER
+    return 1;
+#else
+    return 0;
+#endif
+}
+
 int nc_sil_has_firmware(void)
 {
 #ifdef NC_SIL_WITH_FIRMWARE
@@ -53,7 +66,9 @@ static void nc_sil_fc_state(const nc_task *t, nc_fc_state *s)
 int nc_sil_episode(int large, int pursuer_kind, int evader_kind, const double *spawn, int delay_steps,
                    double *trajectory, int *steps)
 {
-    if (evader_kind != NC_HEURISTIC_HOVER && evader_kind != NC_HEURISTIC_APF) return -1;
+    if (evader_kind != NC_HEURISTIC_HOVER && evader_kind != NC_HEURISTIC_APF
+        && !(evader_kind == NC_SIL_EXPORTED_EVADER && nc_sil_has_evader()))
+        return -1;
     if (pursuer_kind != NC_HEURISTIC_PP && pursuer_kind != NC_HEURISTIC_FRPN
         && !(pursuer_kind == NC_SIL_FIRMWARE && nc_sil_has_firmware()))
         return -1;
@@ -75,7 +90,16 @@ int nc_sil_episode(int large, int pursuer_kind, int evader_kind, const double *s
     while (reason == 0) {
         nc_real obs_p[24], obs_e[24], cmd_p[4], cmd_e[4];
         nc_observe(large, &task.evader, &task.pursuer, obs_e);
-        nc_heuristic_command((nc_heuristic)evader_kind, large, obs_e, evader_spawn, cmd_e);
+        if (evader_kind == NC_SIL_EXPORTED_EVADER) {
+#ifdef NC_SIL_WITH_EVADER
+            float obs_f[24], cmd_f[4];
+            for (int i = 0; i < 24; i++) obs_f[i] = (float)obs_e[i];
+            nc_evader_command(obs_f, cmd_f);
+            for (int i = 0; i < 4; i++) cmd_e[i] = cmd_f[i];
+#endif
+        } else {
+            nc_heuristic_command((nc_heuristic)evader_kind, large, obs_e, evader_spawn, cmd_e);
+        }
         if (pursuer_kind == NC_SIL_FIRMWARE) {
 #ifdef NC_SIL_WITH_FIRMWARE
             nc_fc_state s;

@@ -4,12 +4,14 @@
 #define NC_SIL_H
 
 #define NC_SIL_FIRMWARE (-1) /* pursuer kind: the firmware policy; heuristics are nc_heuristic values */
+#define NC_SIL_EXPORTED_EVADER (-2) /* evader kind: the exported evader built into the library */
 /* per step: pursuer p v q w motors (17), the evader's (17), then the commands issued from this state on:
  * pursuer [c, wx, wy, wz], evader (zeros on the last row) */
 #define NC_SIL_TRAJECTORY_COLUMNS 42
 
 /* 1 when this library was built with a firmware policy (make sil MODEL_DIR=...). */
 int nc_sil_has_firmware(void);
+int nc_sil_has_evader(void);
 const char *nc_sil_policy_fingerprint(void);
 /* One episode from spawns [x, y, z, yaw] x 2 (pursuer, evader). Returns the done reason (nc_task.h) or -1
  * for a bad argument; *steps = environment steps taken. trajectory (optional, (NC_DERIVED_EPISODE_STEPS + 1)

@@ -1,9 +1,10 @@
 """`netcatch sil`: whole episodes of the exported firmware policy in the loop with the C simulator.
 
 The pursuer is an export folder (its firmware runtime: observation, policy, failsafe, called every
-10 ms) or a heuristic (pp, frpn); the evader a heuristic (hover, apf). Episode i starts from the same
-spawn as episode i of `netcatch eval` with the same seed (task.reset with the same key), so the two
-engines can be compared episode by episode. Metrics use the `netcatch eval` JSON schema.
+10 ms) or a heuristic (pp, frpn); the evader a heuristic (hover, apf) or an exported evader
+(`netcatch export --role evader`, its kernel called every 10 ms on the evader's observation).
+Episode i starts from the same spawn as episode i of `netcatch eval` with the same seed (task.reset
+with the same key), so the two engines can be compared episode by episode. Metrics use the `netcatch eval` JSON schema.
 """
 
 from __future__ import annotations
@@ -28,6 +29,7 @@ from netcatch.codegen import params_fingerprint, write_atomic
 REPO = Path(__file__).resolve().parents[1]
 BUILD = REPO / "build" / "sim_c"
 FIRMWARE_KIND = -1
+EXPORTED_EVADER_KIND = -2
 STATE_COLUMNS = ("px", "py", "pz", "vx", "vy", "vz", "qw", "qx", "qy", "qz", "wx", "wy", "wz", "m1", "m2", "m3", "m4")
 KINDS = {"pp": 0, "frpn": 1, "hover": 2, "apf": 3}
 TRAJECTORY_COLUMNS = 42
@@ -37,23 +39,36 @@ class SilError(ValueError):
     """A SIL request that cannot run; the message names the problem."""
 
 
-def library(export_dir: Path | None) -> ctypes.CDLL:
-    """The SIL library: with the firmware of an export folder, or heuristics only."""
-    if export_dir is None:
+def _check_export(directory: Path, role: str, arena: str) -> None:
+    from netcatch.export import deployed
+
+    if not directory.is_dir():
+        raise SilError(f"{role} {str(directory)!r} is neither a heuristic nor an export folder")
+    if not deployed.is_export_dir(directory):
+        raise SilError(f"{directory}: not an export folder (model.json, nc_model.h; run netcatch export)")
+    source = json.loads((directory / "model.json").read_text())["source"]
+    if source["arena"] != arena or source["role"] != role:
+        raise SilError(f"{directory}: exports the {source['role']} of the {source['arena']} arena, "
+                       f"not the {role} of {arena}")
+
+
+def library(pursuer_dir: Path | None, evader_dir: Path | None = None) -> ctypes.CDLL:
+    """The SIL library: the firmware with an exported pursuer and/or an exported evader built in, or (neither)
+    heuristics only."""
+    if pursuer_dir is None and evader_dir is None:
         path = BUILD / "libnc_sim.so"
         make = ["make", "-s", "sim_c"]
-        cwd = REPO
     else:
-        model = (export_dir / "nc_model.h").resolve()
-        if not model.exists():
-            raise SilError(f"{export_dir}: not an export folder (no nc_model.h; run netcatch export)")
-        tag = hashlib.sha256(model.read_bytes()).hexdigest()[:12]
+        models = [(d / "nc_model.h").resolve() for d in (pursuer_dir, evader_dir) if d is not None]
+        tag = hashlib.sha256(b"".join(m.read_bytes() for m in models)
+                             + f"{pursuer_dir is not None}{evader_dir is not None}".encode()).hexdigest()[:12]
         out = BUILD / f"sil-{tag}"
         path = out / "libnc_sil.so"
-        make = ["make", "-s", "-C", "sim_c", "sil", f"MODEL_DIR={model.parent}", f"OUT={BUILD}", f"SIL_OUT={out}"]
-        cwd = REPO
+        make = ["make", "-s", "-C", "sim_c", "sil", f"OUT={BUILD}", f"SIL_OUT={out}",
+                f"MODEL_DIR={pursuer_dir.resolve() if pursuer_dir else ''}",
+                f"EVADER_DIR={evader_dir.resolve() if evader_dir else ''}"]
         subprocess.run(["make", "-s", "header"], cwd=REPO, check=True, capture_output=True)
-    result = subprocess.run(make, cwd=cwd, capture_output=True, text=True, timeout=600)
+    result = subprocess.run(make, cwd=REPO, capture_output=True, text=True, timeout=600)
     if result.returncode != 0:
         raise SilError(f"building the SIL library failed:\n{result.stdout}{result.stderr}")
     lib = ctypes.CDLL(str(path))
@@ -82,22 +97,17 @@ def spawns(p: params_mod.Params, arena: str, episodes: int, seed: int) -> np.nda
 def run(p: params_mod.Params, arena: str, pursuer: str, evader: str, episodes: int, seed: int,
         trajectory_episodes: int = 0) -> tuple[np.ndarray, np.ndarray, list[np.ndarray], str]:
     """Per-episode (reasons, steps), the first trajectories (steps + 1, 34) and the policy fingerprint."""
-    if evader not in ("hover", "apf"):
-        raise SilError(f"evader {evader!r}: the SIL evader is a heuristic, hover or apf")
-    export_dir = None if pursuer in ("pp", "frpn") else Path(pursuer)
-    if export_dir is not None and not export_dir.is_dir():
-        raise SilError(f"pursuer {pursuer!r} is neither pp, frpn nor an export folder")
-    if export_dir is not None:
-        from netcatch.export import deployed
-
-        if not deployed.is_export_dir(export_dir):
-            raise SilError(f"{export_dir}: not an export folder (model.json, nc_model.h; run netcatch export)")
-        meta = json.loads((export_dir / "model.json").read_text())
-        if meta["source"]["arena"] != arena or meta["source"]["role"] != "pursuer":
-            raise SilError(f"{export_dir}: exports the {meta['source']['role']} of the {meta['source']['arena']} "
-                           f"arena, not the pursuer of {arena}")
-    lib = library(export_dir)
-    kind = FIRMWARE_KIND if export_dir is not None else KINDS[pursuer]
+    pursuer_dir = None if pursuer in ("pp", "frpn") else Path(pursuer)
+    evader_dir = None if evader in ("hover", "apf") else Path(evader)
+    if pursuer in ("hover", "apf") or evader in ("pp", "frpn"):
+        raise SilError(f"pursuer {pursuer!r} / evader {evader!r}: pursuers are pp, frpn or an export folder, "
+                       "evaders hover, apf or an export folder")
+    for directory, role in ((pursuer_dir, "pursuer"), (evader_dir, "evader")):
+        if directory is not None:
+            _check_export(directory, role, arena)
+    lib = library(pursuer_dir, evader_dir)
+    kind = FIRMWARE_KIND if pursuer_dir is not None else KINDS[pursuer]
+    evader_kind = EXPORTED_EVADER_KIND if evader_dir is not None else KINDS[evader]
     starts = spawns(p, arena, episodes, seed)
     reasons, lengths, trajectories = np.zeros(episodes, np.int32), np.zeros(episodes, np.int32), []
     buffer = np.zeros((p.episode_steps + 1, TRAJECTORY_COLUMNS), np.float64)
@@ -106,14 +116,14 @@ def run(p: params_mod.Params, arena: str, pursuer: str, evader: str, episodes: i
     for i in range(episodes):
         spawn = np.ascontiguousarray(starts[i].reshape(8))
         keep = i < trajectory_episodes
-        reason = lib.nc_sil_episode(int(arena == "large"), kind, KINDS[evader], spawn.ctypes.data_as(dbl), -1,
+        reason = lib.nc_sil_episode(int(arena == "large"), kind, evader_kind, spawn.ctypes.data_as(dbl), -1,
                                     buffer.ctypes.data_as(dbl) if keep else None, ctypes.byref(steps))
         if reason < 0:
             raise SilError(f"the SIL library refused episode {i} (pursuer {pursuer}, evader {evader})")
         reasons[i], lengths[i] = reason, steps.value
         if keep:
             trajectories.append(buffer[: steps.value + 1].copy())
-    fingerprint = lib.nc_sil_policy_fingerprint().decode() if export_dir is not None else pursuer
+    fingerprint = lib.nc_sil_policy_fingerprint().decode() if pursuer_dir is not None else pursuer
     return reasons, lengths, trajectories, fingerprint
 
 
@@ -136,7 +146,7 @@ def main(argv: list[str] | None = None) -> int:
                                      epilog=__doc__.split("\n\n", 1)[1],
                                      formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--pursuer", required=True, help="export folder (netcatch export), pp or frpn")
-    parser.add_argument("--evader", default="hover", help="hover or apf")
+    parser.add_argument("--evader", default="hover", help="hover, apf or an evader export folder")
     parser.add_argument("--arena", choices=params_mod.ARENAS, default="small")
     parser.add_argument("--episodes", type=int, default=100)
     parser.add_argument("--seed", type=int, default=0)

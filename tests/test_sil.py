@@ -63,7 +63,24 @@ def test_sil_rejects_bad_requests(built, tmp_path):
     out = run_cli("sil", "--pursuer", str(tmp_path), "--evader", "hover", "--episodes", "2")
     assert out.returncode == 2 and "not an export folder" in out.stderr
     out = run_cli("sil", "--pursuer", "pp", "--evader", "pp", "--episodes", "2")
-    assert out.returncode == 2 and "hover or apf" in out.stderr
+    assert out.returncode == 2 and "evaders hover, apf or an export folder" in out.stderr
+    out = run_cli("sil", "--pursuer", "pp", "--evader", str(EXPORT_FLOAT), "--episodes", "2")
+    assert out.returncode == 2 and "not the evader" in out.stderr
+
+
+def test_sil_with_an_exported_evader_matches_jax(built, params, tmp_path):
+    """The learned evader exported as C and flown in the SIL against the firmware pursuer and against PP."""
+    from netcatch.export import exporter
+
+    evader_dir = tmp_path / "evader"
+    exporter.export(REPO / "policies" / "small.ckpt", "float", evader_dir, params, role="evader",
+                    calibration_episodes=4)
+    for pursuer in (str(EXPORT_FLOAT), "pp"):
+        c_reasons, _, _, _ = sil.run(params, "small", pursuer, str(evader_dir), 300, seed=3)
+        j_reasons, _ = jax_outcomes(params, pursuer, str(evader_dir), 300, seed=3)
+        same = np.mean(c_reasons == j_reasons)
+        print(f"{pursuer} vs exported evader: same outcome in {100 * same:.1f} %")
+        assert same >= 0.98
 
 
 def test_next_state_rmse_of_c_against_jax_is_zero(built, params):
