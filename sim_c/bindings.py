@@ -10,6 +10,7 @@ import ctypes
 import functools
 import os
 import subprocess
+import typing
 from pathlib import Path
 
 import numpy as np
@@ -46,6 +47,9 @@ def load(float32: bool = False) -> ctypes.CDLL:
     double_p = ctypes.POINTER(ctypes.c_double)
     lib.nc_sim_rollout.argtypes = [double_p, ctypes.c_int, double_p, ctypes.c_int, ctypes.c_int, double_p]
     lib.nc_sim_rollout.restype = ctypes.c_int
+    lib.nc_sim_rollout_plant.argtypes = [double_p, ctypes.c_int, double_p, double_p, ctypes.c_int, ctypes.c_int,
+                                         double_p]
+    lib.nc_sim_rollout_plant.restype = ctypes.c_int
     lib.nc_sim_params_fingerprint.restype = ctypes.c_char_p
     lib.nc_sim_is_float32.restype = ctypes.c_int
     return lib
@@ -56,16 +60,23 @@ def params_fingerprint(float32: bool = False) -> str:
 
 
 def rollout(init: np.ndarray, commands: np.ndarray, delay_steps: int | None = None, float32: bool = False,
-            inner_steps: int = 10) -> tuple[np.ndarray, int]:
+            inner_steps: int = 10, plant: dict[str, typing.Any] | None = None) -> tuple[np.ndarray, int]:
     """(states (n + 1, 17): initial then after each command held for `inner_steps` 1 ms steps (10: one
-    environment step); status 0 or NON_FINITE)."""
+    environment step); status 0 or NON_FINITE). `plant` overrides the nominal plant: keys thrust_coeff,
+    drag (3), mass, motor_time_constant."""
     lib = load(float32)
     init = np.ascontiguousarray(init, np.float64).reshape(STATE_SIZE)
     commands = np.ascontiguousarray(commands, np.float64).reshape(-1, 4)
     out = np.empty((len(commands) + 1, STATE_SIZE), np.float64)
     ptr = ctypes.POINTER(ctypes.c_double)
-    status = lib.nc_sim_rollout(init.ctypes.data_as(ptr), -1 if delay_steps is None else int(delay_steps),
-                                commands.ctypes.data_as(ptr), len(commands), int(inner_steps), out.ctypes.data_as(ptr))
+    plant_values = None
+    if plant is not None:
+        plant_values = np.ascontiguousarray([plant["thrust_coeff"], *plant["drag"], plant["mass"],
+                                             plant["motor_time_constant"]], np.float64)
+    status = lib.nc_sim_rollout_plant(init.ctypes.data_as(ptr), -1 if delay_steps is None else int(delay_steps),
+                                      None if plant_values is None else plant_values.ctypes.data_as(ptr),
+                                      commands.ctypes.data_as(ptr), len(commands), int(inner_steps),
+                                      out.ctypes.data_as(ptr))
     if status == -1:
         raise SimError(f"command delay of {delay_steps} inner steps is outside the delay line, or inner_steps "
                        f"{inner_steps} < 1")

@@ -1,6 +1,7 @@
 #include "nc_sim_api.h"
 
 #include <math.h>
+#include <stddef.h>
 
 #include "nc_quad.h"
 
@@ -27,9 +28,23 @@ static void nc_sim_store(const nc_quad_state *s, double *row)
 
 int nc_sim_rollout(const double *init, int delay_steps, const double *commands, int n, int inner_steps, double *out)
 {
+    return nc_sim_rollout_plant(init, delay_steps, NULL, commands, n, inner_steps, out);
+}
+
+int nc_sim_rollout_plant(const double *init, int delay_steps, const double *given, const double *commands, int n,
+                         int inner_steps, double *out)
+{
     if (inner_steps < 1) return -1;
     nc_quad_plant plant;
     if (nc_quad_nominal_plant(delay_steps < 0 ? NC_DERIVED_COMMAND_DELAY_STEPS : delay_steps, &plant) != 0) return -1;
+    if (given) {
+        if (!(given[4] > 0.0 && given[5] > 0.0)) return -1;
+        plant.thrust_coeff_n_per_rad_s2 = (nc_real)given[0];
+        for (int i = 0; i < 3; i++) plant.drag_coeff_n_s2_per_m2[i] = (nc_real)given[1 + i];
+        plant.mass_kg = (nc_real)given[4];
+        plant.motor_time_constant_s = (nc_real)given[5];
+        plant.motor_lag_decay = (nc_real)exp(-NC_SIM_DT_INNER_S / given[5]);
+    }
     nc_quad_state s;
     nc_quad_hover_state(&plant, &s);
     nc_real *groups[5] = {s.position_m, s.velocity_m_s, s.quaternion_wxyz, s.body_rate_rad_s, s.motor_speed_rad_s};

@@ -13,5 +13,8 @@ const char *nc_sim_params_fingerprint(void);
  * Returns 0, -1 for a delay outside the delay line, -2 when the state became non-finite (rows from
  * then on are NaN: reported, never silently propagated). */
 int nc_sim_rollout(const double *init, int delay_steps, const double *commands, int n, int inner_steps, double *out);
+/* The same with a given plant: [k_f, drag_x, drag_y, drag_z, mass, motor time constant] (NULL: nominal). */
+int nc_sim_rollout_plant(const double *init, int delay_steps, const double *plant, const double *commands, int n,
+                         int inner_steps, double *out);
 
 #endif

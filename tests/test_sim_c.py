@@ -99,6 +99,17 @@ def test_c_hover_holds_within_1mm(params):
     assert status == 0 and np.abs(states[:, :3] - [0.0, 0.0, 2.0]).max() < 1e-3
 
 
+def test_c_free_fall_is_exact_without_thrust_or_drag(params):
+    # As the JAX test: no rotor thrust, no drag; explicit Euler gives v = -g n dt, p = -g dt^2 n (n - 1) / 2.
+    plant = {"thrust_coeff": 0.0, "drag": [0.0, 0.0, 0.0], "mass": params.vehicle.mass_kg,
+             "motor_time_constant": params.motor.time_constant_s}
+    states, _ = bindings.rollout(init_state(params, [0.0, 0.0, 100.0]), scenarios(params)["hover"][:100], 0,
+                                 plant=plant)
+    n, dt, g = 1000, params.sim.dt_inner_s, params.sim.gravity_m_s2
+    np.testing.assert_allclose(states[-1, 3:6], [0.0, 0.0, -g * n * dt], rtol=1e-12, atol=1e-12)
+    np.testing.assert_allclose(states[-1, 2], 100.0 - g * dt * dt * n * (n - 1) / 2, rtol=1e-12)
+
+
 def test_c_minimum_thrust_falls(params):
     low = np.tile([params.action.thrust_mass_normalised_min_m_s2, 0.0, 0.0, 0.0], (100, 1))
     states, _ = bindings.rollout(init_state(params, [0.0, 0.0, 100.0]), low, 0)
