@@ -4,7 +4,7 @@ VENV := .venv
 NETCATCH := $(VENV)/bin/netcatch
 HEADER := build/include/netcatch_params.h
 
-.PHONY: all bootstrap test lint run demo bench table train header docs clean firmware goldens sim_c lcm can
+.PHONY: all bootstrap test lint run demo bench table train header docs clean firmware goldens sim_c lcm can fuzz
 
 all: test
 
@@ -71,6 +71,15 @@ build/lcm/.stamp: $(LCM_TYPES)
 	$(VENV)/bin/lcm-gen -x --cpp-hpath build/lcm/cpp $(LCM_TYPES)
 	$(VENV)/bin/lcm-gen -p --ppath build/lcm/python $(LCM_TYPES)
 	touch $@
+
+# Fuzz the firmware's CAN link and runtime with libFuzzer under ASan/UBSan: 1e7 inputs (not in CI; the tests
+# run a short smoke of the same target).
+FUZZ_RUNS ?= 10000000
+fuzz: firmware
+	@$(MAKE) --no-print-directory -C firmware MODEL_DIR=../build/export/float OUT=../build/firmware/float fuzz
+	$(VENV)/bin/python -c "from pathlib import Path; from netcatch.groundstation.can import frames; \
+	  frames.fuzz_seeds(Path('build/fuzz/corpus'))"
+	build/firmware/float/fuzz/nc_link_fuzz -runs=$(FUZZ_RUNS) -max_len=1300 -print_final_stats=1 build/fuzz/corpus
 
 # Deliberately regenerate the regression goldens (tests/goldens/) from the shipped policy.
 goldens: firmware

@@ -27,7 +27,7 @@ HOST_BINS := $(OUT)/host/nc_policy $(OUT)/host/nc_fc_test $(OUT)/host/nc_bench $
 SAN_BINS := $(OUT)/host-sanitize/nc_policy $(OUT)/host-sanitize/nc_fc_test $(OUT)/host-sanitize/nc_can_tool
 DEPS := $(POLICY_SRC) $(CORE_SRC) $(wildcard policy/*.h core/*.h) $(MODEL_DIR)/nc_model.h $(PARAMS_INCLUDE)/netcatch_can.h
 
-.PHONY: host sanitize m4f all
+.PHONY: host sanitize m4f all fuzz
 all: host sanitize m4f
 host: $(HOST_BINS)
 sanitize: $(SAN_BINS)
@@ -46,3 +46,11 @@ $(OUT)/m4f/nc_firmware.elf: ports/m4f/main.c ports/m4f/startup.c ports/m4f/m4f.l
 	$(M4F_CC) $(WARN) $(M4F_FLAGS) $(INCLUDES) $(POLICY_SRC) $(CORE_SRC) ports/m4f/main.c ports/m4f/startup.c \
 		$(M4F_LINK) -lm -o $@
 	arm-none-eabi-size $@ | tee $(OUT)/m4f/size.txt
+
+# libFuzzer (clang) over the CAN codec and the runtime: `make fuzz` builds OUT/fuzz/nc_link_fuzz; run it with
+# e.g. -runs=10000000 (the top-level `make fuzz`) or briefly in the tests.
+$(OUT)/fuzz/nc_link_fuzz: fuzz/nc_link_fuzz.c $(DEPS)
+	@mkdir -p $(dir $@)
+	clang -std=c99 -Wall -Wextra -Werror -ffp-contract=off -g -O1 -fsanitize=fuzzer,address,undefined \
+		-fno-sanitize-recover=all $(INCLUDES) $(POLICY_SRC) $(CORE_SRC) $< -lm -o $@
+fuzz: $(OUT)/fuzz/nc_link_fuzz

@@ -128,3 +128,17 @@ def test_random_frames_never_crash_the_sanitised_codec(db, tmp_path):
     counts = dict(zip(out.stdout.split()[0:12:2], (int(x) for x in out.stdout.split()[1:12:2]), strict=True))
     assert sum(counts[k] for k in ("bad_checksum", "stale_counter", "unknown_id", "bad_length", "received")) == 20_000
     assert counts["received"] < 200  # only checksum collisions (1/256 of well-formed GS frames) get through
+
+
+def test_libfuzzer_smoke_on_the_link_and_runtime(db, tmp_path):
+    """A short run of the `make fuzz` target (libFuzzer + ASan/UBSan over nc_can_receive and nc_fc_step,
+    asserting finite in-box commands), from valid seed streams that reach the armed runtime."""
+    build = subprocess.run(["make", "-s", "-C", REPO / "firmware", "MODEL_DIR=../build/export/float",
+                            "OUT=../build/firmware/float", "fuzz"], capture_output=True, text=True, timeout=300)
+    assert build.returncode == 0, build.stderr
+    frames.fuzz_seeds(tmp_path / "corpus", count=4)
+    out = subprocess.run([REPO / "build" / "firmware" / "float" / "fuzz" / "nc_link_fuzz", "-runs=20000",
+                          "-max_len=1300", "-seed=1", str(tmp_path / "corpus")], capture_output=True, text=True,
+                         timeout=300, cwd=tmp_path)
+    assert out.returncode == 0, out.stderr[-3000:]
+    assert "Done 20000 runs" in out.stderr

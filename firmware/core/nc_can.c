@@ -70,11 +70,12 @@ static void nc_can_vec3(const uint8_t *d, double scale, float out[3])
 
 int nc_can_receive(nc_can_rx *rx, nc_fc *fc, const nc_can_frame *f)
 {
-    int index = (int)f->id - (int)NC_CAN_GS_OWN_POSITION_ID; /* GS frames are 0x100..0x105 */
-    if (f->id < NC_CAN_GS_OWN_POSITION_ID || index > 5) {
+    /* GS frames are 0x100..0x105; compare unsigned first (any 32-bit id can arrive: found by the fuzzer). */
+    if (f->id < NC_CAN_GS_OWN_POSITION_ID || f->id > NC_CAN_GS_CONTROL_ID) {
         rx->unknown_id++;
         return 0;
     }
+    int index = (int)(f->id - NC_CAN_GS_OWN_POSITION_ID);
     if (f->dlc != 8) {
         rx->bad_length++;
         return 0;

@@ -112,3 +112,36 @@ def main(argv: list[str] | None = None) -> int:
 
 if __name__ == "__main__":
     sys.exit(main())
+
+
+def fuzz_seeds(directory: Path, count: int = 8) -> list[Path]:
+    """Valid frame streams (five state frames, an arm request, more states) as libFuzzer seeds, so that the
+    fuzzer starts from inputs that reach the armed runtime and the policy."""
+    import struct
+
+    import numpy as np
+
+    db = database()
+    rng = np.random.default_rng(0)
+    directory.mkdir(parents=True, exist_ok=True)
+    paths = []
+    for i in range(count):
+        stream = b""
+        for counter in range(4):
+            p, v = rng.uniform(-3, 3, 3), rng.uniform(-2, 2, 3)
+            values = {"GS_OWN_POSITION": {"PX": p[0], "PY": p[1], "PZ": p[2] + 2.5},
+                      "GS_OWN_VELOCITY": {"VX": v[0], "VY": v[1], "VZ": v[2]},
+                      "GS_OWN_ATTITUDE": {"QX": 0.0, "QY": 0.0, "QZ": float(rng.uniform(-0.5, 0.5))},
+                      "GS_OPPONENT_POSITION": {"PX": -p[0], "PY": -p[1], "PZ": 2.0},
+                      "GS_OPPONENT_VELOCITY": {"VX": 0.0, "VY": 0.0, "VZ": 0.0}}
+            for name, signals in values.items():
+                frame_id = db.get_message_by_name(name).frame_id
+                stream += struct.pack("<IB", frame_id, 8) + encode(db, name, signals, counter)
+            if counter == 0:
+                control = {"REQUEST": 1, "SESSION_STATE": 2, "EPISODE": i, "HEARTBEAT": counter}
+                stream += struct.pack("<IB", db.get_message_by_name("GS_CONTROL").frame_id, 8) + encode(
+                    db, "GS_CONTROL", control, counter)
+        path = directory / f"seed_{i}.bin"
+        path.write_bytes(stream)
+        paths.append(path)
+    return paths
