@@ -195,13 +195,21 @@ void nc_quad_step(nc_quad_state *s, const nc_real command[4])
     for (int k = 0; k < NC_SIM_INNER_STEPS_PER_ENV_STEP; k++) nc_quad_step_inner(s, command);
 }
 
-int nc_quad_finite(const nc_quad_state *s)
+void nc_quad_store(const nc_quad_state *s, double out[17])
 {
     const nc_real *groups[5] = {s->position_m, s->velocity_m_s, s->quaternion_wxyz, s->body_rate_rad_s,
                                 s->motor_speed_rad_s};
     const int sizes[5] = {3, 3, 4, 3, 4};
+    int k = 0;
     for (int g = 0; g < 5; g++)
-        for (int i = 0; i < sizes[g]; i++)
-            if (!isfinite(groups[g][i])) return 0;
+        for (int i = 0; i < sizes[g]; i++) out[k++] = (double)groups[g][i];
+}
+
+int nc_quad_finite(const nc_quad_state *s)
+{
+    double values[17];
+    nc_quad_store(s, values);
+    for (int i = 0; i < 17; i++)
+        if (!isfinite(values[i])) return 0;
     return 1;
 }

@@ -40,16 +40,6 @@ const char *nc_sil_policy_fingerprint(void)
 #endif
 }
 
-static void nc_sil_store(const nc_quad_state *s, double *row)
-{
-    const nc_real *groups[5] = {s->position_m, s->velocity_m_s, s->quaternion_wxyz, s->body_rate_rad_s,
-                                s->motor_speed_rad_s};
-    const int sizes[5] = {3, 3, 4, 3, 4};
-    int k = 0;
-    for (int g = 0; g < 5; g++)
-        for (int i = 0; i < sizes[g]; i++) row[k++] = (double)groups[g][i];
-}
-
 #ifdef NC_SIL_WITH_FIRMWARE
 static void nc_sil_fc_state(const nc_task *t, nc_fc_state *s)
 {
@@ -83,8 +73,8 @@ int nc_sil_episode(int large, int pursuer_kind, int evader_kind, const double *s
 #endif
     if (trajectory) {
         memset(trajectory, 0, sizeof(double) * NC_SIL_TRAJECTORY_COLUMNS);
-        nc_sil_store(&task.pursuer, trajectory);
-        nc_sil_store(&task.evader, trajectory + 17);
+        nc_quad_store(&task.pursuer, trajectory);
+        nc_quad_store(&task.evader, trajectory + 17);
     }
     int reason = 0;
     while (reason == 0) {
@@ -125,8 +115,8 @@ int nc_sil_episode(int large, int pursuer_kind, int evader_kind, const double *s
         if (trajectory) {
             double *row = trajectory + (long)task.step_count * NC_SIL_TRAJECTORY_COLUMNS;
             memset(row, 0, sizeof(double) * NC_SIL_TRAJECTORY_COLUMNS);
-            nc_sil_store(&task.pursuer, row);
-            nc_sil_store(&task.evader, row + 17);
+            nc_quad_store(&task.pursuer, row);
+            nc_quad_store(&task.evader, row + 17);
         }
     }
     if (steps) *steps = task.step_count;

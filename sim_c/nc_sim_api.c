@@ -16,16 +16,6 @@ int nc_sim_is_float32(void)
 
 const char *nc_sim_params_fingerprint(void) { return NC_PARAMS_FINGERPRINT; }
 
-static void nc_sim_store(const nc_quad_state *s, double *row)
-{
-    const nc_real *groups[5] = {s->position_m, s->velocity_m_s, s->quaternion_wxyz, s->body_rate_rad_s,
-                                s->motor_speed_rad_s};
-    const int sizes[5] = {3, 3, 4, 3, 4};
-    int k = 0;
-    for (int g = 0; g < 5; g++)
-        for (int i = 0; i < sizes[g]; i++) row[k++] = (double)groups[g][i];
-}
-
 int nc_sim_rollout(const double *init, int delay_steps, const double *commands, int n, int inner_steps, double *out)
 {
     return nc_sim_rollout_plant(init, delay_steps, NULL, commands, n, inner_steps, out);
@@ -52,7 +42,7 @@ int nc_sim_rollout_plant(const double *init, int delay_steps, const double *give
     int k = 0;
     for (int g = 0; g < 5; g++)
         for (int i = 0; i < sizes[g]; i++) groups[g][i] = (nc_real)init[k++];
-    nc_sim_store(&s, out);
+    nc_quad_store(&s, out);
     int status = 0;
     for (int t = 0; t < n; t++) {
         double *row = out + (long)(t + 1) * NC_SIM_STATE_SIZE;
@@ -63,7 +53,7 @@ int nc_sim_rollout_plant(const double *init, int delay_steps, const double *give
         nc_real command[4];
         for (int i = 0; i < 4; i++) command[i] = (nc_real)commands[(long)t * 4 + i];
         for (int step = 0; step < inner_steps; step++) nc_quad_step_inner(&s, command);
-        nc_sim_store(&s, row);
+        nc_quad_store(&s, row);
         if (!nc_quad_finite(&s)) status = -2;
     }
     return status;

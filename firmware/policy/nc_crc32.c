@@ -14,6 +14,13 @@ uint32_t nc_crc32(uint32_t crc, const void *data, size_t size)
     return ~crc;
 }
 
+uint32_t nc_crc32_blobs(const nc_blob *blobs, size_t count)
+{
+    uint32_t crc = 0;
+    for (size_t i = 0; i < count; i++) crc = nc_crc32(crc, blobs[i].data, blobs[i].size);
+    return crc;
+}
+
 /* Distance in units in the last place between two finite floats (ordered integer images). */
 uint32_t nc_float_ulp_distance(float a, float b)
 {

@@ -67,6 +67,8 @@ const char *nc_policy_variant(void);
 void nc_policy_command_q16(const int32_t obs_q16[NC_OBS_SIZE], int32_t command_q16[NC_CMD_SIZE]);
 
 uint32_t nc_crc32(uint32_t crc, const void *data, size_t size);
+/* CRC-32 over a model's constant tables, in order (the self-test's checksum). */
+uint32_t nc_crc32_blobs(const nc_blob *blobs, size_t count);
 uint32_t nc_float_ulp_distance(float a, float b);
 
 /* Floor division by 2^s (an arithmetic shift, written so that it does not rely on the compiler's

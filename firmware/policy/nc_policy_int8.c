@@ -101,9 +101,7 @@ void nc_policy_command(const float obs[NC_OBS_SIZE], float command[NC_CMD_SIZE])
 nc_selftest_result nc_policy_selftest(uint32_t max_ulp, uint32_t *worst_ulp)
 {
     (void)max_ulp; /* integers: always exact */
-    uint32_t crc = 0;
-    for (size_t i = 0; i < sizeof nc_model_blobs / sizeof nc_model_blobs[0]; i++)
-        crc = nc_crc32(crc, nc_model_blobs[i].data, nc_model_blobs[i].size);
+    uint32_t crc = nc_crc32_blobs(nc_model_blobs, sizeof nc_model_blobs / sizeof nc_model_blobs[0]);
     uint32_t mismatches = 0;
     for (int v = 0; v < NC_MODEL_SELFTEST_N; v++) {
         int32_t command_q16[NC_CMD_SIZE];
