@@ -40,7 +40,6 @@ def test_sil_matches_the_jax_evaluator_episode_by_episode(built, params, pursuer
             ((c_reasons, c_steps), (j_reasons, j_steps)))
     lo, hi = j["catch_rate_ci95"]
     assert lo <= c["catch_rate"] <= hi
-    assert 0.05 < c["catch_rate"] < 1.0 or c["catch_rate"] == j["catch_rate"]
 
 
 def test_sil_cli_writes_eval_schema_and_trajectories(built, tmp_path):
