@@ -10,7 +10,6 @@ from SysTick under -icount (calibrated on a loop of known length), not a cycle m
 from __future__ import annotations
 
 import argparse
-import json
 import os
 import platform
 import re
@@ -61,9 +60,10 @@ def onnx_latency(export_dir: Path, calls: int = 20000, repeats: int = 11) -> flo
     import onnxruntime as ort
     from onnx import TensorProto, helper, numpy_helper
 
-    meta = json.loads((export_dir / "model.json").read_text())
-    kernels = [np.array([[float.fromhex(v) for v in row] for row in k], np.float32) for k in meta["float"]["kernels"]]
-    biases = [np.array([float.fromhex(v) for v in b], np.float32) for b in meta["float"]["biases"]]
+    from netcatch.export import exporter
+
+    actor = exporter.load_float(export_dir)
+    kernels, biases = list(actor.kernels), list(actor.biases)
     kernels[-1], biases[-1] = kernels[-1][:, :4], biases[-1][:4]
     nodes, inits, x = [], [], "obs"
     for i, (k, b) in enumerate(zip(kernels, biases, strict=True)):

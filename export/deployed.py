@@ -39,10 +39,9 @@ class ExportedPolicy:
         if self.variant == "int8":
             self.model = exporter.load_int8(directory)
         else:
-            self.kernels = [jnp.asarray(np.array([[float.fromhex(v) for v in row] for row in k], np.float32))
-                            for k in meta["float"]["kernels"]]
-            self.biases = [jnp.asarray(np.array([float.fromhex(v) for v in b], np.float32))
-                           for b in meta["float"]["biases"]]
+            actor = exporter.load_float(directory)
+            self.kernels = [jnp.asarray(k) for k in actor.kernels]
+            self.biases = [jnp.asarray(b) for b in actor.biases]
 
     def init(self, obs: jax.Array) -> jax.Array:
         return jnp.zeros((*obs.shape[:-1], 0), obs.dtype)

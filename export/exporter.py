@@ -314,16 +314,28 @@ def export(checkpoint_path: Path, variant: str, out: Path, p: params_mod.Params,
     return result
 
 
-def load_int8(directory: Path) -> fixed_point.Int8Model:
-    """The integer model of an int8 export directory (for the Python twin and closed-loop evaluation)."""
+def _read_model_json(directory: Path, variant: str) -> dict[str, typing.Any]:
     path = directory / "model.json"
     try:
         m = json.loads(path.read_text())
     except (OSError, json.JSONDecodeError) as err:
         raise ExportError(f"{path}: cannot read an export's model.json ({err})") from None
-    if m.get("variant") != "int8":
-        raise ExportError(f"{path}: a {m.get('variant')!r} export, not int8")
-    q = m["int8"]
+    if m.get("variant") != variant:
+        raise ExportError(f"{path}: a {m.get('variant')!r} export, not {variant}")
+    return m
+
+
+def load_float(directory: Path) -> FloatActor:
+    """The float actor of a float export directory, exactly the weights its C kernel holds."""
+    m = _read_model_json(directory, "float")
+    kernels = tuple(np.array([[float.fromhex(v) for v in row] for row in k], np.float32) for k in m["float"]["kernels"])
+    biases = tuple(np.array([float.fromhex(v) for v in b], np.float32) for b in m["float"]["biases"])
+    return FloatActor(kernels, biases, tuple(m["hidden"]), m["source"])
+
+
+def load_int8(directory: Path) -> fixed_point.Int8Model:
+    """The integer model of an int8 export directory (for the Python twin and closed-loop evaluation)."""
+    q = _read_model_json(directory, "int8")["int8"]
     return fixed_point.Int8Model(
         input_m0=np.array(q["input_m0"], np.int32), input_shift=np.array(q["input_shift"], np.int32),
         weights=tuple(np.array(w, np.int8) for w in q["weights"]),

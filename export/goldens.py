@@ -74,12 +74,7 @@ def float_outputs(export_dir: Path, obs: np.ndarray, p: params_mod.Params) -> np
     """Batch-1 jax.jit outputs of the float policy in an export folder (its model.json weights)."""
     from netcatch.export import exporter
 
-    meta = json.loads((export_dir / "model.json").read_text())
-    kernels = tuple(np.array([[float.fromhex(v) for v in row] for row in k], np.float32)
-                    for k in meta["float"]["kernels"])
-    biases = tuple(np.array([float.fromhex(v) for v in b], np.float32) for b in meta["float"]["biases"])
-    actor = exporter.FloatActor(kernels, biases, tuple(meta["hidden"]), meta["source"])
-    reference = exporter.float_reference(actor, p)
+    reference = exporter.float_reference(exporter.load_float(export_dir), p)
     return np.stack([reference(o) for o in obs]).astype(np.float32)
 
 
