@@ -4,7 +4,8 @@ VENV := .venv
 NETCATCH := $(VENV)/bin/netcatch
 HEADER := build/include/netcatch_params.h
 
-.PHONY: all bootstrap test lint run demo bench table train header docs clean firmware goldens sim_c lcm can fuzz
+.PHONY: all bootstrap test lint run demo bench table train header docs clean firmware goldens sim_c lcm can fuzz \
+	groundstation
 
 all: test
 
@@ -13,15 +14,19 @@ bootstrap:
 
 # Every test: lint, then pytest (which also compiles the C header round-trip check and runs the
 # exported policy on the host and on the Cortex-M4F build under QEMU).
-test: bootstrap header firmware sim_c lcm
+test: bootstrap header firmware sim_c lcm groundstation
 	$(VENV)/bin/ruff check .
 	$(VENV)/bin/python -m pytest
 
 lint: bootstrap
 	$(VENV)/bin/ruff check .
 
-# The main job. Until the ground station lands: the SE(3) controller flying the model.
-run: demo
+# The main job: a headless lab session on the shipped policies (groundstation/session.py), folder runs/gs/latest.
+GS_ARGS ?=
+run: bootstrap header firmware sim_c lcm groundstation
+	$(NETCATCH) gs run $(GS_ARGS)
+
+# The SE(3) controller flying the model through waypoints.
 demo: bootstrap
 	$(NETCATCH) demo
 
@@ -30,6 +35,7 @@ bench: bootstrap
 	$(NETCATCH) bench policy
 	$(NETCATCH) bench sil
 	$(NETCATCH) bench train
+	$(NETCATCH) bench gs
 
 # The heuristic results table in both arenas, 10,000 episodes per pairing (docs/results.md).
 table: bootstrap
@@ -46,6 +52,15 @@ POLICY := policies/small.ckpt
 EXPORT_DEPS := $(POLICY) $(wildcard export/*.py) $(wildcard firmware/policy/*) params.toml
 build/export/%/nc_model.h: $(EXPORT_DEPS)
 	$(NETCATCH) export --checkpoint $(POLICY) --variant $* --out build/export/$*
+
+# The shipped evader, exported as float C for the ground station's evader process.
+build/export/evader_float/nc_model.h: $(EXPORT_DEPS)
+	$(NETCATCH) export --checkpoint $(POLICY) --role evader --variant float --out build/export/evader_float
+
+# The ground station's native parts: the C++/Eigen estimator and the OSMesa renderer; the evader export.
+groundstation: bootstrap header lcm build/export/evader_float/nc_model.h
+	@$(MAKE) --no-print-directory -C groundstation/estimator OUT=../../build/groundstation LCM_CPP=../../build/lcm/cpp
+	@$(MAKE) --no-print-directory -C groundstation/render OUT=../../build/groundstation PARAMS_INCLUDE=../../build/include
 
 # The C header of the CAN frame set (groundstation/can/netcatch.dbc), for the firmware's codec.
 can: bootstrap build/include/netcatch_can.h

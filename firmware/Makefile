@@ -23,15 +23,17 @@ M4F_CC := arm-none-eabi-gcc
 M4F_FLAGS := -mcpu=cortex-m4 -mthumb -mfpu=fpv4-sp-d16 -mfloat-abi=hard -O2 -ffunction-sections -fdata-sections
 M4F_LINK := -T ports/m4f/m4f.ld -nostartfiles --specs=rdimon.specs -Wl,--gc-sections
 
-HOST_BINS := $(OUT)/host/nc_policy $(OUT)/host/nc_fc_test $(OUT)/host/nc_bench $(OUT)/host/nc_can_tool
-SAN_BINS := $(OUT)/host-sanitize/nc_policy $(OUT)/host-sanitize/nc_fc_test $(OUT)/host-sanitize/nc_can_tool
+HOST_BINS := $(OUT)/host/nc_policy $(OUT)/host/nc_fc_test $(OUT)/host/nc_bench $(OUT)/host/nc_can_tool \
+	$(OUT)/host/nc_fc_link
+SAN_BINS := $(OUT)/host-sanitize/nc_policy $(OUT)/host-sanitize/nc_fc_test $(OUT)/host-sanitize/nc_can_tool \
+	$(OUT)/host-sanitize/nc_fc_link
 DEPS := $(POLICY_SRC) $(CORE_SRC) $(wildcard policy/*.h core/*.h) $(MODEL_DIR)/nc_model.h $(PARAMS_INCLUDE)/netcatch_can.h
 
 .PHONY: host sanitize m4f all fuzz
 all: host sanitize m4f
 host: $(HOST_BINS)
 sanitize: $(SAN_BINS)
-m4f: $(OUT)/m4f/nc_firmware.elf
+m4f: $(OUT)/m4f/nc_firmware.elf $(OUT)/m4f/nc_fc_link.elf
 
 $(OUT)/host/%: ports/host/%_main.c $(DEPS)
 	@mkdir -p $(dir $@)
@@ -46,6 +48,12 @@ $(OUT)/m4f/nc_firmware.elf: ports/m4f/main.c ports/m4f/startup.c ports/m4f/m4f.l
 	$(M4F_CC) $(WARN) $(M4F_FLAGS) $(INCLUDES) $(POLICY_SRC) $(CORE_SRC) ports/m4f/main.c ports/m4f/startup.c \
 		$(M4F_LINK) -lm -o $@
 	arm-none-eabi-size $@ | tee $(OUT)/m4f/size.txt
+
+# The CAN link on UART0 (python-can `serial` framing), the M4F twin of ports/host/nc_fc_link_main.c.
+$(OUT)/m4f/nc_fc_link.elf: ports/m4f/link_main.c ports/m4f/startup.c ports/m4f/m4f.ld $(DEPS)
+	@mkdir -p $(dir $@)
+	$(M4F_CC) $(WARN) $(M4F_FLAGS) $(INCLUDES) $(POLICY_SRC) $(CORE_SRC) ports/m4f/link_main.c ports/m4f/startup.c \
+		$(M4F_LINK) -lm -o $@
 
 # libFuzzer (clang) over the CAN codec and the runtime: `make fuzz` builds OUT/fuzz/nc_link_fuzz; run it with
 # e.g. -runs=10000000 (the top-level `make fuzz`) or briefly in the tests.

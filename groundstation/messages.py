@@ -29,6 +29,7 @@ CHANNELS: dict[str, str] = {
     "NC_HEARTBEAT": "heartbeat_t",
     "NC_SUPERVISOR_STATE": "supervisor_state_t",
     "NC_SUPERVISOR_EVENT": "supervisor_event_t",
+    "NC_EPISODE": "episode_reset_t",
 }
 
 
@@ -55,7 +56,7 @@ class ChannelStats:
     malformed: int = 0
     gaps: int = 0  # messages missing between consecutive seq numbers
     out_of_order: int = 0  # seq not above the last one (duplicates, reordering, a restarted publisher)
-    last_seq: int | None = None
+    last_seq: dict[str, int] = field(default_factory=dict)  # per source (heartbeats: per process)
 
 
 @dataclass
@@ -74,10 +75,12 @@ class Receiver:
             st.malformed += 1
             return None
         st.received += 1
-        if st.last_seq is not None:
-            if msg.seq > st.last_seq + 1:
-                st.gaps += msg.seq - st.last_seq - 1
-            elif msg.seq <= st.last_seq:
+        source = getattr(msg, "process", "")  # channels with several publishers name theirs
+        last = st.last_seq.get(source)
+        if last is not None:
+            if msg.seq > last + 1:
+                st.gaps += msg.seq - last - 1
+            elif msg.seq <= last:
                 st.out_of_order += 1
-        st.last_seq = max(msg.seq, st.last_seq) if st.last_seq is not None else msg.seq
+        st.last_seq[source] = msg.seq if last is None else max(msg.seq, last)
         return msg

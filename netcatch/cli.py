@@ -13,6 +13,7 @@ commands:
   bench policy  policy latency: float and int8 C vs onnxruntime on the host; Cortex-M4F estimate
   bench sil     a 10 s episode: C SIL (firmware in the loop) vs the JAX engine
   bench train   PPO environment steps/s per configuration, against the measured matmul roof
+  bench gs      ground-station latency (mocap -> command), 100 Hz jitter and CPU per process
   train         competitive PPO of the pursuer and the evader (configs paper, cpu, smoke)
   plot          learning curves and outcome rates of a training run (PNG)
   eval          seeded episodes of a pursuer against an evader, with the paper's metrics
@@ -21,6 +22,8 @@ commands:
   sil           episodes of the exported firmware policy in the loop with the C simulator
   export        a checkpoint's actor as C (float32 or integer-only int8), with self-test vectors
   params        check params.toml; generate the C header or docs/parameters.md
+  gs run        a headless lab session: LCM processes, firmware over CAN, log, summary, PNGs
+  gs analyse    the summary, report, RMSE and PNGs of a session log
 """
 
 
@@ -63,6 +66,10 @@ def main(argv: list[str] | None = None) -> int:
         from netcatch.sim_c import bench_sil
 
         return bench_sil.main(rest[1:])
+    if command == "bench" and rest[:1] == ["gs"]:
+        from netcatch.groundstation import session
+
+        return session.bench_main(rest[1:])
     if command == "bench" and rest[:1] == ["policy"]:
         from netcatch.export import bench_policy
 
@@ -83,6 +90,14 @@ def main(argv: list[str] | None = None) -> int:
         from netcatch.export import exporter
 
         return exporter.main(rest)
+    if command == "gs" and rest[:1] == ["run"]:
+        from netcatch.groundstation import session
+
+        return session.main(rest[1:])
+    if command == "gs" and rest[:1] == ["analyse"]:
+        from netcatch.groundstation import analyse
+
+        return analyse.main(rest[1:])
     if command == "params":
         from netcatch import codegen
 

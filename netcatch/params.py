@@ -164,6 +164,26 @@ class FirmwareParams:
 
 
 @dataclass(frozen=True)
+class GroundstationParams:
+    mocap_rate_hz: float = _doc("simulated motion-capture frame rate", positive=True)
+    mocap_position_noise_m: float = _doc("simulated mocap position noise (std per axis)")
+    mocap_attitude_noise_rad: float = _doc("simulated mocap attitude noise (std of a small rotation per axis)")
+    mocap_latency_s: float = _doc("simulated mocap latency, capture to publication")
+    mocap_dropout_probability: float = _doc("probability that a simulated mocap frame is lost")
+    estimator_coast_timeout_s: float = _doc("the estimator declares itself invalid after this long without mocap",
+                                            positive=True)
+    mocap_stale_s: float = _doc("the supervisor's mocap watchdog: estimate older than this is stale", positive=True)
+    heartbeat_timeout_s: float = _doc("a process whose heartbeat is older than this is declared lost",
+                                      positive=True)
+    hold_s: float = _doc("after an abort the supervisor holds (the firmware's failsafe hover) this long, then lands",
+                         positive=True)
+    settle_s: float = _doc("vehicle and evader held at their spawns this long before each episode is armed",
+                           positive=True)
+    airframe_mismatch_scale: float = _doc("randomised airframe: the randomisation ranges widened by this factor",
+                                          positive=True)
+
+
+@dataclass(frozen=True)
 class Params:
     sim: SimParams
     vehicle: VehicleParams
@@ -179,6 +199,7 @@ class Params:
     reward: RewardParams
     baselines: BaselineParams
     firmware: FirmwareParams
+    groundstation: GroundstationParams
 
     def arena(self, name: str) -> ArenaParams:
         """The named arena configuration: "small" or "large"."""

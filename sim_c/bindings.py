@@ -52,11 +52,70 @@ def load(float32: bool = False) -> ctypes.CDLL:
     lib.nc_sim_rollout_plant.restype = ctypes.c_int
     lib.nc_sim_params_fingerprint.restype = ctypes.c_char_p
     lib.nc_sim_is_float32.restype = ctypes.c_int
+    lib.nc_sim_vehicle_bytes.restype = ctypes.c_int
+    lib.nc_sim_vehicle_reset.argtypes = [ctypes.c_void_p, double_p, ctypes.c_int, double_p]
+    lib.nc_sim_vehicle_reset.restype = ctypes.c_int
+    lib.nc_sim_vehicle_step.argtypes = [ctypes.c_void_p, double_p, ctypes.c_int, double_p]
+    lib.nc_sim_vehicle_step.restype = ctypes.c_int
+    lib.nc_sim_judge.argtypes = [ctypes.c_int, double_p, double_p, ctypes.c_int, double_p]
+    lib.nc_sim_judge.restype = ctypes.c_int
     return lib
 
 
 def params_fingerprint(float32: bool = False) -> str:
     return load(float32).nc_sim_params_fingerprint().decode()
+
+
+def _plant_values(plant: dict[str, typing.Any] | None) -> np.ndarray | None:
+    if plant is None:
+        return None
+    return np.ascontiguousarray([plant["thrust_coeff"], *plant["drag"], plant["mass"], plant["motor_time_constant"]],
+                                np.float64)
+
+
+class Vehicle:
+    """One airframe stepped in real time (the ground station's vehicle and evader): its own delay line and motor
+    state carried from step to step, unlike `rollout`, which starts from hover commands every call."""
+
+    def __init__(self, spawn: typing.Sequence[float], plant: dict[str, typing.Any] | None = None,
+                 delay_steps: int | None = None, float32: bool = False) -> None:
+        self._lib = load(float32)
+        self._memory = ctypes.create_string_buffer(self._lib.nc_sim_vehicle_bytes())
+        self._plant = _plant_values(plant)
+        self._delay = -1 if delay_steps is None else int(delay_steps)
+        self.state = np.zeros(STATE_SIZE, np.float64)
+        self.reset(spawn)
+
+    def reset(self, spawn: typing.Sequence[float]) -> None:
+        """Level hover at spawn [x, y, z, yaw], delay line full of the hover command."""
+        ptr = ctypes.POINTER(ctypes.c_double)
+        spawn_values = np.ascontiguousarray(spawn, np.float64).reshape(4)
+        status = self._lib.nc_sim_vehicle_reset(self._memory, spawn_values.ctypes.data_as(ptr), self._delay,
+                                                None if self._plant is None else self._plant.ctypes.data_as(ptr))
+        if status != 0:
+            raise SimError(f"vehicle reset refused: delay {self._delay} or plant {self._plant} out of range")
+        zero = np.zeros(4)
+        self._lib.nc_sim_vehicle_step(self._memory, zero.ctypes.data_as(ptr), 0, self.state.ctypes.data_as(ptr))
+
+    def step(self, command: typing.Sequence[float], inner_steps: int) -> int:
+        """Advance inner_steps 1 ms steps with `command` issued at each; self.state holds the result. Returns 0, or
+        NON_FINITE once the state is no longer finite."""
+        ptr = ctypes.POINTER(ctypes.c_double)
+        cmd = np.ascontiguousarray(command, np.float64).reshape(4)
+        return self._lib.nc_sim_vehicle_step(self._memory, cmd.ctypes.data_as(ptr), int(inner_steps),
+                                             self.state.ctypes.data_as(ptr))
+
+
+def judge(large_arena: bool, before: np.ndarray, after: np.ndarray, step_count: int = 0) -> tuple[int, float]:
+    """The task's done reason (task.DONE_REASONS index) of a move between two (pursuer, evader) pairs of 17-value
+    states, and the swept net distance; step_count steps taken so far (a timeout at the episode length)."""
+    ptr = ctypes.POINTER(ctypes.c_double)
+    b = np.ascontiguousarray(before, np.float64).reshape(2 * STATE_SIZE)
+    a = np.ascontiguousarray(after, np.float64).reshape(2 * STATE_SIZE)
+    distance = ctypes.c_double()
+    reason = load().nc_sim_judge(int(large_arena), b.ctypes.data_as(ptr), a.ctypes.data_as(ptr), int(step_count),
+                                 ctypes.byref(distance))
+    return reason, distance.value
 
 
 def rollout(init: np.ndarray, commands: np.ndarray, delay_steps: int | None = None, float32: bool = False,
@@ -69,10 +128,7 @@ def rollout(init: np.ndarray, commands: np.ndarray, delay_steps: int | None = No
     commands = np.ascontiguousarray(commands, np.float64).reshape(-1, 4)
     out = np.empty((len(commands) + 1, STATE_SIZE), np.float64)
     ptr = ctypes.POINTER(ctypes.c_double)
-    plant_values = None
-    if plant is not None:
-        plant_values = np.ascontiguousarray([plant["thrust_coeff"], *plant["drag"], plant["mass"],
-                                             plant["motor_time_constant"]], np.float64)
+    plant_values = _plant_values(plant)
     status = lib.nc_sim_rollout_plant(init.ctypes.data_as(ptr), -1 if delay_steps is None else int(delay_steps),
                                       None if plant_values is None else plant_values.ctypes.data_as(ptr),
                                       commands.ctypes.data_as(ptr), len(commands), int(inner_steps),

@@ -205,6 +205,15 @@ void nc_quad_store(const nc_quad_state *s, double out[17])
         for (int i = 0; i < sizes[g]; i++) out[k++] = (double)groups[g][i];
 }
 
+void nc_quad_load(nc_quad_state *s, const double in[17])
+{
+    nc_real *groups[5] = {s->position_m, s->velocity_m_s, s->quaternion_wxyz, s->body_rate_rad_s, s->motor_speed_rad_s};
+    const int sizes[5] = {3, 3, 4, 3, 4};
+    int k = 0;
+    for (int g = 0; g < 5; g++)
+        for (int i = 0; i < sizes[g]; i++) groups[g][i] = (nc_real)in[k++];
+}
+
 int nc_quad_finite(const nc_quad_state *s)
 {
     double values[17];

@@ -51,6 +51,8 @@ void nc_quad_step(nc_quad_state *state, const nc_real command[4]);
 void nc_quad_rotation(const nc_real q[4], nc_real rot[9]);
 /* The 17 kinematic values p, v, q, w, motors as doubles (bindings, trajectories). */
 void nc_quad_store(const nc_quad_state *state, double out[17]);
+/* The inverse: set p, v, q, w, motors from 17 doubles (plant and delay line unchanged). */
+void nc_quad_load(nc_quad_state *state, const double in[17]);
 /* 1 when every value of the state is finite. */
 int nc_quad_finite(const nc_quad_state *state);
 

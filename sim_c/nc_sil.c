@@ -122,3 +122,33 @@ int nc_sil_episode(int large, int pursuer_kind, int evader_kind, const double *s
     if (steps) *steps = task.step_count;
     return reason;
 }
+
+int nc_sil_evader_command(int large, int evader_kind, const double evader[17], const double pursuer[17],
+                          const double spawn[4], double command[4])
+{
+    if (evader_kind != NC_HEURISTIC_HOVER && evader_kind != NC_HEURISTIC_APF
+        && !(evader_kind == NC_SIL_EXPORTED_EVADER && nc_sil_has_evader()))
+        return -1;
+    nc_quad_plant plant;
+    nc_quad_nominal_plant(NC_DERIVED_COMMAND_DELAY_STEPS, &plant);
+    nc_quad_state self, other;
+    nc_quad_hover_state(&plant, &self);
+    nc_quad_hover_state(&plant, &other);
+    nc_quad_load(&self, evader);
+    nc_quad_load(&other, pursuer);
+    nc_real obs[24], cmd[4];
+    nc_observe(large, &self, &other, obs);
+    if (evader_kind == NC_SIL_EXPORTED_EVADER) {
+#ifdef NC_SIL_WITH_EVADER
+        float obs_f[24], cmd_f[4];
+        for (int i = 0; i < 24; i++) obs_f[i] = (float)obs[i];
+        nc_evader_command(obs_f, cmd_f);
+        for (int i = 0; i < 4; i++) cmd[i] = cmd_f[i];
+#endif
+    } else {
+        const nc_real sp[4] = {(nc_real)spawn[0], (nc_real)spawn[1], (nc_real)spawn[2], (nc_real)spawn[3]};
+        nc_heuristic_command((nc_heuristic)evader_kind, large, obs, sp, cmd);
+    }
+    for (int i = 0; i < 4; i++) command[i] = (double)cmd[i];
+    return 0;
+}

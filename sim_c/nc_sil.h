@@ -19,4 +19,10 @@ const char *nc_sil_policy_fingerprint(void);
 int nc_sil_episode(int large_arena, int pursuer_kind, int evader_kind, const double *spawn, int delay_steps,
                    double *trajectory, int *steps);
 
+/* The evader's command for one 10 ms step (the ground station's evader process): its observation of the
+ * evader and pursuer states (17 values each, p v q w motors) and a heuristic (hover, apf: spawn needed by hover)
+ * or the built-in exported evader. Returns 0, or -1 for an evader kind this library lacks. */
+int nc_sil_evader_command(int large_arena, int evader_kind, const double evader[17], const double pursuer[17],
+                          const double spawn[4], double command[4]);
+
 #endif

@@ -4,6 +4,7 @@
 #include <stddef.h>
 
 #include "nc_quad.h"
+#include "nc_task.h"
 
 int nc_sim_is_float32(void)
 {
@@ -16,6 +17,8 @@ int nc_sim_is_float32(void)
 
 const char *nc_sim_params_fingerprint(void) { return NC_PARAMS_FINGERPRINT; }
 
+static int nc_sim_plant(int delay_steps, const double *given, nc_quad_plant *plant);
+
 int nc_sim_rollout(const double *init, int delay_steps, const double *commands, int n, int inner_steps, double *out)
 {
     return nc_sim_rollout_plant(init, delay_steps, NULL, commands, n, inner_steps, out);
@@ -26,22 +29,10 @@ int nc_sim_rollout_plant(const double *init, int delay_steps, const double *give
 {
     if (inner_steps < 1) return -1;
     nc_quad_plant plant;
-    if (nc_quad_nominal_plant(delay_steps < 0 ? NC_DERIVED_COMMAND_DELAY_STEPS : delay_steps, &plant) != 0) return -1;
-    if (given) {
-        if (!(given[4] > 0.0 && given[5] > 0.0)) return -1;
-        plant.thrust_coeff_n_per_rad_s2 = (nc_real)given[0];
-        for (int i = 0; i < 3; i++) plant.drag_coeff_n_s2_per_m2[i] = (nc_real)given[1 + i];
-        plant.mass_kg = (nc_real)given[4];
-        plant.motor_time_constant_s = (nc_real)given[5];
-        plant.motor_lag_decay = (nc_real)exp(-NC_SIM_DT_INNER_S / given[5]);
-    }
+    if (nc_sim_plant(delay_steps, given, &plant) != 0) return -1;
     nc_quad_state s;
     nc_quad_hover_state(&plant, &s);
-    nc_real *groups[5] = {s.position_m, s.velocity_m_s, s.quaternion_wxyz, s.body_rate_rad_s, s.motor_speed_rad_s};
-    const int sizes[5] = {3, 3, 4, 3, 4};
-    int k = 0;
-    for (int g = 0; g < 5; g++)
-        for (int i = 0; i < sizes[g]; i++) groups[g][i] = (nc_real)init[k++];
+    nc_quad_load(&s, init);
     nc_quad_store(&s, out);
     int status = 0;
     for (int t = 0; t < n; t++) {
@@ -57,4 +48,60 @@ int nc_sim_rollout_plant(const double *init, int delay_steps, const double *give
         if (!nc_quad_finite(&s)) status = -2;
     }
     return status;
+}
+
+/* The plant of `given` ([k_f, drag x3, mass, motor time constant], NULL: nominal) with delay_steps. */
+static int nc_sim_plant(int delay_steps, const double *given, nc_quad_plant *plant)
+{
+    if (nc_quad_nominal_plant(delay_steps < 0 ? NC_DERIVED_COMMAND_DELAY_STEPS : delay_steps, plant) != 0) return -1;
+    if (!given) return 0;
+    if (!(given[4] > 0.0 && given[5] > 0.0)) return -1;
+    plant->thrust_coeff_n_per_rad_s2 = (nc_real)given[0];
+    for (int i = 0; i < 3; i++) plant->drag_coeff_n_s2_per_m2[i] = (nc_real)given[1 + i];
+    plant->mass_kg = (nc_real)given[4];
+    plant->motor_time_constant_s = (nc_real)given[5];
+    plant->motor_lag_decay = (nc_real)exp(-NC_SIM_DT_INNER_S / given[5]);
+    return 0;
+}
+
+int nc_sim_vehicle_bytes(void) { return (int)sizeof(nc_quad_state); }
+
+int nc_sim_vehicle_reset(void *vehicle, const double spawn[4], int delay_steps, const double *plant)
+{
+    nc_quad_state *s = vehicle;
+    nc_quad_plant p;
+    if (nc_sim_plant(delay_steps, plant, &p) != 0) return -1;
+    nc_quad_hover_state(&p, s);
+    for (int i = 0; i < 3; i++) s->position_m[i] = (nc_real)spawn[i];
+    s->quaternion_wxyz[0] = (nc_real)cos(0.5 * spawn[3]);
+    s->quaternion_wxyz[3] = (nc_real)sin(0.5 * spawn[3]);
+    return 0;
+}
+
+int nc_sim_vehicle_step(void *vehicle, const double command[4], int inner_steps, double out[NC_SIM_STATE_SIZE])
+{
+    nc_quad_state *s = vehicle;
+    nc_real c[4];
+    for (int i = 0; i < 4; i++) c[i] = (nc_real)command[i];
+    for (int step = 0; step < inner_steps; step++) nc_quad_step_inner(s, c);
+    nc_quad_store(s, out);
+    return nc_quad_finite(s) ? 0 : -2;
+}
+
+int nc_sim_judge(int large_arena, const double *before, const double *after, int step_count, double *net_distance_m)
+{
+    static nc_task task;
+    nc_quad_state pursuer_before, evader_before;
+    nc_quad_plant plant;
+    nc_quad_nominal_plant(NC_DERIVED_COMMAND_DELAY_STEPS, &plant);
+    nc_quad_state *states[4] = {&pursuer_before, &evader_before, &task.pursuer, &task.evader};
+    for (int i = 0; i < 4; i++) {
+        nc_quad_hover_state(&plant, states[i]);
+        nc_quad_load(states[i], (i < 2 ? before : after) + (i % 2) * NC_SIM_STATE_SIZE);
+    }
+    task.large_arena = large_arena;
+    task.step_count = step_count;
+    int reason = nc_task_judge(&task, &pursuer_before, &evader_before);
+    if (net_distance_m) *net_distance_m = (double)task.net_distance_m;
+    return reason;
 }

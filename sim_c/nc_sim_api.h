@@ -17,4 +17,15 @@ int nc_sim_rollout(const double *init, int delay_steps, const double *commands, 
 int nc_sim_rollout_plant(const double *init, int delay_steps, const double *plant, const double *commands, int n,
                          int inner_steps, double *out);
 
+/* A vehicle for real-time loops (the ground station's airframe and evader): caller-owned memory of
+ * nc_sim_vehicle_bytes() bytes. reset: hover, level at spawn [x, y, z, yaw], delay line full of hover, plant as
+ * for nc_sim_rollout_plant (-1 on a bad delay or plant). step: inner_steps 1 ms steps with `command` issued at
+ * each; out = the 17 values after; -2 once the state is non-finite. */
+int nc_sim_vehicle_bytes(void);
+int nc_sim_vehicle_reset(void *vehicle, const double spawn[4], int delay_steps, const double *plant);
+int nc_sim_vehicle_step(void *vehicle, const double command[4], int inner_steps, double out[NC_SIM_STATE_SIZE]);
+/* The task's outcome (nc_task.h reasons) of a move from before (pursuer 17 then evader 17 values) to after, with
+ * step_count steps taken (timeout at the episode length); the swept net distance in *net_distance_m. */
+int nc_sim_judge(int large_arena, const double *before, const double *after, int step_count, double *net_distance_m);
+
 #endif

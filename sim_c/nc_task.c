@@ -89,10 +89,17 @@ int nc_task_reset(nc_task *task, int large, const double spawn[2][4], int delay_
 
 int nc_task_step(nc_task *task, const nc_real pursuer_command[4], const nc_real evader_command[4])
 {
-    nc_real before[3], after[3];
-    nc_evader_in_pursuer_frame(&task->pursuer, &task->evader, before);
+    const nc_quad_state pursuer_before = task->pursuer, evader_before = task->evader;
     nc_quad_step(&task->pursuer, pursuer_command);
     nc_quad_step(&task->evader, evader_command);
+    task->step_count++;
+    return nc_task_judge(task, &pursuer_before, &evader_before);
+}
+
+int nc_task_judge(nc_task *task, const nc_quad_state *pursuer_before, const nc_quad_state *evader_before)
+{
+    nc_real before[3], after[3];
+    nc_evader_in_pursuer_frame(pursuer_before, evader_before, before);
     nc_evader_in_pursuer_frame(&task->pursuer, &task->evader, after);
     const int large = task->large_arena;
     task->net_distance_m = nc_swept_net_distance(before, after, nc_net_radius(large));
@@ -102,7 +109,6 @@ int nc_task_step(nc_task *task, const nc_real pursuer_command[4], const nc_real 
     for (int i = 0; i < 3; i++) gap[i] = task->pursuer.position_m[i] - task->evader.position_m[i];
     nc_real body_r = large ? NC_ARENA_LARGE_BODY_RADIUS_M : NC_ARENA_SMALL_BODY_RADIUS_M;
     task->contact = SQRT(gap[0] * gap[0] + gap[1] * gap[1] + gap[2] * gap[2]) < 2 * body_r;
-    task->step_count++;
     if (catch_) return NC_CATCH;
     if (crash_p && crash_e) return NC_DOUBLE_CRASH;
     if (crash_p) return NC_PURSUER_CRASH;

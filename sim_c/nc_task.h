@@ -20,6 +20,9 @@ typedef struct {
 int nc_task_reset(nc_task *task, int large_arena, const double spawn[2][4], int delay_steps);
 /* Advance 10 ms with both commands; returns the done reason (NC_RUNNING while the episode goes on). */
 int nc_task_step(nc_task *task, const nc_real pursuer_command[4], const nc_real evader_command[4]);
+/* The outcome of the move from the given previous states to task->pursuer / task->evader (swept net catch,
+ * crashes, contact, timeout at step_count): what nc_task_step returns after moving both drones. */
+int nc_task_judge(nc_task *task, const nc_quad_state *pursuer_before, const nc_quad_state *evader_before);
 /* Distance from a point in the pursuer body frame to the net disc (centre [R, 0, 0], normal body x). */
 nc_real nc_point_to_net_distance(const nc_real q[3], nc_real net_radius_m);
 

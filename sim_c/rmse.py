@@ -32,11 +32,7 @@ def log_from_sil(trajectory: np.ndarray, drone: str = "pursuer") -> Log:
 
 
 def next_state_rmse(params: params_mod.Params, logs: list[Log]) -> dict[str, float]:
-    import jax
-    import jax.numpy as jnp
-
-    from netcatch.training import quadrotor
-
+    """RMSE over logs of 10 ms steps (states and the command issued from each)."""
     inner = params.sim.inner_steps_per_env_step
     history_env_steps = -(-params.max_command_delay_steps // inner)
     hover = np.array([params.sim.gravity_m_s2, 0.0, 0.0, 0.0])
@@ -45,16 +41,26 @@ def next_state_rmse(params: params_mod.Params, logs: list[Log]) -> dict[str, flo
         padded = np.concatenate([np.tile(hover, (history_env_steps, 1)), commands[:-1]])
         for t in range(len(states) - 1):
             past = padded[t:t + history_env_steps]  # commands issued in the steps before t, oldest first
-            hist = np.repeat(past, inner, axis=0)[-params.max_command_delay_steps:]
+            histories.append(np.repeat(past, inner, axis=0)[-params.max_command_delay_steps:])
             starts.append(states[t])
             cmds.append(commands[t])
-            histories.append(hist)
             targets.append(states[t + 1])
     if not starts:
         raise ValueError("the log has fewer than two states")
+    return predicted_rmse(params, np.asarray(starts), np.asarray(histories), np.asarray(cmds), np.asarray(targets))
+
+
+def predicted_rmse(params: params_mod.Params, starts: np.ndarray, histories: np.ndarray, commands: np.ndarray,
+                   targets: np.ndarray) -> dict[str, float]:
+    """RMSE of the JAX model's 10 ms predictions from starts (N, 17) with their delay lines (N, D_max, 4): the
+    commands of the last D_max inner steps, oldest first) and commands (N, 4) against targets (N, 17)."""
+    import jax
+    import jax.numpy as jnp
+
+    from netcatch.training import quadrotor
+
     low, high = (np.asarray(v) for v in quadrotor.action_low_high(params))
-    starts_a, targets_a = np.asarray(starts), np.asarray(targets)
-    histories_a = np.clip(np.asarray(histories), low, high)
+    histories = np.clip(histories, low, high)
 
     def predict(s: jax.Array, hist: jax.Array, cmd: jax.Array) -> jax.Array:
         state = quadrotor.make_state(params, position_m=s[0:3], velocity_m_s=s[3:6], quaternion_wxyz=s[6:10],
@@ -64,9 +70,9 @@ def next_state_rmse(params: params_mod.Params, logs: list[Log]) -> dict[str, flo
         return jnp.concatenate([nxt.position_m, nxt.velocity_m_s])
 
     f32 = jnp.float32
-    pred = np.asarray(jax.jit(jax.vmap(predict))(jnp.asarray(starts_a, f32), jnp.asarray(histories_a, f32),
-                                                   jnp.asarray(np.asarray(cmds), f32)), np.float64)
-    err_p, err_v = pred[:, :3] - targets_a[:, :3], pred[:, 3:6] - targets_a[:, 3:6]
+    pred = np.asarray(jax.jit(jax.vmap(predict))(jnp.asarray(starts, f32), jnp.asarray(histories, f32),
+                                                   jnp.asarray(commands, f32)), np.float64)
+    err_p, err_v = pred[:, :3] - targets[:, :3], pred[:, 3:6] - targets[:, 3:6]
 
     def rms(x: np.ndarray) -> float:
         return float(np.sqrt(np.mean(np.sum(x * x, axis=1))))

@@ -34,12 +34,15 @@ def sample(nclcm, channel: str, seq: int = 7):
         msg.quaternion_wxyz = [[1.0, 0.0, 0.0, 0.0], [0.0, 1.0, 0.0, 0.0]]
         msg.tracking_valid = [True, False]
     elif channel == "NC_POLICY_IO":
-        msg.observation = [i / 8 for i in range(24)]
+        msg.state = [i / 8 for i in range(16)]
+        msg.input_utime, msg.sent_utime, msg.link_dropped = 1_700_000_000_100_000, 1_700_000_000_110_000, 2
         msg.command, msg.motors_enabled, msg.mode, msg.faults = [9.8125, 0.5, -0.25, 1.0], True, 1, 0
     elif channel in ("NC_HEARTBEAT",):
         msg.process, msg.pid, msg.health, msg.detail, msg.messages_dropped = "estimator", 1234, 0, "ok", 3
     elif channel in ("NC_SUPERVISOR_EVENT",):
         msg.kind, msg.detail, msg.value, msg.episode = "catch", "net", 1.25, 3
+    elif channel == "NC_EPISODE":
+        msg.episode, msg.pursuer_spawn, msg.evader_spawn = 2, [0.5, -1.0, 1.5, 0.25], [-1.0, 2.0, 2.5, -3.0]
     elif channel == "NC_EVADER":
         msg.policy, msg.position_m = "apf", [1.0, 2.0, 3.0]
     return msg
@@ -93,7 +96,8 @@ def test_c_bindings_encode_what_python_decodes(nclcm, tmp_path):
         int main(void) {
             nclcm_policy_io_t m = {0};
             m.utime = 1700000000123456LL; m.seq = 7;
-            for (int i = 0; i < 24; i++) m.observation[i] = (float)i / 8.0f;
+            for (int i = 0; i < 16; i++) m.state[i] = (float)i / 8.0f;
+            m.input_utime = 1700000000100000LL; m.sent_utime = 1700000000110000LL; m.link_dropped = 2;
             m.command[0] = 9.8125f; m.command[1] = 0.5f; m.command[2] = -0.25f; m.command[3] = 1.0f;
             m.motors_enabled = 1; m.mode = 1; m.faults = 0;
             int size = nclcm_policy_io_t_encoded_size(&m);

@@ -1,0 +1,220 @@
+/* Cortex-M4F port of the CAN link (QEMU mps2-an386): the runtime and its codec on CMSDK APB UART0
+ * (0x40004000) in python-can's `serial` framing, the byte stream of ports/host/nc_fc_link_main.c:
+ *
+ *   0xAA, timestamp u32 LE (ms since boot), DLC u8, arbitration id u32 LE, DLC data bytes, 0xBB
+ *
+ * Same control loop as the host process: a complete state steps the runtime at once and FC_COMMAND, FC_STATUS
+ * go out; without a state for 1.5 control periods it steps on its own timer (SysTick, polled as a free-running
+ * 24-bit down-counter at the processor clock), then every period; a state within half a period of the last
+ * step is taken as input without a step of its own. Polled, no interrupts: the UART's one-byte receive buffer
+ * is read whenever it is full (QEMU holds the rest of the stream back until it is read: no overrun), and the
+ * transmit side is fed from a ring buffer one byte whenever the UART can take one.
+ *
+ * Run (UART0 as a TCP server the ground station connects to with socket://127.0.0.1:PORT):
+ *   qemu-system-arm -M mps2-an386 -cpu cortex-m4 -display none -monitor none \
+ *     -semihosting-config enable=on,target=native -serial tcp:127.0.0.1:PORT,server=on,wait=off,nodelay=on \
+ *     -kernel nc_fc_link.elf
+ * nodelay=on matters: QEMU writes the UART's bytes to the socket one at a time, and with Nagle's algorithm
+ * each reply would wait for the ground's delayed acknowledgement (~40 ms measured).
+ * Without -icount QEMU's SysTick runs on the host's clock, which is what a real-time link needs. The boot
+ * self-test result is printed through semihosting.
+ */
+#include <stdint.h>
+#include <stdio.h>
+#include <string.h>
+
+#include "nc_can.h"
+#include "nc_fc.h"
+#include "netcatch_params.h"
+
+extern void initialise_monitor_handles(void);
+
+/* mps2-an386: 25 MHz system clock (SysTick's processor clock and the UART's PCLK). */
+#define NC_M4F_CLOCK_HZ 25000000u
+#define NC_TICKS_PER_PERIOD ((uint64_t)(NC_FIRMWARE_CONTROL_PERIOD_S * NC_M4F_CLOCK_HZ + 0.5))
+
+#define SYST_CSR (*(volatile uint32_t *)0xE000E010u)
+#define SYST_RVR (*(volatile uint32_t *)0xE000E014u)
+#define SYST_CVR (*(volatile uint32_t *)0xE000E018u)
+
+#define UART0_DATA (*(volatile uint32_t *)0x40004000u)
+#define UART0_STATE (*(volatile uint32_t *)0x40004004u)
+#define UART0_CTRL (*(volatile uint32_t *)0x40004008u)
+#define UART0_BAUDDIV (*(volatile uint32_t *)0x40004010u)
+#define UART_STATE_TXFULL 0x1u
+#define UART_STATE_RXFULL 0x2u
+#define UART_CTRL_TX_EN 0x1u
+#define UART_CTRL_RX_EN 0x2u
+/* 25 MHz / 27 = 926 kbaud: the link needs ~10 kB/s from the ground (five state frames per period). */
+#define UART_BAUDDIV 27u
+
+#define NC_LINK_SOF 0xAAu
+#define NC_LINK_EOF 0xBBu
+#define NC_LINK_MAX_FRAME 19
+#define NC_TX_SIZE 512u /* a power of two */
+#ifndef NC_IDLE_LOOPS
+#define NC_IDLE_LOOPS "200"
+#endif
+
+static nc_fc nc_the_fc;
+static nc_can_rx nc_the_rx;
+
+/* A 64-bit tick clock from the 24-bit SysTick counter, polled far more often than its 0.67 s wrap. */
+static uint64_t nc_ticks;
+static uint32_t nc_last_cvr;
+
+static uint64_t nc_now(void)
+{
+    uint32_t cvr = SYST_CVR;
+    nc_ticks += (nc_last_cvr - cvr) & 0x00FFFFFFu; /* counts down */
+    nc_last_cvr = cvr;
+    return nc_ticks;
+}
+
+/* Transmit ring: whole frames in, one byte out whenever the UART's buffer is free. */
+static uint8_t nc_tx[NC_TX_SIZE];
+static uint32_t nc_tx_head, nc_tx_tail, nc_tx_dropped;
+
+static void nc_tx_pump(void)
+{
+    while (nc_tx_tail != nc_tx_head && !(UART0_STATE & UART_STATE_TXFULL)) {
+        UART0_DATA = nc_tx[nc_tx_tail % NC_TX_SIZE];
+        nc_tx_tail++;
+    }
+}
+
+static void nc_queue(const nc_can_frame *f, uint64_t now)
+{
+    uint32_t size = 11u + f->dlc;
+    if (NC_TX_SIZE - (nc_tx_head - nc_tx_tail) < size) {
+        nc_tx_dropped++;
+        return;
+    }
+    uint32_t ms = (uint32_t)(now / (NC_M4F_CLOCK_HZ / 1000u));
+    uint8_t b[NC_LINK_MAX_FRAME];
+    b[0] = NC_LINK_SOF;
+    for (int i = 0; i < 4; i++) b[1 + i] = (uint8_t)(ms >> (8 * i));
+    b[5] = f->dlc;
+    for (int i = 0; i < 4; i++) b[6 + i] = (uint8_t)(f->id >> (8 * i));
+    memcpy(b + 10, f->data, f->dlc);
+    b[10 + f->dlc] = NC_LINK_EOF;
+    for (uint32_t i = 0; i < size; i++) nc_tx[(nc_tx_head + i) % NC_TX_SIZE] = b[i];
+    nc_tx_head += size;
+}
+
+/* The serial-framing parser of the host port: skip to 0xAA; DLC > 8 or no 0xBB is a framing error, and the
+ * search resumes one byte after that 0xAA. */
+static uint8_t nc_rx_buf[NC_LINK_MAX_FRAME];
+static uint32_t nc_rx_len, nc_framing_errors;
+
+static void nc_rx_drop(uint32_t n)
+{
+    memmove(nc_rx_buf, nc_rx_buf + n, nc_rx_len - n);
+    nc_rx_len -= n;
+}
+
+static int nc_parser_push(uint8_t byte, nc_can_frame *frame)
+{
+    nc_rx_buf[nc_rx_len++] = byte;
+    for (;;) {
+        uint32_t skip = 0;
+        while (skip < nc_rx_len && nc_rx_buf[skip] != NC_LINK_SOF) skip++;
+        if (skip) nc_rx_drop(skip);
+        if (nc_rx_len < 6) return 0;
+        uint8_t dlc = nc_rx_buf[5];
+        if (dlc > 8) {
+            nc_framing_errors++;
+            nc_rx_drop(1);
+            continue;
+        }
+        uint32_t need = 11u + dlc;
+        if (nc_rx_len < need) return 0;
+        if (nc_rx_buf[need - 1] != NC_LINK_EOF) {
+            nc_framing_errors++;
+            nc_rx_drop(1);
+            continue;
+        }
+        memset(frame, 0, sizeof *frame);
+        frame->id = (uint32_t)nc_rx_buf[6] | (uint32_t)nc_rx_buf[7] << 8 | (uint32_t)nc_rx_buf[8] << 16
+                    | (uint32_t)nc_rx_buf[9] << 24;
+        frame->dlc = dlc;
+        memcpy(frame->data, nc_rx_buf + 10, dlc);
+        nc_rx_drop(need);
+        return 1;
+    }
+}
+
+static uint64_t nc_last_step, nc_deadline;
+static uint8_t nc_command_counter, nc_status_counter;
+
+static void nc_step(uint64_t now)
+{
+    nc_fc_output out = nc_fc_step(&nc_the_fc);
+    nc_can_frame f;
+    nc_can_command_frame(&out, nc_command_counter++, &f);
+    nc_queue(&f, now);
+    nc_can_status_frame(&nc_the_fc, &nc_the_rx, (uint16_t)(nc_the_fc.period & 0xFFFFu), nc_status_counter++, &f);
+    nc_queue(&f, now);
+    nc_tx_pump();
+    nc_last_step = now;
+}
+
+/* Every byte the UART holds, each frame acted on in stream order. */
+static void nc_receive(void)
+{
+    while (UART0_STATE & UART_STATE_RXFULL) {
+        uint8_t byte = (uint8_t)UART0_DATA;
+        nc_can_frame f;
+        if (!nc_parser_push(byte, &f)) continue;
+        uint32_t before = nc_the_rx.states_completed;
+        nc_can_receive(&nc_the_rx, &nc_the_fc, &f);
+        if (nc_the_rx.states_completed == before) continue;
+        uint64_t now = nc_now();
+        if (now - nc_last_step >= NC_TICKS_PER_PERIOD / 2) nc_step(now); /* else: input without a step */
+        nc_deadline = now + NC_TICKS_PER_PERIOD + NC_TICKS_PER_PERIOD / 2;
+    }
+}
+
+/* A pause between polls with no device access: every UART or SysTick register read is an emulated device
+ * access under QEMU's global lock, which the thread that moves the TCP stream into the UART needs too
+ * (measured: state -> command ~2 ms with the pause, ~4 ms without). */
+static void nc_idle(void)
+{
+    __asm__ volatile("mov r0, #" NC_IDLE_LOOPS "\n1:\n\tsubs r0, r0, #1\n\tbne 1b" ::: "r0", "cc");
+}
+
+int main(void)
+{
+    initialise_monitor_handles();
+    nc_fc_init(&nc_the_fc);
+    nc_can_rx_init(&nc_the_rx);
+    printf("nc_fc_link m4f: selftest %s worst %lu variant %s fingerprint %s%s\n",
+           nc_the_fc.selftest_ok ? "ok" : "FAILED", (unsigned long)nc_the_fc.selftest_worst, nc_policy_variant(),
+           nc_policy_fingerprint(), nc_the_fc.selftest_ok ? "" : " (the runtime refuses to arm)");
+    fflush(stdout);
+
+    SYST_RVR = 0x00FFFFFFu;
+    SYST_CVR = 0;
+    SYST_CSR = 5u; /* enabled, processor clock, no interrupt */
+    nc_last_cvr = SYST_CVR;
+    UART0_BAUDDIV = UART_BAUDDIV;
+    UART0_CTRL = UART_CTRL_TX_EN | UART_CTRL_RX_EN;
+
+    uint64_t now = nc_now();
+    nc_last_step = now - NC_TICKS_PER_PERIOD;
+    nc_deadline = now + NC_TICKS_PER_PERIOD;
+    for (;;) {
+        nc_receive();
+        nc_tx_pump();
+        nc_idle();
+        if (nc_now() >= nc_deadline) {
+            nc_receive(); /* a state already there is never overtaken by a timer step */
+            now = nc_now();
+            if (now >= nc_deadline) {
+                nc_step(now);
+                nc_deadline += NC_TICKS_PER_PERIOD;
+                if (nc_deadline <= now) nc_deadline = now + NC_TICKS_PER_PERIOD;
+            }
+        }
+    }
+}

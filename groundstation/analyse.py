@@ -1,0 +1,408 @@
+"""`netcatch gs analyse LOG`: what a session did, from its LCM log alone (plus processes/processes.json when it is
+there): per-episode outcome and time to catch; latency from the mocap frame to the command applied at the
+vehicle beyond the modelled mocap latency (median, p99) and its parts; the 100 Hz loop's jitter; per-channel
+message counts, rates, sequence gaps and malformed messages; the processes' exit states and CPU use; the
+paper's next-state RMSE of the airframe against the nominal model (interception.md section 8: with
+`--randomise-airframe` the gap a real airframe would show); episode CSVs and OSMesa PNGs. Writes
+summary.json and report.md (atomically) beside the log unless --out says otherwise.
+"""
+
+from __future__ import annotations
+
+import argparse
+import itertools
+import json
+import sys
+import typing
+from pathlib import Path
+
+import numpy as np
+
+from netcatch import params as params_mod
+from netcatch.codegen import write_atomic
+from netcatch.groundstation import messages
+
+OUTCOMES = ("catch", "pursuer_crash", "evader_crash", "double_crash", "timeout", "aborted")
+EXPECTED_HZ = {"NC_MOCAP": 200.0, "NC_ESTIMATE": 200.0, "NC_VEHICLE_TRUTH": 200.0, "NC_EVADER": 100.0,
+               "NC_POLICY_IO": 100.0}
+STATE_NAMES = ("px", "py", "pz", "vx", "vy", "vz", "qw", "qx", "qy", "qz")
+
+
+class LogError(ValueError):
+    """A log that cannot be analysed; the message names the problem."""
+
+
+def read_log(path: Path) -> tuple[dict[str, list[tuple[int, typing.Any]]], messages.Receiver, str]:
+    """Decoded messages per channel [(log utime, msg)], the receiver's counts, and a note when the log ends in a
+    truncated event (the events before it are kept)."""
+    import lcm
+
+    if not path.is_file():
+        raise LogError(f"{path}: no such log file")
+    try:
+        log = lcm.EventLog(str(path), "r")
+    except OSError as exc:
+        raise LogError(f"{path}: not an LCM log ({exc})") from exc
+    receiver = messages.Receiver()
+    by_channel: dict[str, list[tuple[int, typing.Any]]] = {}
+    note, unknown, end_of_last_event = "", 0, 0
+    try:
+        while (event := log.read_next_event()) is not None:
+            end_of_last_event = log.tell()
+            if event.channel not in messages.CHANNELS:
+                unknown += event.channel != "LCM_SELF_TEST"  # udpm's own start-up probe
+                continue
+            msg = receiver.decode(event.channel, event.data)
+            if msg is not None:
+                by_channel.setdefault(event.channel, []).append((event.timestamp, msg))
+    except (OSError, ValueError) as exc:
+        note = f"the log ends in a damaged event ({exc}); the events before it were analysed"
+    if not note and end_of_last_event < log.size():
+        note = (f"the log is truncated: {log.size() - end_of_last_event} bytes after the last whole event were "
+                "ignored; the events before them were analysed")
+    if not by_channel:
+        raise LogError(f"{path}: no netcatch messages in the log" + (f" ({note})" if note else ""))
+    if unknown:
+        note = (note + "; " if note else "") + f"{unknown} events on unknown channels ignored"
+    return by_channel, receiver, note
+
+
+def percentiles(values: typing.Sequence[float]) -> dict[str, float] | None:
+    if len(values) == 0:
+        return None
+    a = np.asarray(values, np.float64)
+    return {"n": int(a.size), "median": float(np.median(a)), "p99": float(np.percentile(a, 99)),
+            "max": float(a.max()), "mean": float(a.mean())}
+
+
+def episodes_of(log: dict[str, list[tuple[int, typing.Any]]]) -> list[dict[str, typing.Any]]:
+    """One record per episode from the supervisor's events: spawns, run start, outcome, time."""
+    episodes: dict[int, dict[str, typing.Any]] = {}
+    for _, ev in log.get("NC_SUPERVISOR_EVENT", []):
+        rec = episodes.setdefault(ev.episode, {"episode": ev.episode})
+        if ev.kind == "reset":
+            rec["spawns"] = json.loads(ev.detail)
+        elif ev.kind == "run":
+            rec["run_utime"] = ev.utime
+        elif ev.kind in OUTCOMES:
+            rec.update(outcome=ev.kind, time_s=round(ev.value, 3), end_utime=ev.utime, detail=ev.detail)
+    return [episodes[k] for k in sorted(episodes) if k >= 0]
+
+
+def channel_stats(log: dict[str, list[tuple[int, typing.Any]]], receiver: messages.Receiver) -> dict[str, dict]:
+    out = {}
+    for channel in messages.CHANNELS:
+        items = log.get(channel, [])
+        st = receiver.stats.get(channel, messages.ChannelStats())
+        entry: dict[str, typing.Any] = {"messages": len(items), "malformed": st.malformed}
+        if len(items) > 1:
+            span = (items[-1][0] - items[0][0]) * 1e-6
+            entry["rate_hz"] = round((len(items) - 1) / span, 2) if span > 0 else None
+        if channel == "NC_HEARTBEAT":  # several publishers: gaps per process
+            per: dict[str, list[int]] = {}
+            for _, m in items:
+                per.setdefault(m.process, []).append(m.seq)
+            entry["per_process"] = {name: {"messages": len(seqs), "lost": int(max(seqs) - min(seqs) + 1 - len(seqs))}
+                                    for name, seqs in sorted(per.items())}
+            entry["lost"] = sum(v["lost"] for v in entry["per_process"].values())
+        else:
+            entry["lost"], entry["out_of_order"] = st.gaps, st.out_of_order
+        if channel in EXPECTED_HZ:
+            entry["expected_hz"] = EXPECTED_HZ[channel]
+        out[channel] = entry
+    return out
+
+
+def running(utime: int, episodes: list[dict[str, typing.Any]]) -> int | None:
+    for rec in episodes:
+        if "run_utime" in rec and rec["run_utime"] <= utime <= rec.get("end_utime", 1 << 62):
+            return rec["episode"]
+    return None
+
+
+def latency_and_jitter(log: dict[str, list[tuple[int, typing.Any]]], episodes: list[dict[str, typing.Any]],
+                       control_period_s: float) -> dict[str, typing.Any]:
+    """Mocap frame -> command at the vehicle (beyond the modelled mocap latency) and the loop's period jitter,
+    from the commands the vehicle received while episodes ran."""
+    modelled_us = np.median([m.latency_s for _, m in log.get("NC_MOCAP", [])] or [0.0]) * 1e6
+    io_by_input = {m.input_utime: m for _, m in log.get("NC_POLICY_IO", []) if m.input_utime}
+    seen: set[int] = set()
+    total, ground_in, link, to_vehicle, received = [], [], [], [], []
+    for _, t in log.get("NC_VEHICLE_TRUTH", []):
+        key = t.command_received_utime
+        if not key or key in seen or not t.command_input_utime:
+            continue
+        seen.add(key)
+        if running(key, episodes) is None:
+            continue
+        total.append((key - t.command_input_utime - modelled_us) * 1e-3)
+        received.append(key)
+        io = io_by_input.get(t.command_input_utime)
+        if io is not None:
+            ground_in.append((io.sent_utime - io.input_utime - modelled_us) * 1e-3)
+            link.append((io.utime - io.sent_utime) * 1e-3)
+            to_vehicle.append((key - io.utime) * 1e-3)
+    periods = []
+    for a, b in itertools.pairwise(received):
+        if running(a, episodes) == running(b, episodes):
+            periods.append((b - a) * 1e-3)
+    period_ms = control_period_s * 1e3
+    jitter = [abs(p - period_ms) for p in periods]
+    return {"modelled_mocap_latency_ms": modelled_us * 1e-3,
+            "mocap_to_command_ms": percentiles(total),
+            "parts_ms": {"mocap_to_can_send": percentiles(ground_in), "can_round_trip_with_firmware": percentiles(link),
+                         "fc_link_to_vehicle": percentiles(to_vehicle)},
+            "loop_period_ms": percentiles(periods), "loop_jitter_ms": percentiles(jitter)}
+
+
+def trajectories(log: dict[str, list[tuple[int, typing.Any]]], episodes: list[dict[str, typing.Any]]
+                 ) -> dict[int, np.ndarray]:
+    """Per episode: rows [t, pursuer p v q, evader p v q] at the vehicle's 200 Hz while it flew."""
+    evader = [(m.utime, m) for _, m in log.get("NC_EVADER", [])]
+    ev_times = np.array([u for u, _ in evader], np.int64)
+    out: dict[int, list[list[float]]] = {}
+    for _, t in log.get("NC_VEHICLE_TRUTH", []):
+        rec = next((r for r in episodes if r["episode"] == t.episode and "run_utime" in r), None)
+        if rec is None or t.pinned or not (rec["run_utime"] <= t.utime <= rec.get("end_utime", 1 << 62) + 10_000):
+            continue
+        k = int(np.searchsorted(ev_times, t.utime, side="right")) - 1
+        if k < 0:
+            continue
+        e = evader[k][1]
+        out.setdefault(t.episode, []).append([(t.utime - rec["run_utime"]) * 1e-6, *t.position_m, *t.velocity_m_s,
+                                              *t.quaternion_wxyz, *e.position_m, *e.velocity_m_s,
+                                              *e.quaternion_wxyz])
+    return {k: np.asarray(v) for k, v in out.items()}
+
+
+def write_csv(path: Path, rows: np.ndarray) -> None:
+    header = ["t"] + [f"{who}_{n}" for who in ("pursuer", "evader") for n in STATE_NAMES]
+    lines = [",".join(header)] + [",".join(f"{x:.9g}" for x in row) for row in rows]
+    write_atomic(path, "\n".join(lines) + "\n")
+
+
+def airframe_rmse(params: params_mod.Params, log: dict[str, list[tuple[int, typing.Any]]]) -> dict[str, typing.Any]:
+    """The paper's next-state RMSE: the nominal JAX model predicts 10 ms ahead from each logged true state with the
+    logged delay line of applied commands; samples where the command stayed the same for the 10 ms."""
+    from netcatch.sim_c import rmse
+
+    truths = [m for _, m in log.get("NC_VEHICLE_TRUTH", [])]
+    if len(truths) < 3:
+        return {"samples": 0}
+    tick_s = 1.0 / params.groundstation.mocap_rate_hz
+    per_tick = round(tick_s / params.sim.dt_inner_s)
+    ticks_per_env = round(params.dt_env_s / tick_s)
+    history_ticks = -(-params.max_command_delay_steps // per_tick)
+    starts, hists, cmds, targets = [], [], [], []
+    for i in range(history_ticks, len(truths) - ticks_per_env):
+        window = truths[i - history_ticks:i + ticks_per_env + 1]
+        if any(w.pinned or w.episode != window[0].episode for w in window):
+            continue
+        if window[-1].seq - window[0].seq != len(window) - 1:  # a lost message would misalign the delay line
+            continue
+        future = [tuple(w.applied_command) for w in truths[i + 1:i + ticks_per_env + 1]]
+        if len(set(future)) != 1:
+            continue
+        past = np.asarray([w.applied_command for w in truths[i - history_ticks + 1:i + 1]], np.float64)
+        hists.append(np.repeat(past, per_tick, axis=0)[-params.max_command_delay_steps:])
+        t0, t1 = truths[i], truths[i + ticks_per_env]
+        state = lambda m: [*m.position_m, *m.velocity_m_s, *m.quaternion_wxyz, *m.body_rate_rad_s,  # noqa: E731
+                           *m.motor_speed_rad_s]
+        starts.append(state(t0))
+        targets.append(state(t1))
+        cmds.append(future[0])
+    if not starts:
+        return {"samples": 0}
+    result = rmse.predicted_rmse(params, np.asarray(starts), np.asarray(hists), np.asarray(cmds, np.float64),
+                                 np.asarray(targets))
+    return {**result, "paper": rmse.PAPER}
+
+
+def fault_reactions(log: dict[str, list[tuple[int, typing.Any]]], injected: list[dict[str, typing.Any]],
+                    control_period_s: float) -> list[dict[str, typing.Any]]:
+    """For each injected fault, the reaction found in the log and how long it took (ms from the injection)."""
+    io = [m for _, m in log.get("NC_POLICY_IO", [])]
+    events = [m for _, m in log.get("NC_SUPERVISOR_EVENT", [])]
+    estimates = [m for _, m in log.get("NC_ESTIMATE", [])]
+
+    def after(items: list[typing.Any], t: int, pred: typing.Callable[[typing.Any], bool]) -> typing.Any:
+        return next((m for m in items if m.utime >= t and pred(m)), None)
+
+    def ms(m: typing.Any, t0: int) -> float | None:
+        return None if m is None else round((m.utime - t0) * 1e-3, 3)
+
+    out = []
+    for inj in injected:
+        t0, fault = inj["utime"], inj["fault"]
+        rec: dict[str, typing.Any] = {"fault": fault, "episode": inj["episode"],
+                                      "at_episode_time_s": round(inj["episode_time_s"], 3)}
+        if fault == "link-drop":
+            failsafe = after(io, t0, lambda m: m.mode == 2)
+            last_input = next((m for m in reversed(io) if m.utime < t0 and m.input_utime), None)
+            if failsafe is not None and last_input is not None:
+                # firmware steps on its own timer between the last state it got and the failsafe it reported
+                rec["failsafe_after_periods"] = sum(1 for m in io if last_input.utime < m.utime <= failsafe.utime)
+                rec["failsafe_after_last_state_ms"] = ms(failsafe, last_input.utime)
+            rec["alarm_ms"] = ms(after(events, t0, lambda m: m.kind == "alarm"), t0)
+            if failsafe is not None:
+                rearm = after(io, failsafe.utime, lambda m: m.mode == 1)
+                rec["active_again_only_after_arm"] = rearm is None or any(
+                    e.kind == "arm" and failsafe.utime < e.utime <= rearm.utime for e in events)
+        elif fault == "mocap-dropout":
+            first_invalid = after(estimates, t0, lambda m: not m.valid)
+            coasting = [m for m in estimates if t0 <= m.utime < (first_invalid.utime if first_invalid else 1 << 62)
+                        and m.last_mocap_utime < t0]
+            rec["coasted_estimates"] = len(coasting)
+            rec["estimate_invalid_ms"] = ms(first_invalid, t0)
+            rec["watchdog_ms"] = ms(after(events, t0, lambda m: m.kind == "watchdog"), t0)
+            rec["hold_ms"] = rec["watchdog_ms"]
+            rec["land_ms"] = ms(after(events, t0, lambda m: m.kind == "land"), t0)
+        elif fault == "kill-evader":
+            rec["watchdog_ms"] = ms(after(events, t0, lambda m: m.kind == "watchdog" and "evader" in m.detail), t0)
+            rec["aborted_ms"] = ms(after(events, t0, lambda m: m.kind == "aborted"), t0)
+        elif fault == "kill-switch":
+            off = after(io, t0, lambda m: not m.motors_enabled and m.mode == 4)
+            rec["motors_off_killed_ms"] = ms(off, t0)
+            rec["periods_to_motors_off"] = None if off is None else sum(1 for m in io if t0 <= m.utime <= off.utime)
+            rec["armed_again"] = any(m.mode == 1 for m in io if off is not None and m.utime > off.utime)
+        out.append(rec)
+    return out
+
+
+def analyse_session(out: Path, params: params_mod.Params, arena: str, render: bool = True,
+                    log_path: Path | None = None) -> dict[str, typing.Any]:
+    log_path = log_path or out / "session.lcmlog"
+    log, receiver, note = read_log(log_path)
+    episodes = episodes_of(log)
+    processes_file = log_path.parent / "processes" / "processes.json"
+    processes = json.loads(processes_file.read_text()) if processes_file.exists() else None
+    summary: dict[str, typing.Any] = {"log": str(log_path), "arena": arena, "note": note}
+    finished = [e for e in episodes if "outcome" in e]
+    summary["episodes"] = [{k: e[k] for k in ("episode", "outcome", "time_s", "detail", "spawns") if k in e}
+                           for e in episodes]
+    summary["catch_rate"] = (sum(e["outcome"] == "catch" for e in finished) / len(finished)) if finished else None
+    catches = [e["time_s"] for e in finished if e["outcome"] == "catch"]
+    summary["time_to_catch_s"] = percentiles(catches)
+    summary["timing"] = latency_and_jitter(log, episodes, params.firmware.control_period_s)
+    summary["channels"] = channel_stats(log, receiver)
+    summary["processes"] = processes
+    summary["rmse"] = airframe_rmse(params, log)
+    summary["faults"] = fault_reactions(log, (processes or {}).get("injected", []), params.firmware.control_period_s)
+    events = [{"utime": ev.utime, "episode": ev.episode, "kind": ev.kind, "detail": ev.detail[:200]}
+              for _, ev in log.get("NC_SUPERVISOR_EVENT", []) if ev.kind not in ("reset",)]
+    summary["events"] = events
+    images: list[str] = []
+    for k, rows in sorted(trajectories(log, episodes).items()):
+        csv = out / f"episode_{k:03d}.csv"
+        write_csv(csv, rows)
+        if render:
+            from netcatch.groundstation import render as render_mod
+
+            rec = next(e for e in episodes if e["episode"] == k)
+            outcome = rec.get("outcome", "none")
+            title = f"episode {k}: {outcome.replace('_', ' ')} after {rec.get('time_s', '?')} s"
+            paths = render_mod.render(csv, out / f"episode_{k:03d}", arena=arena, title=title, combined=True,
+                                      outcome=outcome if outcome in render_mod.OUTCOMES else "none")
+            images += [str(p.relative_to(out)) for p in paths]
+    summary["images"] = images
+    write_atomic(out / "summary.json", json.dumps(summary, indent=1, default=float))
+    write_atomic(out / "report.md", report(summary))
+    return summary
+
+
+def _fmt(stats: dict[str, float] | None, key: str, digits: int = 3) -> str:
+    return "-" if not stats else f"{stats[key]:.{digits}f}"
+
+
+def report(s: dict[str, typing.Any]) -> str:
+    lines = ["# netcatch ground-station session", "", f"Log: `{s['log']}`, arena {s['arena']}.", ""]
+    if s["note"]:
+        lines += [f"Note: {s['note']}", ""]
+    rate = s["catch_rate"]
+    lines += ["## Episodes", "", f"Catch rate: {'-' if rate is None else f'{100 * rate:.1f} %'} "
+              f"of {sum('outcome' in e for e in s['episodes'])} finished episodes.", "",
+              "| episode | outcome | time (s) | detail |", "|---:|---|---:|---|"]
+    for e in s["episodes"]:
+        lines.append(f"| {e['episode']} | {e.get('outcome', 'unfinished')} | {e.get('time_s', '-')} | "
+                     f"{e.get('detail', '')} |")
+    t = s["timing"]
+    lines += ["", "## Latency and jitter (loopback, this machine)", "",
+              f"Mocap frame to command applied at the vehicle, beyond the modelled mocap latency of "
+              f"{t['modelled_mocap_latency_ms']:.1f} ms:", "", "| path | n | median (ms) | p99 (ms) | max (ms) |",
+              "|---|---:|---:|---:|---:|"]
+    rows = [("mocap -> command at the vehicle", t["mocap_to_command_ms"])] + \
+        [(k.replace("_", " "), v) for k, v in t["parts_ms"].items()] + \
+        [("100 Hz loop period", t["loop_period_ms"]), ("100 Hz loop jitter |period - 10 ms|", t["loop_jitter_ms"])]
+    for name, st in rows:
+        lines.append(f"| {name} | {st['n'] if st else 0} | {_fmt(st, 'median')} | {_fmt(st, 'p99')} | "
+                     f"{_fmt(st, 'max')} |")
+    lines += ["", "## Channels", "", "| channel | messages | rate (Hz) | expected | lost | malformed |",
+              "|---|---:|---:|---:|---:|---:|"]
+    for ch, c in s["channels"].items():
+        lines.append(f"| {ch} | {c['messages']} | {c.get('rate_hz', '-')} | {c.get('expected_hz', '-')} | "
+                     f"{c['lost']} | {c['malformed']} |")
+    if s["processes"]:
+        lines += ["", "## Processes", ""]
+        if s["processes"]["failure"]:
+            lines += [f"Session failure: {s['processes']['failure']}", ""]
+        lines += ["| process | exit | wall (s) | CPU (s) | CPU % |", "|---|---:|---:|---:|---:|"]
+        for name, pr in s["processes"]["processes"].items():
+            lines.append(f"| {name} | {pr['exit_code']} | {pr['wall_s']} | {pr['cpu_s']} | {pr['cpu_percent']} |")
+    if s.get("faults"):
+        lines += ["", "## Injected faults and reactions (ms from the injection)", ""]
+        for f in s["faults"]:
+            lines.append(f"- {f['fault']} at {f['at_episode_time_s']} s of episode {f['episode']}: " +
+                         ", ".join(f"{k} {v}" for k, v in f.items() if k not in ("fault", "episode",
+                                                                                 "at_episode_time_s")))
+    r = s["rmse"]
+    if r.get("samples"):
+        lines += ["", "## Next-state RMSE of the airframe against the nominal model (10 ms)", "",
+                  f"{r['samples']} samples. Paper (real flights) in the last column.", "",
+                  "| quantity | this session | paper |", "|---|---:|---:|"]
+        for key, paper in r["paper"].items():
+            lines.append(f"| {key} | {r[key]:.2e} | {paper} |")
+    if s["images"]:
+        combined = [img for img in s["images"] if Path(img).stem.count("_") == 1]  # episode_NNN.png
+        lines += ["", "## Trajectories (perspective, top, side)", ""] + [f"![{img}]({img})" for img in combined]
+    return "\n".join(lines) + "\n"
+
+
+def console_summary(s: dict[str, typing.Any]) -> str:
+    t = s["timing"]
+    lat, jit = t["mocap_to_command_ms"], t["loop_jitter_ms"]
+    outcomes = ", ".join(f"{e['episode']}: {e.get('outcome', 'unfinished')} ({e.get('time_s', '-')} s)"
+                         for e in s["episodes"])
+    lost = sum(c["lost"] for c in s["channels"].values())
+    return (f"episodes: {outcomes}\n"
+            f"mocap -> command beyond the modelled latency: median {_fmt(lat, 'median')} ms, p99 {_fmt(lat, 'p99')} ms;"
+            f" loop jitter p99 {_fmt(jit, 'p99')} ms; messages lost {lost}")
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(prog="netcatch gs analyse", description=__doc__.split("\n\n")[0])
+    ap.add_argument("log", type=Path, help="an LCM log of a session (session.lcmlog)")
+    ap.add_argument("--out", type=Path, default=None, help="folder for summary, report, CSVs, PNGs (default: the "
+                                                          "log's folder)")
+    ap.add_argument("--arena", default="small", choices=("small", "large"))
+    ap.add_argument("--params", default=None)
+    ap.add_argument("--no-render", action="store_true")
+    args = ap.parse_args(argv)
+    out = args.out or args.log.parent
+    try:
+        params = params_mod.load(args.params)
+        out.mkdir(parents=True, exist_ok=True)
+        summary = analyse_session(out, params, args.arena, render=not args.no_render, log_path=args.log)
+    except (LogError, params_mod.ParamsError, OSError) as exc:
+        print(f"netcatch gs analyse: {exc}", file=sys.stderr)
+        return 1
+    print(console_summary(summary))
+    r = summary["rmse"]
+    if r.get("samples"):
+        print("next-state RMSE (paper's real flights in brackets): " + ", ".join(
+            f"{k} {r[k]:.2e} ({v})" for k, v in r["paper"].items()))
+    print(f"wrote {out / 'summary.json'} and {out / 'report.md'}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

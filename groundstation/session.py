@@ -1,0 +1,398 @@
+"""`netcatch gs run`: one headless lab session. It builds what is missing (LCM bindings, firmware, estimator,
+renderer, the shipped policies' exports), draws the episodes' spawns (those of `netcatch eval` with the same
+seed), then starts every process inside a private network namespace whose loopback carries the 224.0.0.0/4
+multicast route (`--host-network` uses the machine's network instead), waits for the supervisor to finish the
+episodes, stops everything (SIGTERM; the logger last, so it flushes), and analyses the log into the session
+folder: session.lcmlog, summary.json, report.md, episode CSVs and the OSMesa trajectory PNGs.
+
+Ctrl-C is the kill switch: the supervisor kills the flight computer, then everything stops.
+
+Fault injection (`--inject FAULT@T`, repeatable; T seconds into the first episode, or into every episode with
+--inject-every-episode): mocap-dropout (the mocap source goes silent for --mocap-dropout-s), link-drop (fc_link
+sends nothing for --link-drop-s), kill-evader (SIGKILL), kill-switch. Each injection's time is recorded in
+processes/processes.json; the reactions are in the log.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import shlex
+import shutil
+import signal
+import subprocess
+import sys
+import time
+import typing
+from pathlib import Path
+
+from netcatch import params as params_mod
+from netcatch.codegen import write_atomic
+from netcatch.groundstation import messages
+
+REPO = Path(__file__).resolve().parents[1]
+BUILD = REPO / "build"
+NAMESPACE_SETUP = "ip link set lo up && ip route add 224.0.0.0/4 dev lo"
+FIRMWARE_PORT = 29536
+CLOCK_TICKS = os.sysconf("SC_CLK_TCK")
+
+
+class SessionError(RuntimeError):
+    """A session that cannot start or did not finish; the message names the problem."""
+
+
+def python_module(module: str) -> list[str]:
+    return [sys.executable, "-m", f"netcatch.groundstation.{module}"]
+
+
+def prepare(args: argparse.Namespace) -> dict[str, Path]:
+    """Build what the session needs (make is a no-op when up to date); the pursuer and evader exports."""
+    paths = prepare_paths(args)
+    targets = ["lcm", "groundstation", "sim_c"] + (["firmware"] if args.pursuer is None else [])
+    out = subprocess.run(["make", "-s", *targets], cwd=REPO, capture_output=True, text=True, timeout=1800)
+    if out.returncode != 0:
+        raise SessionError(f"make {' '.join(targets)} failed:\n{out.stdout[-4000:]}{out.stderr[-4000:]}")
+    if args.pursuer is not None:
+        out = subprocess.run(["make", "-s", "-C", "firmware", f"MODEL_DIR={paths['pursuer'].resolve()}",
+                              f"OUT={paths['firmware'].parents[1].resolve()}", "PARAMS_INCLUDE=../build/include",
+                              "host"],
+                             cwd=REPO, capture_output=True, text=True, timeout=900)
+        if out.returncode != 0:
+            raise SessionError(f"building the firmware for {paths['pursuer']} failed:\n{out.stdout}{out.stderr}")
+    for name in ("firmware", "estimator"):
+        if not paths[name].exists():
+            raise SessionError(f"{name} binary {paths[name]} missing after the build")
+    if args.target == "qemu":
+        raise SessionError("--target qemu: the Cortex-M4F link firmware is not built yet (see firmware/README.md); "
+                           "use --target host")
+    return paths
+
+
+def write_spawns(p: params_mod.Params, arena: str, episodes: int, seed: int, path: Path) -> None:
+    from netcatch.sim_c import sil
+
+    spawns = sil.spawns(p, arena, episodes, seed)
+    write_atomic(path, json.dumps(spawns.tolist()))
+
+
+def process_commands(args: argparse.Namespace, paths: dict[str, Path], out: Path) -> list[tuple[str, list[str]]]:
+    """(name, argv) of every process, in start order (the logger first, the supervisor last)."""
+    p = params_mod.load(args.params)
+    g = p.groundstation
+    url = messages.SESSION_URL if not args.lcm_url else args.lcm_url
+    common = ["--lcm-url", url] + (["--params", args.params] if args.params else [])
+    logger = REPO / ".venv" / "bin" / "lcm-logger"
+    vehicle = python_module("vehicle") + common
+    if args.randomise_airframe is not None:
+        vehicle += ["--randomise-airframe", str(args.randomise_airframe)]
+    mocap = python_module("mocap") + common + ["--seed", str(args.seed), "--dropout-s", str(args.mocap_dropout_s)]
+    return [
+        ("logger", [str(logger), f"--lcm-url={url}", "-f", "--flush-interval=50", str(out / "session.lcmlog")]),
+        ("firmware", [str(paths["firmware"]), "--port", str(args.firmware_port),
+                      "--stats-file", str(out / "processes" / "firmware_stats.json")]),
+        ("estimator", [str(paths["estimator"]), "--lcm-url", url, "--rate-hz", str(g.mocap_rate_hz),
+                       "--coast-timeout-s", str(g.estimator_coast_timeout_s),
+                       "--position-noise-m", str(max(g.mocap_position_noise_m, 1e-5))]),
+        ("vehicle", vehicle),
+        ("mocap", mocap),
+        ("evader", python_module("evader") + common + ["--evader", str(paths["evader"]) if args.evader not in
+                                                       ("hover", "apf") else args.evader, "--arena", args.arena]),
+        ("fc_link", python_module("fc_link") + common + ["--can-interface", "serial", "--can-channel",
+                                                         f"socket://127.0.0.1:{args.firmware_port}",
+                                                         "--link-drop-s", str(args.link_drop_s)]),
+        ("supervisor", python_module("supervisor") + common + ["--episodes", str(args.episodes), "--arena",
+                                                               args.arena, "--spawns", str(out / "spawns.json")]),
+    ]
+
+
+def realtime_prefix(priority: int) -> list[str]:
+    """`chrt -f PRIORITY` when this user may use SCHED_FIFO (root, not inside a user namespace), else nothing:
+    the session still runs, with the scheduler's ordinary wake-up latency in its jitter figures."""
+    chrt = shutil.which("chrt")
+    if priority <= 0 or chrt is None:
+        return []
+    ok = subprocess.run([chrt, "-f", str(priority), "true"], capture_output=True).returncode == 0
+    return [chrt, "-f", str(priority)] if ok else []
+
+
+def cpu_seconds(pid: int) -> float | None:
+    try:
+        fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+    except OSError:
+        return None
+    return (int(fields[11]) + int(fields[12])) / CLOCK_TICKS  # utime + stime
+
+
+FAULTS = {"mocap-dropout": ("mocap", signal.SIGUSR2), "link-drop": ("fc_link", signal.SIGUSR2),
+          "kill-evader": ("evader", signal.SIGKILL), "kill-switch": ("supervisor", signal.SIGUSR1)}
+
+
+def parse_injections(specs: list[str]) -> list[tuple[str, float]]:
+    out = []
+    for spec in specs:
+        fault, _, at = spec.partition("@")
+        try:
+            t = float(at)
+        except ValueError:
+            t = -1.0
+        if fault not in FAULTS or t < 0:
+            raise ValueError(f"--inject {spec!r}: expected FAULT@SECONDS with FAULT one of {', '.join(FAULTS)}")
+        out.append((fault, t))
+    return out
+
+
+class SessionWatch:
+    """The launcher's view of the session (NC_SUPERVISOR_STATE), to time fault injections."""
+
+    def __init__(self, url: str) -> None:
+        import lcm
+
+        self.lc = lcm.LCM(url)
+        self.state: typing.Any = None
+        self.lc.subscribe("NC_SUPERVISOR_STATE", self._on_state)
+
+    def _on_state(self, channel: str, data: bytes) -> None:
+        msg = messages.Receiver().decode(channel, data)
+        if msg is not None:
+            self.state = msg
+
+    def wait(self, timeout_s: float) -> None:
+        import select
+
+        ready, _, _ = select.select([self.lc.fileno()], [], [], timeout_s)
+        if ready:
+            self.lc.handle_timeout(0)
+
+
+def run_processes(args: argparse.Namespace, commands: list[tuple[str, list[str]]], out: Path) -> int:
+    """Inside the namespace: start, supervise, stop. Writes processes/processes.json. Returns 0 when the
+    supervisor finished the session."""
+    logs = out / "processes"
+    logs.mkdir(parents=True, exist_ok=True)
+    procs: dict[str, subprocess.Popen[bytes]] = {}
+    started: dict[str, float] = {}
+    interrupted = []
+    signal.signal(signal.SIGINT, lambda *_: interrupted.append(True))
+    signal.signal(signal.SIGTERM, lambda *_: interrupted.append(True))
+    env = {**os.environ, "PYTHONUNBUFFERED": "1", "JAX_PLATFORMS": "cpu"}
+    p = params_mod.load(args.params)
+    deadline = time.monotonic() + 90.0 + args.episodes * (p.task.episode_s + p.groundstation.settle_s + 3.0)
+    failure = ""
+    prefix = realtime_prefix(args.realtime_priority)
+    print(f"gs: {'SCHED_FIFO priority ' + str(args.realtime_priority) if prefix else 'no real-time priority'}",
+          flush=True)
+    for name, argv in commands:
+        argv = prefix + argv
+        with open(logs / f"{name}.log", "wb") as log:
+            procs[name] = subprocess.Popen(argv, stdout=log, stderr=subprocess.STDOUT, cwd=REPO, env=env)
+        started[name] = time.monotonic()
+        print(f"gs: started {name} (pid {procs[name].pid})", flush=True)
+        time.sleep(0.05)
+    supervisor = procs["supervisor"]
+    cpu: dict[str, float | None] = {}
+    last_report = 0.0
+    watch = SessionWatch(args.lcm_url or messages.SESSION_URL)
+    pending = parse_injections(args.inject)
+    injected: list[dict[str, typing.Any]] = []
+    expected_dead: set[str] = set()
+    from netcatch.groundstation import process as process_mod
+    from netcatch.groundstation.supervisor_states import RUNNING
+
+    done_episodes: dict[tuple[str, float], int] = {}
+    while supervisor.poll() is None:
+        st = watch.state
+        for fault, at in pending:
+            if st is None or st.state != RUNNING or st.episode_time_s < at:
+                continue
+            if done_episodes.get((fault, at)) == st.episode or (not args.inject_every_episode
+                                                                  and (fault, at) in done_episodes):
+                continue
+            done_episodes[(fault, at)] = st.episode
+            name, sig = FAULTS[fault]
+            if procs[name].poll() is None:
+                procs[name].send_signal(sig)
+                expected_dead |= {name} if sig == signal.SIGKILL else set()
+                injected.append({"fault": fault, "episode": st.episode, "episode_time_s": st.episode_time_s,
+                                 "utime": process_mod.utime_now()})
+                print(f"gs: injected {fault} at {st.episode_time_s:.2f} s of episode {st.episode}", flush=True)
+        if interrupted:
+            failure = "interrupted: kill switch"
+            supervisor.send_signal(signal.SIGUSR1)
+            time.sleep(0.3)
+            break
+        dead = [n for n, pr in procs.items() if n != "supervisor" and pr.poll() is not None and n not in expected_dead]
+        if dead:
+            failure = f"process {dead[0]} exited with {procs[dead[0]].returncode} (see processes/{dead[0]}.log)"
+            supervisor.send_signal(signal.SIGUSR1)
+            time.sleep(0.3)
+            break
+        if time.monotonic() > deadline:
+            failure = "the session overran its time limit"
+            supervisor.send_signal(signal.SIGUSR1)
+            time.sleep(0.3)
+            break
+        for n, pr in procs.items():
+            cpu[n] = cpu_seconds(pr.pid) or cpu.get(n)
+        if time.monotonic() - last_report > 5.0:
+            last_report = time.monotonic()
+            print(f"gs: {time.monotonic() - started['logger']:.0f} s", flush=True)
+        watch.wait(0.05)
+    ended: dict[str, float] = {}
+    # Stop in reverse start order; the logger last, after the others' final messages.
+    for name in reversed([n for n, _ in commands]):
+        pr = procs[name]
+        cpu[name] = cpu_seconds(pr.pid) or cpu.get(name)
+        if pr.poll() is None:
+            if name == "logger":  # after the others' last messages; SIGINT: lcm-logger flushes and exits 0
+                time.sleep(0.3)
+                pr.send_signal(signal.SIGINT)
+            else:
+                pr.terminate()
+        try:
+            pr.wait(timeout=10)
+        except subprocess.TimeoutExpired:
+            pr.kill()
+            pr.wait()
+            failure = failure or f"{name} ignored SIGTERM and was killed"
+        ended[name] = time.monotonic()
+    states = {}
+    for name, pr in procs.items():
+        text = (logs / f"{name}.log").read_text(errors="replace")
+        last_json = None
+        for line in reversed(text.splitlines()):
+            if line.startswith("{"):
+                try:
+                    last_json = json.loads(line)
+                    break
+                except ValueError:
+                    continue
+        stats_file = logs / f"{name}_stats.json"  # the firmware writes its statistics to a file
+        if stats_file.exists():
+            last_json = json.loads(stats_file.read_text())
+        wall = ended[name] - started[name]
+        states[name] = {"pid": pr.pid, "exit_code": pr.returncode, "wall_s": round(wall, 3),
+                        "cpu_s": cpu.get(name), "cpu_percent": None if cpu.get(name) is None else
+                        round(100.0 * typing.cast(float, cpu[name]) / max(wall, 1e-9), 2), "final_stats": last_json}
+    write_atomic(logs / "processes.json", json.dumps({"failure": failure, "injected": injected, "processes": states},
+                                                    indent=1))
+    if failure:
+        print(f"gs: {failure}", file=sys.stderr)
+    return 1 if failure or supervisor.returncode != 0 else 0
+
+
+def in_namespace(argv: list[str]) -> int:
+    """Re-run this module's inner command inside a private network namespace with the multicast route."""
+    unshare = shutil.which("unshare")
+    if unshare is None or shutil.which("ip") is None:
+        raise SessionError("unshare (util-linux) and ip (iproute2) are needed for the private network namespace; "
+                           "install them (scripts/bootstrap.sh) or pass --host-network")
+    flags = "-n" if os.geteuid() == 0 else "-rn"
+    inner = " ".join(shlex.quote(a) for a in [sys.executable, "-m", "netcatch.groundstation.session", *argv])
+    return subprocess.call([unshare, flags, "sh", "-c", f"{NAMESPACE_SETUP} && exec {inner}"])
+
+
+def parser() -> argparse.ArgumentParser:
+    ap = argparse.ArgumentParser(prog="netcatch gs run", description=__doc__.split("\n\n")[0],
+                                 epilog=__doc__.split("\n\n", 1)[1], formatter_class=argparse.RawTextHelpFormatter)
+    ap.add_argument("--episodes", type=int, default=3, help="episodes to fly (default: %(default)s)")
+    ap.add_argument("--arena", default="small", choices=("small", "large"))
+    ap.add_argument("--target", default="host", choices=("host", "qemu"), help="firmware build (default: host)")
+    ap.add_argument("--variant", default="float", choices=("float", "int8"),
+                    help="the shipped pursuer's export variant (default: float)")
+    ap.add_argument("--pursuer", default=None, help="a pursuer export folder instead of the shipped policy")
+    ap.add_argument("--evader", default="learned", help="learned (the shipped evader), hover, apf or an export folder")
+    ap.add_argument("--out", default="runs/gs/latest", help="session folder (default: %(default)s)")
+    ap.add_argument("--seed", type=int, default=0, help="spawn and mocap-noise seed (default: 0)")
+    ap.add_argument("--randomise-airframe", type=int, default=None, metavar="SEED",
+                    help="fly a randomised airframe (model mismatch for the RMSE analysis)")
+    ap.add_argument("--params", default=None, help="parameter file (default: params.toml)")
+    ap.add_argument("--host-network", action="store_true", help="use the machine's network, not a namespace")
+    ap.add_argument("--lcm-url", default=None, help=f"LCM URL (default: {messages.SESSION_URL})")
+    ap.add_argument("--firmware-port", type=int, default=FIRMWARE_PORT)
+    ap.add_argument("--no-render", action="store_true", help="skip the PNGs")
+    ap.add_argument("--realtime-priority", type=int, default=20,
+                    help="SCHED_FIFO priority of the processes when permitted; 0: ordinary scheduling (default 20)")
+    ap.add_argument("--inject", action="append", default=[], metavar="FAULT@T",
+                    help="inject a fault T s into the first episode: " + ", ".join(FAULTS))
+    ap.add_argument("--inject-every-episode", action="store_true", help="inject into every episode")
+    ap.add_argument("--mocap-dropout-s", type=float, default=0.2, help="injected mocap outage (default 0.2 s)")
+    ap.add_argument("--link-drop-s", type=float, default=0.1, help="injected CAN link loss (default 0.1 s)")
+    ap.add_argument("--inside", action="store_true", help=argparse.SUPPRESS)
+    return ap
+
+
+def main(argv: list[str] | None = None) -> int:
+    argv = list(sys.argv[1:] if argv is None else argv)
+    args = parser().parse_args(argv)
+    if args.episodes < 1:
+        print("netcatch gs run: --episodes must be at least 1", file=sys.stderr)
+        return 2
+    out = (REPO / args.out) if not Path(args.out).is_absolute() else Path(args.out)
+    try:
+        params = params_mod.load(args.params)
+        parse_injections(args.inject)
+        if args.inside:
+            return run_processes(args, process_commands(args, prepare_paths(args), out), out)
+        print("gs: building what the session needs", flush=True)
+        paths = prepare(args)
+        if out.exists():
+            shutil.rmtree(out)
+        (out / "processes").mkdir(parents=True)
+        write_spawns(params, args.arena, args.episodes, args.seed, out / "spawns.json")
+        inner = [*argv, "--inside"]
+        t0 = time.monotonic()
+        if args.host_network:
+            code = run_processes(args, process_commands(args, paths, out), out)
+        else:
+            code = in_namespace(inner)
+        print(f"gs: processes stopped after {time.monotonic() - t0:.1f} s; analysing", flush=True)
+        from netcatch.groundstation import analyse
+
+        summary = analyse.analyse_session(out, params, args.arena, render=not args.no_render)
+    except (SessionError, params_mod.ParamsError, ValueError, OSError) as exc:
+        print(f"netcatch gs run: {exc}", file=sys.stderr)
+        return 1
+    print(analyse.console_summary(summary))
+    print(f"gs: session folder {out}")
+    return code
+
+
+def prepare_paths(args: argparse.Namespace) -> dict[str, Path]:
+    """The paths `prepare` built (inside the namespace nothing is rebuilt)."""
+    pursuer = Path(args.pursuer) if args.pursuer else BUILD / "export" / args.variant
+    evader = str(BUILD / "export" / "evader_float") if args.evader == "learned" else args.evader
+    return {"pursuer": pursuer, "firmware": BUILD / "firmware" / pursuer.name / "host" / "nc_fc_link",
+            "estimator": BUILD / "groundstation" / "nc_estimator", "evader": Path(evader)}
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
+
+
+def bench_main(argv: list[str] | None = None) -> int:
+    """`netcatch bench gs`: a session of N episodes, then its latency, jitter and per-process CPU figures."""
+    from netcatch.export.bench_policy import cpu_name
+
+    ap = argparse.ArgumentParser(prog="netcatch bench gs", description="ground-station latency, jitter and CPU "
+                                 "per process, measured on a headless session over loopback multicast")
+    ap.add_argument("--episodes", type=int, default=5)
+    ap.add_argument("--out", default="runs/gs/bench")
+    args, rest = ap.parse_known_args(argv)
+    code = main(["--episodes", str(args.episodes), "--out", args.out, "--no-render", *rest])
+    out = (REPO / args.out) if not Path(args.out).is_absolute() else Path(args.out)
+    if not (out / "summary.json").exists():
+        return code or 1
+    s = json.loads((out / "summary.json").read_text())
+    t = s["timing"]
+    print(f"machine: {cpu_name()}, {os.cpu_count()} cores; loopback udpm in a private namespace")
+    rows = [("mocap frame -> command at the vehicle (beyond modelled)", t["mocap_to_command_ms"]),
+            *[(k.replace("_", " "), v) for k, v in t["parts_ms"].items()],
+            ("100 Hz loop jitter |period - 10 ms|", t["loop_jitter_ms"])]
+    for name, st in rows:
+        if st:
+            print(f"  {name:58s} median {st['median']:.3f} ms  p99 {st['p99']:.3f} ms  max {st['max']:.3f} ms  "
+                  f"(n={st['n']})")
+    for name, pr in (s["processes"] or {}).get("processes", {}).items():
+        print(f"  CPU {name:12s} {pr['cpu_percent']} % of one core over {pr['wall_s']} s")
+    return code

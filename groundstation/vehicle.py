@@ -1,0 +1,125 @@
+"""The vehicle process: the C simulator (sim_c, the 1 kHz model with motors, drag, autopilot and command delay)
+standing in for the pursuer airframe. Commands in (NC_POLICY_IO, as the flight computer sent them over the
+link), true state out (NC_VEHICLE_TRUTH at the mocap rate). Held at its spawn until the supervisor runs the
+episode. `--randomise-airframe SEED` flies a plant drawn from the training randomisation ranges (widened by
+groundstation.airframe_mismatch_scale) to stand in for a real airframe's mismatch with the model.
+"""
+
+from __future__ import annotations
+
+import argparse
+import typing
+
+import numpy as np
+
+from netcatch import params as params_mod
+from netcatch.groundstation import process
+from netcatch.groundstation.supervisor_states import HOLD, KILLED, LAND, RUNNING
+from netcatch.sim_c import bindings
+
+# After a hold, land or kill the airframe keeps flying (or falling) on whatever the flight computer commands.
+FLYING_STATES = (RUNNING, HOLD, LAND, KILLED)
+
+
+def randomised_plant(p: params_mod.Params, seed: int) -> dict[str, typing.Any]:
+    """A plant drawn once from the randomisation ranges (every factor, whatever its enabled flag)."""
+    rng = np.random.default_rng(seed)
+    r, v, widen = p.randomisation, p.vehicle, p.groundstation.airframe_mismatch_scale
+
+    def scale(rng_range: typing.Sequence[float], size: int | None = None) -> typing.Any:
+        lo, hi = (1.0 + widen * (x - 1.0) for x in rng_range)
+        return rng.uniform(lo, hi, size)
+
+    return {"thrust_coeff": v.thrust_coeff_n_per_rad_s2 * scale(r.thrust_coeff_scale_range),
+            "drag": [0.5 * v.air_density_kg_m3 * v.drag_coeff * area * k
+                     for area, k in zip(v.drag_ref_area_m2, scale(r.drag_scale_range, 3), strict=True)],
+            "mass": v.mass_kg * scale(r.mass_scale_range),
+            "motor_time_constant": p.motor.time_constant_s * scale(r.motor_time_constant_scale_range)}
+
+
+class VehicleProcess(process.Process):
+    name = "vehicle"
+
+    def __init__(self, args: argparse.Namespace) -> None:
+        super().__init__(args.lcm_url)
+        p = params_mod.load(args.params)
+        self.tick_hz = p.groundstation.mocap_rate_hz
+        self.inner_steps = round(1.0 / (self.tick_hz * p.sim.dt_inner_s))
+        if abs(self.inner_steps * p.sim.dt_inner_s * self.tick_hz - 1.0) > 1e-9:
+            raise ValueError(f"groundstation.mocap_rate_hz {self.tick_hz} is not a whole number of "
+                             f"{p.sim.dt_inner_s} s model steps")
+        self.plant = None if args.randomise_airframe is None else randomised_plant(p, args.randomise_airframe)
+        self.vehicle = bindings.Vehicle([0.0, 0.0, 1.0, 0.0], plant=self.plant)
+        self.hover = p.sim.gravity_m_s2
+        self.command = np.array([self.hover, 0.0, 0.0, 0.0])
+        self.command_input_utime = self.command_received_utime = 0
+        self.episode, self.pinned, self.failed = -1, True, False
+        self.commands_applied = 0
+        self.detail = "waiting for an episode" + ("" if self.plant is None else f" (randomised plant {self.plant})")
+        self.on("NC_EPISODE", self.on_episode)
+        self.on("NC_SUPERVISOR_STATE", self.on_supervisor)
+        self.on("NC_POLICY_IO", self.on_command)
+
+    def on_episode(self, msg: typing.Any) -> None:
+        spawn = np.asarray(msg.pursuer_spawn, np.float64)
+        if not np.all(np.isfinite(spawn)):
+            raise ValueError(f"non-finite spawn {spawn}")
+        if msg.episode == self.episode:
+            return
+        self.vehicle.reset(spawn)
+        self.episode, self.pinned, self.failed = msg.episode, True, False
+        self.command = np.array([self.hover, 0.0, 0.0, 0.0])
+        self.detail = f"episode {msg.episode}: at the spawn"
+
+    def on_supervisor(self, msg: typing.Any) -> None:
+        if msg.episode != self.episode:
+            return
+        if msg.state == RUNNING and self.pinned:
+            self.pinned = False
+            self.detail = f"episode {self.episode}: flying"
+        elif not self.pinned and msg.state not in FLYING_STATES:
+            self.pinned = True
+            self.detail = f"episode {self.episode}: ended, holding"
+
+    def on_command(self, msg: typing.Any) -> None:
+        command = np.asarray(msg.command, np.float64) if msg.motors_enabled else np.zeros(4)
+        if not np.all(np.isfinite(command)):
+            raise ValueError("non-finite command")  # counted and dropped: NaN never reaches the motors
+        self.command = command
+        self.command_input_utime, self.command_received_utime = msg.input_utime, process.utime_now()
+        self.commands_applied += 1
+
+    def tick(self, now_s: float) -> None:
+        if not self.pinned and not self.failed:
+            if self.vehicle.step(self.command, self.inner_steps) != 0:
+                self.failed, self.health = True, process.HEALTH_FAILED
+                self.detail = f"episode {self.episode}: the model state became non-finite"
+            elif self.vehicle.state[2] < 0.0:  # on the floor: it stays there until the next episode
+                self.pinned = True
+                self.detail = f"episode {self.episode}: on the ground"
+        if self.failed:
+            return
+        truth = self.message("NC_VEHICLE_TRUTH")
+        s = self.vehicle.state
+        truth.episode, truth.pinned = self.episode, self.pinned
+        truth.position_m, truth.velocity_m_s = list(s[0:3]), list(s[3:6])
+        truth.quaternion_wxyz, truth.body_rate_rad_s, truth.motor_speed_rad_s = list(s[6:10]), list(s[10:13]), \
+            list(s[13:17])
+        truth.applied_command = list(self.command)
+        truth.command_input_utime, truth.command_received_utime = self.command_input_utime, \
+            self.command_received_utime
+        self.publish("NC_VEHICLE_TRUTH", truth)
+
+    def stats(self) -> dict[str, typing.Any]:
+        return {"commands_applied": self.commands_applied, "plant": self.plant}
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = process.base_parser(__doc__.splitlines()[0])
+    parser.add_argument("--randomise-airframe", type=int, default=None, metavar="SEED",
+                        help="fly a plant drawn from the randomisation ranges with this seed")
+    return process.main_of(VehicleProcess, parser, argv)
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

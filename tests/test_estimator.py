@@ -1,0 +1,258 @@
+"""The ground station's state estimator (groundstation/estimator): the C++ filter core's unit tests, plain and
+under ASan/UBSan (figure-eight tracking, body rates, coasting through a short dropout, invalid after the timeout,
+rejected frames, malformed NC_MOCAP bytes), the process's options, and the process live over real udpm multicast
+inside a private network namespace: mocap frames in, estimates and heartbeats out, clean exit on SIGTERM."""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import re
+import shutil
+import statistics
+import subprocess
+import sys
+import textwrap
+from pathlib import Path
+
+import pytest
+
+from netcatch.groundstation import messages
+
+from .conftest import REPO
+
+BUILD = REPO / "build" / "groundstation"
+MAKE = ["make", "-s", "-j2", "-C", "groundstation/estimator", "OUT=../../build/groundstation",
+        "LCM_CPP=../../build/lcm/cpp"]
+# A private network namespace with multicast routed over loopback (groundstation.md section 2).
+NAMESPACE_SETUP = "ip link set lo up && ip route add 224.0.0.0/4 dev lo"
+
+
+@pytest.fixture(scope="module")
+def build() -> Path:
+    subprocess.run(["make", "-s", "lcm"], cwd=REPO, check=True, capture_output=True, timeout=300)
+    out = subprocess.run(MAKE, cwd=REPO, capture_output=True, text=True, timeout=600)
+    assert out.returncode == 0, out.stdout + out.stderr
+    return BUILD
+
+
+def measured(stdout: str) -> dict[str, dict[str, str]]:
+    """The 'measured NAME key=value ...' lines of the core test binary."""
+    result: dict[str, dict[str, str]] = {}
+    for line in stdout.splitlines():
+        if line.startswith("measured "):
+            name, *pairs = line.split()[1:]
+            result[name] = dict(p.split("=", 1) for p in pairs if "=" in p)
+    return result
+
+
+@pytest.mark.parametrize("variant", ["nc_estimator_test_sanitize", "nc_estimator_test"])
+def test_filter_core(build, variant):
+    """Bounds (3-D RMS after 0.5 s of a 2 m x 1 m figure-eight, peak 5.8 m/s^2, 200 Hz, 0.5 mm noise): position
+    < 1.5 mm and below the raw measurements' 0.87 mm, velocity < 0.1 m/s; a constant body rate within 1e-3 rad/s;
+    the rest are exact counts and flags (see nc_estimator_test.cpp)."""
+    env = dict(os.environ, ASAN_OPTIONS="detect_leaks=1:abort_on_error=0", UBSAN_OPTIONS="print_stacktrace=1")
+    out = subprocess.run([str(build / variant)], capture_output=True, text=True, timeout=120, env=env)
+    print(out.stdout)
+    assert out.returncode == 0, out.stdout + out.stderr
+    assert "runtime error" not in out.stderr and "AddressSanitizer" not in out.stderr, out.stderr
+    summary = re.search(r"(\d+) checks, (\d+) failures", out.stdout)
+    assert summary is not None and int(summary.group(1)) > 1000 and summary.group(2) == "0"
+    m = measured(out.stdout)
+    assert float(m["figure_eight"]["position_rms_mm"]) < 1.5
+    assert float(m["figure_eight"]["velocity_rms_m_s"]) < 0.1
+    assert float(m["body_rate"]["max_error_rad_s"]) < 1e-3
+    assert (m["coast_50ms"]["dropouts"], m["coast_50ms"]["frames_missed"]) == ("1", "9")
+    assert float(m["coast_250ms"]["invalid_after_s"]) > 0.1 and m["coast_250ms"]["initialisations"] == "2"
+    assert m["rejections"]["rejected"] == "9"
+
+
+def test_options(build):
+    exe = str(build / "nc_estimator")
+    out = subprocess.run([exe, "--help"], capture_output=True, text=True, timeout=10)
+    assert out.returncode == 0
+    for option in ("--lcm-url", "--body-id", "--rate-hz", "--coast-timeout-s", "--position-noise-m",
+                   "--acceleration-noise-m-s2", "--rate-filter-s"):
+        assert option in out.stdout
+    for bad, words in ((["--rate-hz", "0"], "--rate-hz"), (["--coast-timeout-s", "nan"], "not a finite number"),
+                       (["--position-noise-m=-1"], "outside"), (["--body-id", "1.5"], "not a 32-bit integer"),
+                       (["--rate-filter-s"], "needs a value"), (["--frobnicate", "1"], "unknown option"),
+                       (["--lcm-url", "nowhere"], "provider://")):
+        out = subprocess.run([exe, *bad], capture_output=True, text=True, timeout=10)
+        assert out.returncode == 2 and words in out.stderr, (bad, out.stderr)
+
+
+LIVE = textwrap.dedent("""
+    import json, math, os, random, select, signal, struct, subprocess, sys, time
+    import lcm
+    from netcatch.groundstation import messages
+
+    EXE, URL, RESULT = sys.argv[1], sys.argv[2], sys.argv[3]
+    nclcm = messages.types()
+    est = subprocess.Popen([EXE, "--lcm-url", URL], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    lc = lcm.LCM(URL)
+    estimates, heartbeats = [], []
+    lc.subscribe("NC_ESTIMATE", lambda ch, d: estimates.append((time.time(), nclcm.state_estimate_t.decode(d))))
+    lc.subscribe("NC_HEARTBEAT", lambda ch, d: heartbeats.append((time.time(), nclcm.heartbeat_t.decode(d))))
+
+    def pump(until):
+        while True:
+            left = until - time.time()
+            if left <= 0:
+                return
+            if select.select([lc.fileno()], [], [], left)[0]:
+                lc.handle()
+
+    start = time.time()
+    while not heartbeats and time.time() < start + 10:  # the estimator is up and subscribed
+        pump(time.time() + 0.05)
+
+    def frame(utime, seq, bodies):
+        m = nclcm.mocap_frame_t()
+        m.utime, m.seq, m.frame_number, m.latency_s = utime, seq, seq, 0.003
+        m.num_bodies = len(bodies)
+        m.body_id = [b[0] for b in bodies]
+        m.position_m = [list(b[1]) for b in bodies]
+        m.quaternion_wxyz = [list(b[2]) for b in bodies]
+        m.tracking_valid = [b[3] for b in bodies]
+        return m
+
+    def truth(t):  # a circle of 0.5 m at 2 rad/s (1 m/s, 2 m/s^2), yawing at 1 rad/s
+        p = [0.5 * math.cos(2 * t), 0.5 * math.sin(2 * t), 1.5 + 0.1 * t]
+        v = [-math.sin(2 * t), math.cos(2 * t), 0.1]
+        q = [math.cos(0.5 * t), 0.0, 0.0, math.sin(0.5 * t)]
+        return p, v, q
+
+    # Malformed NC_MOCAP messages: random bytes, a truncated frame, another type's bytes, an absurd body count.
+    good = frame(1, 0, [(1, (0, 0, 1), (1, 0, 0, 0), True)]).encode()
+    hb = nclcm.heartbeat_t()
+    hb.process = "test"
+    bad_count = good[:40] + struct.pack(">i", 1 << 30) + good[44:]
+    malformed = [os.urandom(97), good[:30], hb.encode(), bad_count]
+    for data in malformed:
+        lc.publish("NC_MOCAP", data)
+
+    random.seed(1)
+    t0 = int(time.time() * 1e6)
+    frames, sent_at, accepted, rejected = 200, {}, [], 0
+    seq = 0
+    for k in range(frames):
+        utime = t0 + 5000 * k
+        pump(t0 / 1e6 + 0.005 * k)  # 200 Hz on an absolute schedule
+        p, _, q = truth(0.005 * k)
+        z = [x + random.gauss(0.0, 0.0005) for x in p]
+        decoy = (2, (9.0, 9.0, 9.0), (1, 0, 0, 0), True)
+        if k == 100:    # tracking lost
+            m, ok = frame(utime, seq, [(1, z, q, False), decoy]), False
+        elif k == 120:  # body 1 absent
+            m, ok = frame(utime, seq, [decoy]), False
+        elif k == 150:  # NaN position
+            m, ok = frame(utime, seq, [(1, (z[0], float("nan"), z[2]), q, True), decoy]), False
+        else:
+            m, ok = frame(utime, seq, [decoy, (1, z, q, True)]), True
+        seq += 1
+        sent_at[utime] = time.time()
+        lc.publish("NC_MOCAP", m.encode())
+        if ok:
+            accepted.append(utime)
+        else:
+            rejected += 1
+        if k == 60:     # a repeated timestamp
+            lc.publish("NC_MOCAP", m.encode())
+            rejected += 1
+    last = t0 + 5000 * (frames - 1)
+    pump(time.time() + 0.6)  # frames stop: coasting, then invalid
+    est.send_signal(signal.SIGTERM)
+    out, err = est.communicate(timeout=20)
+    pump(time.time() + 0.05)
+
+    def d(m):
+        return {k: (list(getattr(m, k)) if isinstance(getattr(m, k), (list, tuple)) else getattr(m, k))
+                for k in m.__slots__}
+
+    json.dump({"rc": est.returncode, "stdout": out, "stderr": err, "t0": t0, "last": last, "accepted": accepted,
+               "rejected": rejected, "malformed": len(malformed), "frames_sent": frames + 1,
+               "sent_at": {str(k): v for k, v in sent_at.items()},
+               "estimates": [dict(d(m), received_at=at) for at, m in estimates],
+               "heartbeats": [dict(d(m), received_at=at) for at, m in heartbeats]}, open(RESULT, "w"))
+""")
+
+
+def truth(t: float) -> tuple[list[float], list[float]]:
+    return [0.5 * math.cos(2 * t), 0.5 * math.sin(2 * t), 1.5 + 0.1 * t], [-math.sin(2 * t), math.cos(2 * t), 0.1]
+
+
+@pytest.mark.skipif(shutil.which("unshare") is None or os.geteuid() != 0, reason="needs root and unshare")
+@pytest.mark.parametrize("variant", ["nc_estimator", "nc_estimator_sanitize"])
+def test_process_live_over_udpm(build, tmp_path, variant):
+    """nc_estimator in a private namespace: 200 frames at 200 Hz (3 of them rejected, one repeated), 4 malformed
+    messages; one estimate per accepted frame with the frame's utime, bounded tracking error (3-D RMS after 0.1 s:
+    position < 2 mm, velocity < 0.15 m/s, body rate < 0.05 rad/s), coasting estimates once frames stop, invalid
+    only after the 0.1 s timeout and from then on, the heartbeat's drop count, a clean exit with its counters.
+    Run as built and under ASan/UBSan."""
+    script = tmp_path / "live.py"
+    script.write_text(LIVE)
+    result = tmp_path / "result.json"
+    command = f"{NAMESPACE_SETUP} && {sys.executable} {script} {build / variant} " \
+              f"'{messages.SESSION_URL}' {result}"
+    out = subprocess.run(["unshare", "-n", "sh", "-c", command], capture_output=True, text=True, timeout=120,
+                         cwd=REPO)
+    assert out.returncode == 0, out.stdout + out.stderr
+    r = json.loads(result.read_text())
+    assert r["rc"] == 0, r["stderr"]
+    assert "runtime error" not in r["stderr"] and "Sanitizer" not in r["stderr"], r["stderr"]
+    counters = json.loads(r["stdout"].strip().splitlines()[-1])
+    print("counters:", counters)
+    t0, last = r["t0"], r["last"]
+
+    # One estimate per accepted frame, published on receipt with the frame's utime; seq counts up without gaps.
+    estimates = r["estimates"]
+    seqs = [e["seq"] for e in estimates]
+    assert seqs == list(range(seqs[0], seqs[0] + len(seqs))) and seqs[0] == 0
+    on_frame = [e for e in estimates if e["utime"] == e["last_mocap_utime"]]
+    assert [e["utime"] for e in on_frame] == r["accepted"]
+    assert all(e["valid"] and e["body_id"] == 1 for e in on_frame)
+
+    # Tracking error against the truth (the decoy body 2 at (9, 9, 9) must not leak in).
+    err_p, err_v, err_w = [], [], []
+    for e in on_frame:
+        t = (e["utime"] - t0) * 1e-6
+        if t < 0.1:
+            continue
+        p, v = truth(t)
+        err_p.append(sum((a - b) ** 2 for a, b in zip(e["position_m"], p, strict=True)))
+        err_v.append(sum((a - b) ** 2 for a, b in zip(e["velocity_m_s"], v, strict=True)))
+        err_w.append(sum((a - b) ** 2 for a, b in zip(e["body_rate_rad_s"], (0.0, 0.0, 1.0), strict=True)))
+    rms_p, rms_v, rms_w = (math.sqrt(statistics.fmean(x)) for x in (err_p, err_v, err_w))
+    latency_us = sorted((e["received_at"] - r["sent_at"][str(e["utime"])]) * 1e6 for e in on_frame)
+    print(f"live tracking: position RMS {rms_p * 1e3:.3f} mm, velocity RMS {rms_v:.4f} m/s, body rate RMS "
+          f"{rms_w:.2e} rad/s over {len(err_p)} frames; mocap publish -> estimate received: median "
+          f"{statistics.median(latency_us):.0f} us, p99 {latency_us[int(0.99 * (len(latency_us) - 1))]:.0f} us")
+    assert rms_p < 2e-3 and rms_v < 0.15 and rms_w < 0.05
+
+    # Frames stop: predicted estimates stamped now, still from the last frame; valid while coasting, then invalid
+    # (never before the 0.1 s timeout: utime - last >= the time the estimator itself waited) and it stays so.
+    coast = [e for e in estimates if e["utime"] > last and e["last_mocap_utime"] == last]
+    assert coast and all(e["utime"] != e["last_mocap_utime"] for e in coast)
+    valid = [e["valid"] for e in coast]
+    assert valid[0] and not valid[-1], valid
+    first_invalid = valid.index(False)
+    assert not any(valid[first_invalid:])
+    # Anywhere in the run (the single-frame gaps at k = 100, 120, 150 included): invalid only past the timeout.
+    assert all(e["utime"] - e["last_mocap_utime"] >= 100_000 for e in estimates if not e["valid"])
+    assert counters["invalidations"] >= 1
+
+    # Heartbeats: ok while tracking, invalid at the end, with the malformed and rejected messages counted.
+    beats = r["heartbeats"]
+    assert all(b["process"] == "estimator" and b["pid"] > 0 for b in beats)
+    assert any(b["health"] == 0 and b["detail"] == "valid" for b in beats)
+    assert beats[-1]["health"] == 2 and beats[-1]["detail"].startswith("invalid: no mocap for")
+    assert beats[-1]["messages_dropped"] == r["malformed"] + r["rejected"] == 4 + 4
+
+    # The counters printed on SIGTERM.
+    assert counters["malformed"] == r["malformed"]
+    assert counters["frames"] == r["frames_sent"] and counters["rejected"] == r["rejected"]
+    assert counters["accepted"] == len(r["accepted"])
+    assert counters["dropouts"] == 3 and counters["frames_missed"] == 3
+    assert counters["estimates_published"] >= len(estimates) > len(on_frame)

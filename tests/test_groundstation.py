@@ -1,0 +1,321 @@
+"""The ground station end to end: one headless session (`netcatch gs run`) over real udpm multicast inside a
+private network namespace, with an independent C++ subscriber decoding the live traffic and a Python
+publisher injecting malformed messages on every channel; then the session folder is checked (log, summary,
+report, PNGs) and `netcatch gs analyse` is run on the log and on a truncated copy of it.
+Unit parts: the vehicle stepping API, the task judgement, the fc_link frame building, the spawn file."""
+
+from __future__ import annotations
+
+import json
+import os
+import shutil
+import subprocess
+import sys
+import textwrap
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from netcatch import params as params_mod
+from netcatch.groundstation import analyse, fc_link, messages, supervisor
+from netcatch.groundstation.can import frames
+from netcatch.sim_c import bindings
+
+REPO = Path(__file__).resolve().parents[1]
+NAMESPACE = shutil.which("unshare") is not None and os.geteuid() == 0
+
+SUBSCRIBER_CPP = r"""
+#include <lcm/lcm-cpp.hpp>
+#include <chrono>
+#include <cstdio>
+#include <map>
+#include <string>
+#include "nclcm/mocap_frame_t.hpp"
+#include "nclcm/state_estimate_t.hpp"
+#include "nclcm/evader_state_t.hpp"
+#include "nclcm/policy_io_t.hpp"
+#include "nclcm/vehicle_truth_t.hpp"
+#include "nclcm/heartbeat_t.hpp"
+#include "nclcm/supervisor_state_t.hpp"
+#include "nclcm/supervisor_event_t.hpp"
+#include "nclcm/episode_reset_t.hpp"
+
+// Counts the messages of every channel that decode with the C++ bindings (and those that do not).
+struct Counter {
+    std::map<std::string, long> ok, bad;
+    template <class T> void handle(const lcm::ReceiveBuffer *rbuf, const std::string &channel) {
+        T msg;
+        if (msg.decode(rbuf->data, 0, rbuf->data_size) == (int)rbuf->data_size) ok[channel]++; else bad[channel]++;
+    }
+};
+
+int main(int argc, char **argv) {
+    if (argc != 3) return 2;
+    lcm::LCM lc(argv[1]);
+    double seconds = atof(argv[2]);
+    Counter c;
+#define SUB(CH, T) lc.subscribeFunction(CH, +[](const lcm::ReceiveBuffer *b, const std::string &ch, Counter *k) { \
+        k->handle<nclcm::T>(b, ch); }, &c)
+    SUB("NC_MOCAP", mocap_frame_t);
+    SUB("NC_ESTIMATE", state_estimate_t);
+    SUB("NC_EVADER", evader_state_t);
+    SUB("NC_POLICY_IO", policy_io_t);
+    SUB("NC_VEHICLE_TRUTH", vehicle_truth_t);
+    SUB("NC_HEARTBEAT", heartbeat_t);
+    SUB("NC_SUPERVISOR_STATE", supervisor_state_t);
+    SUB("NC_SUPERVISOR_EVENT", supervisor_event_t);
+    SUB("NC_EPISODE", episode_reset_t);
+    auto end = std::chrono::steady_clock::now() + std::chrono::duration<double>(seconds);
+    while (std::chrono::steady_clock::now() < end) lc.handleTimeout(50);
+    printf("{");
+    const char *sep = "";
+    for (auto &kv : c.ok) {
+        printf("%s\"%s\": [%ld, %ld]", sep, kv.first.c_str(), kv.second, c.bad[kv.first]);
+        sep = ", ";
+    }
+    printf("}\n");
+    return 0;
+}
+"""
+
+# Malformed input into the running session: random bytes, a truncated message and a wrong fingerprint on every
+# channel, a few times a second. The processes must count and drop them and carry on.
+GARBAGE_PY = textwrap.dedent("""
+    import sys, time, random, lcm
+    sys.path.insert(0, sys.argv[2])
+    from netcatch.groundstation import messages
+    lc = lcm.LCM(sys.argv[1])
+    rng = random.Random(1)
+    good = messages.types().heartbeat_t().encode()
+    end = time.time() + float(sys.argv[3])
+    sent = 0
+    while time.time() < end:
+        for ch in messages.CHANNELS:
+            bad = [bytes(rng.getrandbits(8) for _ in range(rng.randint(1, 64))), good[: len(good) // 2],
+                   b"\\x00" * 8 + good[8:]]
+            lc.publish(ch, rng.choice(bad))
+            sent += 1
+        time.sleep(0.25)
+    print(sent)
+""")
+
+
+@pytest.fixture(scope="module")
+def built():
+    subprocess.run(["make", "-s", "lcm", "sim_c", "firmware", "groundstation"], cwd=REPO, check=True,
+                   capture_output=True, timeout=1800)
+    return True
+
+
+@pytest.fixture(scope="module")
+def subscriber(built, tmp_path_factory):
+    import lcm as lcm_pkg
+
+    site = Path(lcm_pkg.__file__).resolve().parents[1]
+    src = tmp_path_factory.mktemp("sub") / "subscriber.cpp"
+    src.write_text(SUBSCRIBER_CPP)
+    exe = src.with_suffix("")
+    out = subprocess.run(["g++", "-std=c++17", "-O1", "-Wall", "-Wextra", "-Werror", f"-I{REPO}/build/lcm/cpp",
+                          f"-I{site}/include", str(src), f"-L{site}/lib", "-llcm", f"-Wl,-rpath,{site}/lib", "-o",
+                          str(exe)], capture_output=True, text=True)
+    assert out.returncode == 0, out.stderr
+    return exe
+
+
+@pytest.fixture(scope="module")
+def session(built, subscriber, tmp_path_factory):
+    """One episode of the shipped pursuer (float firmware, host) against Hover, run with --host-network inside a
+    namespace this test makes, so that the C++ subscriber and the garbage publisher share its multicast."""
+    if not NAMESPACE:
+        pytest.skip("needs root and unshare for the private network namespace")
+    out = tmp_path_factory.mktemp("gs") / "session"
+    garbage = out.parent / "garbage.py"
+    garbage.write_text(GARBAGE_PY)
+    url = messages.SESSION_URL
+    py = sys.executable
+    gs = (f"{py} -m netcatch.cli gs run --host-network --episodes 1 --evader hover --out {out} "
+          f"--realtime-priority 0")
+    script = (f"ip link set lo up && ip route add 224.0.0.0/4 dev lo && "
+              f"({subscriber} '{url}' 45 > {out}.sub.json &) && "
+              f"({py} {garbage} '{url}' {REPO} 8 > {out}.garbage.txt &) && {gs}")
+    result = subprocess.run(["unshare", "-n", "sh", "-c", script], cwd=REPO, capture_output=True, text=True,
+                            timeout=600)
+    print(result.stdout[-3000:])
+    return out, result
+
+
+def test_session_finishes_with_a_recorded_outcome(session):
+    out, result = session
+    assert result.returncode == 0, result.stdout[-3000:] + result.stderr[-3000:]
+    summary = json.loads((out / "summary.json").read_text())
+    assert len(summary["episodes"]) == 1
+    episode = summary["episodes"][0]
+    assert episode["outcome"] in analyse.OUTCOMES and episode["outcome"] != "aborted", episode
+    assert 0.0 < episode["time_s"] <= params_mod.load().task.episode_s + 0.05
+    processes = summary["processes"]
+    assert processes["failure"] == ""
+    assert {name: pr["exit_code"] for name, pr in processes["processes"].items()} == \
+        {name: 0 for name in processes["processes"]}
+    print("session:", analyse.console_summary(summary))
+
+
+def test_log_holds_every_channel_at_its_rate(session):
+    out, _ = session
+    summary = json.loads((out / "summary.json").read_text())
+    channels = summary["channels"]
+    for channel in messages.CHANNELS:
+        assert channels[channel]["messages"] > 0, channel
+    for channel, hz in analyse.EXPECTED_HZ.items():
+        rate = channels[channel]["rate_hz"]
+        assert 0.9 * hz < rate < 1.1 * hz, (channel, rate)
+    beats = channels["NC_HEARTBEAT"]["per_process"]
+    assert set(supervisor.REQUIRED) <= set(beats), beats
+    total = sum(c["messages"] for c in channels.values())
+    lost = sum(c["lost"] for c in channels.values())
+    assert lost <= 0.01 * total, channels  # LCM drops rather than queues; on loopback it should not
+    timing = summary["timing"]
+    assert timing["mocap_to_command_ms"]["n"] > 50 and timing["loop_period_ms"]["n"] > 50
+    # Commands come back for the states sent: the round trip is a fraction of a control period, not a period.
+    assert timing["parts_ms"]["can_round_trip_with_firmware"]["median"] < 5.0
+
+
+def test_independent_subscriber_decodes_live_traffic(session):
+    out, _ = session
+    counts = json.loads(Path(f"{out}.sub.json").read_text())
+    for channel in messages.CHANNELS:
+        assert counts[channel][0] > 0, (channel, counts)
+    assert counts["NC_VEHICLE_TRUTH"][0] > 200
+    # the garbage publisher's messages are the ones the C++ decoders refuse
+    assert sum(bad for _, bad in counts.values()) > 0
+
+
+def test_processes_count_malformed_messages_and_survive(session):
+    out, result = session
+    sent = int(Path(f"{out}.garbage.txt").read_text())
+    assert sent > 50
+    summary = json.loads((out / "summary.json").read_text())
+    stats = {name: pr["final_stats"] for name, pr in summary["processes"]["processes"].items()}
+    for name in ("vehicle", "mocap", "evader", "fc_link", "supervisor"):
+        assert stats[name]["messages_dropped"] > 0, (name, stats[name])
+    assert stats["estimator"]["malformed"] > 0
+    assert result.returncode == 0
+
+
+def test_pictures_exist_and_are_not_blank(session):
+    from PIL import Image
+
+    out, _ = session
+    pngs = sorted(out.glob("episode_000*.png"))
+    assert {p.name for p in pngs} >= {"episode_000_perspective.png", "episode_000_top.png", "episode_000_side.png"}
+    for png in pngs:
+        pixels = np.asarray(Image.open(png).convert("RGB")).reshape(-1, 3)
+        colours = np.unique(pixels, axis=0)
+        assert len(colours) > 20, (png, len(colours))
+    report = (out / "report.md").read_text()
+    assert "episode_000" in report and "Latency" in report
+
+
+def test_analyse_reproduces_the_summary_and_survives_a_truncated_log(session, tmp_path):
+    out, _ = session
+    log = out / "session.lcmlog"
+    again = subprocess.run([sys.executable, "-m", "netcatch.cli", "gs", "analyse", str(log), "--out",
+                            str(tmp_path / "again"), "--no-render"], capture_output=True, text=True, timeout=300)
+    assert again.returncode == 0, again.stderr
+    first = json.loads((out / "summary.json").read_text())
+    second = json.loads((tmp_path / "again" / "summary.json").read_text())
+    assert second["episodes"] == first["episodes"] and second["timing"] == first["timing"]
+    rmse = second["rmse"]
+    # The nominal airframe against the nominal model: only float32 prediction noise.
+    assert rmse["samples"] > 100 and rmse["position_xy_m"] < 1e-4, rmse
+    # A whole log (the session's events rewritten: lcm-logger may tear its very last event when stopped) has no
+    # note; the same log cut inside an event is analysed up to the cut and says so.
+    import lcm
+
+    whole = tmp_path / "whole.lcmlog"
+    reader, writer = lcm.EventLog(str(log), "r"), lcm.EventLog(str(whole), "w", overwrite=True)
+    while (event := reader.read_next_event()) is not None:
+        writer.write_event(event.timestamp, event.channel, event.data)
+    writer.close()
+    clean = subprocess.run([sys.executable, "-m", "netcatch.cli", "gs", "analyse", str(whole), "--no-render",
+                            "--out", str(tmp_path / "whole")], capture_output=True, text=True, timeout=300)
+    assert clean.returncode == 0, clean.stderr
+    assert json.loads((tmp_path / "whole" / "summary.json").read_text())["note"] == ""
+    data = whole.read_bytes()
+    cut = tmp_path / "cut.lcmlog"
+    cut.write_bytes(data[: len(data) * 2 // 3 + 5])  # ends inside an event
+    partial = subprocess.run([sys.executable, "-m", "netcatch.cli", "gs", "analyse", str(cut), "--no-render"],
+                             capture_output=True, text=True, timeout=300)
+    assert partial.returncode == 0, partial.stderr
+    cut_summary = json.loads((tmp_path / "summary.json").read_text())
+    assert "truncated" in cut_summary["note"]
+    assert cut_summary["channels"]["NC_VEHICLE_TRUTH"]["messages"] < first["channels"]["NC_VEHICLE_TRUTH"]["messages"]
+    missing = subprocess.run([sys.executable, "-m", "netcatch.cli", "gs", "analyse", str(tmp_path / "none.lcmlog")],
+                             capture_output=True, text=True, timeout=120)
+    assert missing.returncode == 1 and "no such log" in missing.stderr
+
+
+# ---- unit parts (no namespace) ----
+
+def test_vehicle_steps_continue_the_delay_line():
+    """Stepping a Vehicle 10 ms at a time equals one rollout of the same commands (same model, same delay line)."""
+    rng = np.random.default_rng(3)
+    p = params_mod.load()
+    commands = np.column_stack([p.sim.gravity_m_s2 + rng.normal(0, 2, 50), rng.normal(0, 1, (50, 3))])
+    vehicle = bindings.Vehicle([0.5, -1.0, 2.0, 0.3])
+    init = vehicle.state.copy()
+    stepped = []
+    for c in commands:
+        assert vehicle.step(c, 10) == 0
+        stepped.append(vehicle.state.copy())
+    rolled, status = bindings.rollout(init, commands)
+    assert status == 0
+    np.testing.assert_array_equal(np.asarray(stepped), rolled[1:])
+
+
+def test_judge_finds_a_catch_and_a_crash():
+    p = params_mod.load()
+    pursuer = bindings.Vehicle([0.0, 0.0, 2.0, 0.0]).state.copy()
+    radius = p.arena("small").net_radius_m
+    evader_before = pursuer.copy()
+    evader_before[0:3] = [radius + 0.5, 0.0, 2.0]   # ahead of the net
+    evader_after = evader_before.copy()
+    evader_after[0] = radius - 0.5                   # passed through it
+    reason, _ = bindings.judge(False, np.stack([pursuer, evader_before]), np.stack([pursuer, evader_after]))
+    assert supervisor.DONE_REASONS[reason] == "catch"
+    crashed = pursuer.copy()
+    crashed[2] = 0.01
+    reason, _ = bindings.judge(False, np.stack([pursuer, evader_before]), np.stack([crashed, evader_before]))
+    assert supervisor.DONE_REASONS[reason] == "pursuer_crash"
+    reason, _ = bindings.judge(False, np.stack([pursuer, evader_before]), np.stack([pursuer, evader_before]))
+    assert reason == 0
+
+
+def test_state_frames_decode_to_the_quantised_state():
+    class Msg:
+        pass
+
+    est, ev = Msg(), Msg()
+    q = np.array([-0.7, 0.1, -0.5, 0.5])
+    est.position_m, est.velocity_m_s, est.quaternion_wxyz = [1.2345, -2.5, 3.0], [0.5, -0.25, 40.0], \
+        list(q / np.linalg.norm(q))
+    ev.position_m, ev.velocity_m_s = [-1.0, 2.0, 1.5], [0.0, 1.0, -1.0]
+    db = frames.database()
+    payloads = [(db.get_message_by_name(name).frame_id, frames.encode(db, name, values, 0))
+                for name, values in fc_link.state_frames(est, ev)]
+    state = np.asarray(fc_link.decoded_state(db, payloads))
+    np.testing.assert_allclose(state[0:3], est.position_m, atol=0.0005)
+    assert state[5] == pytest.approx(32.767)  # out of the signal's range: clipped, not wrapped
+    qn = -np.asarray(est.quaternion_wxyz)  # sent with w >= 0
+    np.testing.assert_allclose(state[6:10], qn, atol=1e-4)
+    np.testing.assert_allclose(state[10:16], [*ev.position_m, *ev.velocity_m_s], atol=0.0005)
+
+
+def test_bad_spawn_file_is_a_clear_error(tmp_path):
+    bad = tmp_path / "spawns.json"
+    bad.write_text("[[1, 2, 3]]")
+    with pytest.raises(ValueError, match="spawn file"):
+        supervisor.load_spawns(bad, 1)
+    bad.write_text("not json")
+    with pytest.raises(ValueError, match="spawn file"):
+        supervisor.load_spawns(bad, 1)
