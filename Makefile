@@ -5,7 +5,7 @@ NETCATCH := $(VENV)/bin/netcatch
 HEADER := build/include/netcatch_params.h
 
 .PHONY: all bootstrap test lint run demo bench table train header docs clean firmware goldens sim_c lcm can fuzz \
-	groundstation
+	groundstation stress soak
 
 all: test
 
@@ -25,6 +25,14 @@ lint: bootstrap
 GS_ARGS ?=
 run: bootstrap header firmware sim_c lcm groundstation
 	$(NETCATCH) gs run $(GS_ARGS)
+
+# Long reliability runs (not in CI): 1,000 CAN link losses against the firmware process (short form in make test).
+stress: bootstrap firmware
+	$(VENV)/bin/python -m netcatch.groundstation.stress_link --count 1000 --json build/stress_link.json
+
+# A 10-minute session at full rates (not in CI): losses, memory growth, latency and jitter percentiles.
+soak: bootstrap header firmware sim_c lcm groundstation
+	$(NETCATCH) gs run --episodes 60 --no-render --out runs/gs/soak
 
 # The SE(3) controller flying the model through waypoints.
 demo: bootstrap

@@ -345,9 +345,13 @@ def report(s: dict[str, typing.Any]) -> str:
         lines += ["", "## Processes", ""]
         if s["processes"]["failure"]:
             lines += [f"Session failure: {s['processes']['failure']}", ""]
-        lines += ["| process | exit | wall (s) | CPU (s) | CPU % |", "|---|---:|---:|---:|---:|"]
+        lines += ["| process | exit | wall (s) | CPU (s) | CPU % | RSS (kB) first / last / max | RSS growth (kB/min) |",
+                  "|---|---:|---:|---:|---:|---:|---:|"]
         for name, pr in s["processes"]["processes"].items():
-            lines.append(f"| {name} | {pr['exit_code']} | {pr['wall_s']} | {pr['cpu_s']} | {pr['cpu_percent']} |")
+            m = pr.get("rss_kb")
+            mem = f"{m['first']} / {m['last']} / {m['max']} | {m['growth_kb_per_min']}" if m else "- | -"
+            lines.append(f"| {name} | {pr['exit_code']} | {pr['wall_s']} | {pr['cpu_s']} | {pr['cpu_percent']} | "
+                         f"{mem} |")
     if s.get("faults"):
         lines += ["", "## Injected faults and reactions (ms from the injection)", ""]
         for f in s["faults"]:

@@ -36,7 +36,7 @@ class EvaderProcess(process.Process):
         else:
             directory = Path(args.evader)
             try:
-                sil._check_export(directory, "evader", args.arena)
+                sil.check_export(directory, "evader", args.arena)
             except sil.SilError as exc:
                 raise ValueError(str(exc)) from exc
             self.kind = sil.EXPORTED_EVADER_KIND

@@ -27,6 +27,8 @@ import time
 import typing
 from pathlib import Path
 
+import numpy as np
+
 from netcatch import params as params_mod
 from netcatch.codegen import write_atomic
 from netcatch.groundstation import messages
@@ -49,6 +51,15 @@ def python_module(module: str) -> list[str]:
 def prepare(args: argparse.Namespace) -> dict[str, Path]:
     """Build what the session needs (make is a no-op when up to date); the pursuer and evader exports."""
     paths = prepare_paths(args)
+    from netcatch.sim_c import sil
+
+    for role, directory in (("pursuer", Path(args.pursuer) if args.pursuer else None),
+                            ("evader", None if args.evader in ("learned", "hover", "apf") else Path(args.evader))):
+        if directory is not None:
+            try:
+                sil.check_export(directory, role, args.arena)
+            except sil.SilError as exc:
+                raise SessionError(f"--{role}: {exc}") from exc
     targets = ["lcm", "groundstation", "sim_c"] + (["firmware"] if args.pursuer is None else [])
     out = subprocess.run(["make", "-s", *targets], cwd=REPO, capture_output=True, text=True, timeout=1800)
     if out.returncode != 0:
@@ -56,16 +67,15 @@ def prepare(args: argparse.Namespace) -> dict[str, Path]:
     if args.pursuer is not None:
         out = subprocess.run(["make", "-s", "-C", "firmware", f"MODEL_DIR={paths['pursuer'].resolve()}",
                               f"OUT={paths['firmware'].parents[1].resolve()}", "PARAMS_INCLUDE=../build/include",
-                              "host"],
+                              "host", *(["m4f"] if args.target == "qemu" else [])],
                              cwd=REPO, capture_output=True, text=True, timeout=900)
         if out.returncode != 0:
             raise SessionError(f"building the firmware for {paths['pursuer']} failed:\n{out.stdout}{out.stderr}")
-    for name in ("firmware", "estimator"):
+    for name in ("firmware_m4f" if args.target == "qemu" else "firmware", "estimator"):
         if not paths[name].exists():
             raise SessionError(f"{name} binary {paths[name]} missing after the build")
-    if args.target == "qemu":
-        raise SessionError("--target qemu: the Cortex-M4F link firmware is not built yet (see firmware/README.md); "
-                           "use --target host")
+    if args.target == "qemu" and shutil.which("qemu-system-arm") is None:
+        raise SessionError("--target qemu needs qemu-system-arm (scripts/bootstrap.sh installs it)")
     return paths
 
 
@@ -89,8 +99,7 @@ def process_commands(args: argparse.Namespace, paths: dict[str, Path], out: Path
     mocap = python_module("mocap") + common + ["--seed", str(args.seed), "--dropout-s", str(args.mocap_dropout_s)]
     return [
         ("logger", [str(logger), f"--lcm-url={url}", "-f", "--flush-interval=50", str(out / "session.lcmlog")]),
-        ("firmware", [str(paths["firmware"]), "--port", str(args.firmware_port),
-                      "--stats-file", str(out / "processes" / "firmware_stats.json")]),
+        ("firmware", firmware_command(args, paths, out)),
         ("estimator", [str(paths["estimator"]), "--lcm-url", url, "--rate-hz", str(g.mocap_rate_hz),
                        "--coast-timeout-s", str(g.estimator_coast_timeout_s),
                        "--position-noise-m", str(max(g.mocap_position_noise_m, 1e-5))]),
@@ -114,6 +123,28 @@ def realtime_prefix(priority: int) -> list[str]:
         return []
     ok = subprocess.run([chrt, "-f", str(priority), "true"], capture_output=True).returncode == 0
     return [chrt, "-f", str(priority)] if ok else []
+
+
+def rss_kb(pid: int) -> int | None:
+    try:
+        for line in Path(f"/proc/{pid}/status").read_text().splitlines():
+            if line.startswith("VmRSS:"):
+                return int(line.split()[1])
+    except (OSError, ValueError, IndexError):
+        pass
+    return None
+
+
+def firmware_command(args: argparse.Namespace, paths: dict[str, Path], out: Path) -> list[str]:
+    """The flight computer: the host build as a process, or the Cortex-M4F build under QEMU (mps2-an386) with its
+    UART0 carried to a TCP server on the same port (nodelay: QEMU writes the UART's bytes one at a time)."""
+    if args.target == "qemu":
+        return ["qemu-system-arm", "-M", "mps2-an386", "-cpu", "cortex-m4", "-display", "none", "-monitor", "none",
+                "-semihosting-config", "enable=on,target=native",
+                "-serial", f"tcp:127.0.0.1:{args.firmware_port},server=on,wait=off,nodelay=on",
+                "-kernel", str(paths["firmware_m4f"])]
+    return [str(paths["firmware"]), "--port", str(args.firmware_port),
+            "--stats-file", str(out / "processes" / "firmware_stats.json")]
 
 
 def cpu_seconds(pid: int) -> float | None:
@@ -200,6 +231,8 @@ def run_processes(args: argparse.Namespace, commands: list[tuple[str, list[str]]
     from netcatch.groundstation.supervisor_states import RUNNING
 
     done_episodes: dict[tuple[str, float], int] = {}
+    memory: dict[str, list[tuple[float, int]]] = {}
+    last_memory = 0.0
     while supervisor.poll() is None:
         st = watch.state
         for fault, at in pending:
@@ -234,6 +267,12 @@ def run_processes(args: argparse.Namespace, commands: list[tuple[str, list[str]]
             break
         for n, pr in procs.items():
             cpu[n] = cpu_seconds(pr.pid) or cpu.get(n)
+        if time.monotonic() - last_memory > 1.0:  # memory over the session (a soak must not grow)
+            last_memory = time.monotonic()
+            for n, pr in procs.items():
+                kb = rss_kb(pr.pid)
+                if kb is not None:
+                    memory.setdefault(n, []).append((round(last_memory - started[n], 1), kb))
         if time.monotonic() - last_report > 5.0:
             last_report = time.monotonic()
             print(f"gs: {time.monotonic() - started['logger']:.0f} s", flush=True)
@@ -273,12 +312,24 @@ def run_processes(args: argparse.Namespace, commands: list[tuple[str, list[str]]
         wall = ended[name] - started[name]
         states[name] = {"pid": pr.pid, "exit_code": pr.returncode, "wall_s": round(wall, 3),
                         "cpu_s": cpu.get(name), "cpu_percent": None if cpu.get(name) is None else
-                        round(100.0 * typing.cast(float, cpu[name]) / max(wall, 1e-9), 2), "final_stats": last_json}
+                        round(100.0 * typing.cast(float, cpu[name]) / max(wall, 1e-9), 2), "final_stats": last_json,
+                        "rss_kb": memory_summary(memory.get(name, []))}
     write_atomic(logs / "processes.json", json.dumps({"failure": failure, "injected": injected, "processes": states},
                                                     indent=1))
     if failure:
         print(f"gs: {failure}", file=sys.stderr)
     return 1 if failure or supervisor.returncode != 0 else 0
+
+
+def memory_summary(samples: list[tuple[float, int]]) -> dict[str, typing.Any] | None:
+    """RSS at 10 s (after start-up), at the end and its peak; growth per minute from a straight-line fit."""
+    if len(samples) < 2:
+        return None
+    settled = [(t, kb) for t, kb in samples if t >= 10.0] or samples
+    t, kb = (np.asarray(v, np.float64) for v in zip(*settled, strict=True))
+    slope = float(np.polyfit(t, kb, 1)[0]) * 60.0 if len(settled) > 2 and np.ptp(t) > 0 else 0.0
+    return {"first": int(kb[0]), "last": int(kb[-1]), "max": int(max(k for _, k in samples)),
+            "growth_kb_per_min": round(slope, 1), "samples": len(samples)}
 
 
 def in_namespace(argv: list[str]) -> int:
@@ -363,6 +414,7 @@ def prepare_paths(args: argparse.Namespace) -> dict[str, Path]:
     pursuer = Path(args.pursuer) if args.pursuer else BUILD / "export" / args.variant
     evader = str(BUILD / "export" / "evader_float") if args.evader == "learned" else args.evader
     return {"pursuer": pursuer, "firmware": BUILD / "firmware" / pursuer.name / "host" / "nc_fc_link",
+            "firmware_m4f": BUILD / "firmware" / pursuer.name / "m4f" / "nc_fc_link.elf",
             "estimator": BUILD / "groundstation" / "nc_estimator", "evader": Path(evader)}
 
 

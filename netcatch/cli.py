@@ -24,6 +24,7 @@ commands:
   params        check params.toml; generate the C header or docs/parameters.md
   gs run        a headless lab session: LCM processes, firmware over CAN, log, summary, PNGs
   gs analyse    the summary, report, RMSE and PNGs of a session log
+  gs replay     a session's recorded firmware inputs through a policy again: command differences
 """
 
 
@@ -98,6 +99,10 @@ def main(argv: list[str] | None = None) -> int:
         from netcatch.groundstation import analyse
 
         return analyse.main(rest[1:])
+    if command == "gs" and rest[:1] == ["replay"]:
+        from netcatch.groundstation import replay
+
+        return replay.main(rest[1:])
     if command == "params":
         from netcatch import codegen
 

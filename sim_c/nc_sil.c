@@ -152,3 +152,29 @@ int nc_sil_evader_command(int large, int evader_kind, const double evader[17], c
     for (int i = 0; i < 4; i++) command[i] = (double)cmd[i];
     return 0;
 }
+
+int nc_sil_replay_step(int reset, const double state[16], double command[4], int *motors_enabled)
+{
+#ifdef NC_SIL_WITH_FIRMWARE
+    static nc_fc fc;
+    if (reset) nc_fc_init(&fc);
+    nc_fc_state s;
+    for (int i = 0; i < 3; i++) {
+        s.position_m[i] = (float)state[i];
+        s.velocity_m_s[i] = (float)state[3 + i];
+        s.opponent_position_m[i] = (float)state[10 + i];
+        s.opponent_velocity_m_s[i] = (float)state[13 + i];
+    }
+    for (int i = 0; i < 4; i++) s.quaternion_wxyz[i] = (float)state[6 + i];
+    nc_fc_input(&fc, &s);
+    if (fc.mode != NC_FC_ACTIVE) nc_fc_arm(&fc);
+    nc_fc_output out = nc_fc_step(&fc);
+    command[0] = out.collective_thrust_m_s2;
+    for (int i = 0; i < 3; i++) command[1 + i] = out.body_rate_rad_s[i];
+    *motors_enabled = out.motors_enabled;
+    return (int)fc.mode;
+#else
+    (void)reset, (void)state, (void)command, (void)motors_enabled;
+    return -1;
+#endif
+}

@@ -24,5 +24,9 @@ int nc_sil_episode(int large_arena, int pursuer_kind, int evader_kind, const dou
  * or the built-in exported evader. Returns 0, or -1 for an evader kind this library lacks. */
 int nc_sil_evader_command(int large_arena, int evader_kind, const double evader[17], const double pursuer[17],
                           const double spawn[4], double command[4]);
+/* Replay (netcatch gs replay): the firmware runtime built into this library given one logged state (position,
+ * velocity, quaternion wxyz, opponent position, opponent velocity), armed when it is not active, stepped once.
+ * reset: a fresh runtime first. Returns the runtime's mode after the step, -1 without a firmware policy. */
+int nc_sil_replay_step(int reset, const double state[16], double command[4], int *motors_enabled);
 
 #endif

@@ -39,7 +39,7 @@ class SilError(ValueError):
     """A SIL request that cannot run; the message names the problem."""
 
 
-def _check_export(directory: Path, role: str, arena: str) -> None:
+def check_export(directory: Path, role: str, arena: str) -> None:
     from netcatch.export import deployed
 
     if not directory.is_dir():
@@ -104,7 +104,7 @@ def run(p: params_mod.Params, arena: str, pursuer: str, evader: str, episodes: i
                        "evaders hover, apf or an export folder")
     for directory, role in ((pursuer_dir, "pursuer"), (evader_dir, "evader")):
         if directory is not None:
-            _check_export(directory, role, arena)
+            check_export(directory, role, arena)
     lib = library(pursuer_dir, evader_dir)
     kind = FIRMWARE_KIND if pursuer_dir is not None else KINDS[pursuer]
     evader_kind = EXPORTED_EVADER_KIND if evader_dir is not None else KINDS[evader]

@@ -88,3 +88,14 @@ def test_kill_switch_cuts_the_motors_and_stays_killed(built, tmp_path):
     assert f["periods_to_motors_off"] is not None and f["periods_to_motors_off"] <= 2
     assert f["armed_again"] is False
     assert kinds(s)[-1] == "session_done" and "kill" in kinds(s)
+
+
+def test_repeated_link_losses_all_fail_safe_and_wait_for_a_rearm(built):
+    """The short form of `make stress` (1,000 injections): 20 link losses of 100 ms against the firmware process."""
+    from netcatch.groundstation import stress_link
+
+    result = stress_link.run(20, "float", 0.1)
+    print("link-loss stress:", result)
+    assert result["violation_count"] == 0, result["violations"]
+    assert result["failsafe_periods_max"] <= result["stale_input_periods"]
+    assert result["stayed_failsafe_until_rearm"] == 20

@@ -319,3 +319,41 @@ def test_bad_spawn_file_is_a_clear_error(tmp_path):
     bad.write_text("not json")
     with pytest.raises(ValueError, match="spawn file"):
         supervisor.load_spawns(bad, 1)
+
+
+def test_replay_is_deterministic_and_tells_policies_apart(session, tmp_path):
+    """The session's recorded firmware inputs through the same export again: every command identical (as the
+    CAN frame carries it); through the int8 export of the same checkpoint: the steps that differ are listed."""
+    out, _ = session
+    log = out / "session.lcmlog"
+    same = subprocess.run([sys.executable, "-m", "netcatch.cli", "gs", "replay", str(log), "--json",
+                           str(tmp_path / "same.json")], capture_output=True, text=True, timeout=300)
+    assert same.returncode == 0, same.stderr
+    result = json.loads((tmp_path / "same.json").read_text())
+    assert result["steps"] > 50 and result["differing_steps"] == 0, result["differences"][:3]
+    other = subprocess.run([sys.executable, "-m", "netcatch.cli", "gs", "replay", str(log), "--pursuer",
+                            str(REPO / "build" / "export" / "int8"), "--json", str(tmp_path / "other.json")],
+                           capture_output=True, text=True, timeout=300)
+    assert other.returncode == 0, other.stderr
+    result = json.loads((tmp_path / "other.json").read_text())
+    assert result["differing_steps"] > 0
+    assert all(d["recorded_raw"] != d["replayed_raw"] for d in result["differences"])
+
+
+def test_bad_inputs_at_the_edges_are_named_and_leave_nothing(tmp_path):
+    """A pursuer export of the wrong role, a parameter file with a bad value, an unknown fault: each a clear
+    error naming it, exit 1, no session folder."""
+    evader_export = REPO / "build" / "export" / "evader_float"
+    bad_params = tmp_path / "bad.toml"
+    bad_params.write_text((REPO / "params.toml").read_text().replace("mocap_rate_hz = 200.0", "mocap_rate_hz = -5.0"))
+    cases = [(["--pursuer", str(evader_export)], "exports the evader"),
+             (["--params", str(bad_params)], "groundstation.mocap_rate_hz"),
+             (["--inject", "bogus@1"], "--inject"),
+             (["--evader", str(tmp_path)], "not an export folder")]
+    for extra, message in cases:
+        out = tmp_path / "session"
+        result = subprocess.run([sys.executable, "-m", "netcatch.cli", "gs", "run", "--out", str(out), *extra],
+                                capture_output=True, text=True, timeout=600, cwd=REPO)
+        assert result.returncode == 1, (extra, result.stderr)
+        assert message in result.stderr, (extra, result.stderr)
+        assert not out.exists(), extra

@@ -1,0 +1,774 @@
+"""The mocap process, NatNet source: an OptiTrack Motive client (NatNet over UDP) publishing NC_MOCAP.
+
+It asks the server at --server-address (command port 1510, unicast) for its server info (NAT_CONNECT ->
+NAT_SERVERINFO: application name and version, NatNet version, high-resolution clock frequency), joins the data
+multicast group (239.255.42.99:1511 by default) and turns every NAT_FRAMEOFDATA packet into one NC_MOCAP frame:
+every rigid body (id, position, quaternion, tracking valid = params bit 0x01), the frame number, and the frame's
+latency as the server reports it, transmit - camera mid-exposure (high-resolution clock ticks over the clock
+frequency). utime = the capture time on our clock: the kernel's receive timestamp of the packet minus that
+latency (network transit from Motive to us is not in it). Marker sets, unlabelled and labelled markers,
+skeletons, assets, force plates and devices are skipped by their counts.
+
+NatNet versions: 3.0, 3.1, 4.0 and 4.1 (SUPPORTED_VERSIONS), the data layouts of the SDK's PacketClient sample:
+3.x/4.0 without section sizes; 4.1 with a byte count after every section's count, the asset section (Motive 3.1)
+and the precision timestamp. For 4.0 the SDK's own samples disagree on the precision timestamp (the C++ sample:
+4.1 on; the Python sample: 4.0 on), so a 4.0 frame is accepted with or without it, told apart by the length of
+its suffix. Other versions are counted and dropped (unless forced with --natnet-version). Only multicast
+streaming is supported (Motive's default), not unicast.
+
+Coordinates: Motive streams Y-up by default (right-handed: x, y up, z); our world is ENU z-up. --up-axis y (the
+default) maps p_enu = (x, -z, y), a +90 degree rotation about x; rigid-body orientations get the same rotation on
+both sides (q_enu = r q r*, i.e. (w, x, y, z) -> (w, x, -z, y)), which assumes the rigid body was created level
+with its local axes along Motive's (the Motive default). --up-axis z: Motive set to stream Z-up, no mapping.
+
+Malformed, truncated and unknown-version packets are counted by reason and dropped (FrameDecoder); the heartbeat
+detail names the server, its NatNet version, the frame rate and the drops; the exit JSON holds every counter.
+SIGUSR2 / --dropout-at inject an outage like the simulated source's (the launcher's --inject mocap-dropout).
+
+The packing (encode_*) lives here too: natnet_sim.py, the Motive stand-in, uses it.
+"""
+
+from __future__ import annotations
+
+import argparse
+import collections
+import math
+import signal
+import socket
+import struct
+import sys
+import time
+import typing
+from dataclasses import dataclass, field
+
+from netcatch.groundstation import process
+
+# ---- the protocol ----
+NAT_CONNECT, NAT_SERVERINFO, NAT_REQUEST, NAT_RESPONSE = 0, 1, 2, 3
+NAT_REQUEST_MODELDEF, NAT_MODELDEF, NAT_REQUEST_FRAMEOFDATA, NAT_FRAMEOFDATA = 4, 5, 6, 7
+NAT_MESSAGESTRING, NAT_DISCONNECT, NAT_KEEPALIVE, NAT_UNRECOGNIZED_REQUEST = 8, 9, 10, 100
+
+MULTICAST_GROUP = "239.255.42.99"
+COMMAND_PORT = 1510
+DATA_PORT = 1511
+MAX_PACKET_BYTES = 65535  # one UDP datagram
+
+Version = tuple[int, int]
+SUPPORTED_VERSIONS: tuple[Version, ...] = ((3, 0), (3, 1), (4, 0), (4, 1))
+Vec3 = tuple[float, float, float]
+
+RIGID_BODY_BYTES = 38  # id i32, position 3 f32, quaternion 4 f32, mean error f32, params i16
+MARKER_BYTES = 26  # id i32, position 3 f32, size f32, params i16, residual f32 (labelled and asset markers)
+SUFFIX_BYTES = 42  # timecode u32, subframe u32, timestamp f64, 3 stamps u64, params i16
+PRECISION_BYTES = 8  # precision timestamp seconds u32, fractional u32
+EOD_BYTES = 4  # the terminating 0 after the params
+
+_HEADER = struct.Struct("<HH")
+_RIGID_BODY = struct.Struct("<i3f4ffh")
+_MARKER = struct.Struct("<i3ffhf")
+_SUFFIX = struct.Struct("<IIdQQQ")
+_I32 = struct.Struct("<i")
+_PRECISION = struct.Struct("<II")
+_PARAMS = struct.Struct("<h")
+
+
+class NatNetError(ValueError):
+    """A packet that cannot be used; `reason` is the counter it goes to."""
+
+    def __init__(self, reason: str, message: str) -> None:
+        super().__init__(message)
+        self.reason = reason
+
+
+def parse_version(text: str) -> Version:
+    """'4.1' (or '4.1.0.0') -> (4, 1); a version outside SUPPORTED_VERSIONS is a ValueError."""
+    try:
+        parts = tuple(int(p) for p in text.split("."))
+    except ValueError:
+        parts = ()
+    if len(parts) < 2 or parts[:2] not in SUPPORTED_VERSIONS:
+        raise ValueError(f"NatNet version {text!r} is not one of "
+                         f"{', '.join(f'{a}.{b}' for a, b in SUPPORTED_VERSIONS)}")
+    return parts[0], parts[1]
+
+
+def has_section_sizes(version: Version) -> bool:
+    return version >= (4, 1)
+
+
+# ---- frame contents ----
+@dataclass
+class RigidBody:
+    body_id: int
+    position: Vec3
+    quaternion_xyzw: tuple[float, float, float, float]
+    mean_error: float = 0.0
+    params: int = 0x01  # bit 0: tracking valid
+
+    @property
+    def tracking_valid(self) -> bool:
+        return bool(self.params & 0x01)
+
+
+@dataclass
+class Marker:
+    """A labelled marker (and the layout of an asset's markers)."""
+
+    marker_id: int
+    position: Vec3
+    size: float = 0.014
+    params: int = 0
+    residual: float = 0.0
+
+
+@dataclass
+class Skeleton:
+    skeleton_id: int
+    rigid_bodies: list[RigidBody]
+
+
+@dataclass
+class Asset:
+    """A Motive 3.1 (NatNet 4.1) asset: rigid bodies (the rigid-body layout) and markers."""
+
+    asset_id: int
+    rigid_bodies: list[RigidBody]
+    markers: list[Marker]
+
+
+@dataclass
+class Analog:
+    """A force plate or a device: per channel, that frame's analog samples."""
+
+    analog_id: int
+    channels: list[list[float]]
+
+
+@dataclass
+class Frame:
+    frame_number: int
+    rigid_bodies: list[RigidBody] = field(default_factory=list)
+    marker_sets: list[tuple[str, list[Vec3]]] = field(default_factory=list)
+    other_markers: list[Vec3] = field(default_factory=list)
+    skeletons: list[Skeleton] = field(default_factory=list)
+    assets: list[Asset] = field(default_factory=list)
+    labeled_markers: list[Marker] = field(default_factory=list)
+    force_plates: list[Analog] = field(default_factory=list)
+    devices: list[Analog] = field(default_factory=list)
+    timecode: int = 0
+    timecode_sub: int = 0
+    timestamp: float = 0.0  # seconds (Motive's frame time)
+    stamp_camera_mid_exposure: int = 0  # high-resolution clock ticks
+    stamp_data_received: int = 0
+    stamp_transmit: int = 0
+    precision_timestamp: tuple[int, int] | None = None  # (seconds, fractional), 4.1 on
+    params: int = 0  # 0x01 recording, 0x02 tracked models changed
+    # What the decoder skipped, by count (it does not keep the contents).
+    skipped: dict[str, int] = field(default_factory=dict)
+    # 4.1: sections whose byte count disagrees with their contents (diagnostic only; parsing uses the counts).
+    size_mismatches: int = 0
+
+    def latency_s(self, clock_frequency: float) -> float | None:
+        """transmit - mid-exposure in seconds, or None where the stamps cannot give one."""
+        if clock_frequency <= 0 or self.stamp_camera_mid_exposure == 0 or \
+                self.stamp_transmit < self.stamp_camera_mid_exposure:
+            return None
+        latency = (self.stamp_transmit - self.stamp_camera_mid_exposure) / clock_frequency
+        return latency if latency < 1.0 else None
+
+
+@dataclass
+class ServerInfo:
+    """NAT_SERVERINFO (sSender_Server): name, application version, NatNet version; from 3.0 on also the high
+    resolution clock frequency, the data port and the multicast settings."""
+
+    name: str
+    app_version: tuple[int, int, int, int]
+    natnet_version: tuple[int, int, int, int]
+    clock_frequency: int | None = None
+    data_port: int | None = None
+    multicast: bool | None = None
+    multicast_group: str | None = None
+
+    @property
+    def version(self) -> Version:
+        return self.natnet_version[0], self.natnet_version[1]
+
+
+# ---- encoding ----
+def message(message_id: int, payload: bytes = b"") -> bytes:
+    if len(payload) > MAX_PACKET_BYTES - _HEADER.size:
+        raise ValueError(f"NatNet payload of {len(payload)} bytes does not fit one packet")
+    return _HEADER.pack(message_id, len(payload)) + payload
+
+
+def _rigid_body(rb: RigidBody) -> bytes:
+    return _RIGID_BODY.pack(rb.body_id, *rb.position, *rb.quaternion_xyzw, rb.mean_error, rb.params)
+
+
+def _marker(m: Marker) -> bytes:
+    return _MARKER.pack(m.marker_id, *m.position, m.size, m.params, m.residual)
+
+
+def _analog(a: Analog) -> bytes:
+    out = bytearray(struct.pack("<ii", a.analog_id, len(a.channels)))
+    for samples in a.channels:
+        out += struct.pack(f"<i{len(samples)}f", len(samples), *samples)
+    return bytes(out)
+
+
+def encode_frame(frame: Frame, version: Version, precision_timestamp: bool | None = None) -> bytes:
+    """NAT_FRAMEOFDATA for NatNet `version`, header included. precision_timestamp: None = as the version has it
+    (4.1 on); True/False forces it (4.0 is seen both ways)."""
+    if version not in SUPPORTED_VERSIONS:
+        raise ValueError(f"cannot encode NatNet {version}")
+    sized = has_section_sizes(version)
+    out = bytearray(_I32.pack(frame.frame_number))
+
+    def section(count: int, data: bytes) -> None:
+        out.extend(_I32.pack(count))
+        if sized:
+            out.extend(_I32.pack(len(data)))
+        out.extend(data)
+
+    section(len(frame.marker_sets), b"".join(
+        name.encode() + b"\0" + _I32.pack(len(markers)) + b"".join(struct.pack("<3f", *m) for m in markers)
+        for name, markers in frame.marker_sets))
+    section(len(frame.other_markers), b"".join(struct.pack("<3f", *m) for m in frame.other_markers))
+    section(len(frame.rigid_bodies), b"".join(_rigid_body(rb) for rb in frame.rigid_bodies))
+    section(len(frame.skeletons), b"".join(
+        struct.pack("<ii", s.skeleton_id, len(s.rigid_bodies)) + b"".join(_rigid_body(rb) for rb in s.rigid_bodies)
+        for s in frame.skeletons))
+    if version >= (4, 1):
+        section(len(frame.assets), b"".join(
+            struct.pack("<ii", a.asset_id, len(a.rigid_bodies)) + b"".join(_rigid_body(rb) for rb in a.rigid_bodies)
+            + _I32.pack(len(a.markers)) + b"".join(_marker(m) for m in a.markers) for a in frame.assets))
+    elif frame.assets:
+        raise ValueError(f"NatNet {version} has no asset data")
+    section(len(frame.labeled_markers), b"".join(_marker(m) for m in frame.labeled_markers))
+    section(len(frame.force_plates), b"".join(_analog(a) for a in frame.force_plates))
+    section(len(frame.devices), b"".join(_analog(a) for a in frame.devices))
+    out += _SUFFIX.pack(frame.timecode, frame.timecode_sub, frame.timestamp, frame.stamp_camera_mid_exposure,
+                        frame.stamp_data_received, frame.stamp_transmit)
+    if precision_timestamp if precision_timestamp is not None else version >= (4, 1):
+        out += struct.pack("<II", *(frame.precision_timestamp or (0, 0)))
+    out += struct.pack("<h", frame.params) + _I32.pack(0)  # params, end-of-data tag
+    return message(NAT_FRAMEOFDATA, bytes(out))
+
+
+def encode_server_info(info: ServerInfo) -> bytes:
+    """NAT_SERVERINFO: the 3.0+ sSender_Server layout when a clock frequency is given, else the bare sSender."""
+    name = info.name.encode()[:255]
+    payload = name + b"\0" * (256 - len(name)) + bytes(info.app_version) + bytes(info.natnet_version)
+    if info.clock_frequency is not None:
+        group = socket.inet_aton(info.multicast_group or MULTICAST_GROUP)
+        payload += struct.pack("<QH?", info.clock_frequency, info.data_port or DATA_PORT, bool(info.multicast)) + group
+    return message(NAT_SERVERINFO, payload)
+
+
+def encode_connect(version: Version | None = None) -> bytes:
+    """NAT_CONNECT as the SDK's Python sample lays it out (270 bytes + NUL: 'Ping', the requested NatNet version
+    at bytes 265..268), which is what Motive is used to receiving."""
+    payload = bytearray(271)
+    payload[:4] = b"Ping"
+    if version is not None:
+        payload[265:269] = bytes((version[0], version[1], 0, 0))
+    return message(NAT_CONNECT, bytes(payload))
+
+
+def encode_empty_modeldef() -> bytes:
+    """NAT_MODELDEF with no data descriptions (the simulator describes nothing; bodies are known by id)."""
+    return message(NAT_MODELDEF, _I32.pack(0))
+
+
+# ---- decoding ----
+class _Reader:
+    __slots__ = ("data", "end", "pos")
+
+    def __init__(self, data: bytes, start: int, end: int) -> None:
+        self.data, self.pos, self.end = data, start, end
+
+    @property
+    def remaining(self) -> int:
+        return self.end - self.pos
+
+    def take(self, n: int) -> int:
+        """Advance n bytes, returning where they start; past the end is a truncated packet."""
+        if n < 0 or self.pos + n > self.end:
+            raise NatNetError("truncated", f"needs {n} bytes at offset {self.pos}, {self.remaining} left")
+        at = self.pos
+        self.pos += n
+        return at
+
+    def unpack(self, st: struct.Struct) -> tuple[typing.Any, ...]:
+        return st.unpack_from(self.data, self.take(st.size))
+
+    def i32(self) -> int:
+        return _I32.unpack_from(self.data, self.take(4))[0]
+
+    def count(self, min_item_bytes: int, what: str) -> int:
+        n = self.i32()
+        if n < 0 or n * min_item_bytes > self.remaining:
+            raise NatNetError("malformed", f"{what} count {n} does not fit the {self.remaining} bytes left")
+        return n
+
+    def string(self) -> None:
+        nul = self.data.find(b"\0", self.pos, self.end)
+        if nul < 0:
+            raise NatNetError("truncated", f"unterminated string at offset {self.pos}")
+        self.pos = nul + 1
+
+
+def _read_rigid_body(r: _Reader) -> RigidBody:
+    rid, x, y, z, qx, qy, qz, qw, err, params = r.unpack(_RIGID_BODY)
+    return RigidBody(rid, (x, y, z), (qx, qy, qz, qw), err, params)
+
+
+def _skip_analog(r: _Reader, what: str) -> None:
+    r.take(4)  # id
+    for _ in range(r.count(4, f"{what} channel")):
+        r.take(4 * r.count(4, f"{what} sample"))
+
+
+def decode_header(packet: bytes) -> tuple[int, int]:
+    """(message id, payload size); the size must match the datagram."""
+    if len(packet) < _HEADER.size:
+        raise NatNetError("truncated", f"{len(packet)}-byte packet has no header")
+    message_id, size = _HEADER.unpack_from(packet, 0)
+    if size + _HEADER.size > len(packet):
+        raise NatNetError("truncated", f"header says {size} bytes, the packet holds {len(packet) - _HEADER.size}")
+    if size + _HEADER.size < len(packet):
+        raise NatNetError("malformed", f"header says {size} bytes, the packet holds {len(packet) - _HEADER.size}")
+    return message_id, size
+
+
+def decode_frame(packet: bytes, version: Version) -> Frame:
+    """NAT_FRAMEOFDATA (header included) of NatNet `version` -> Frame; NatNetError (with its reason) otherwise.
+    The whole payload must be accounted for (the params, then nothing or the 4-byte end-of-data tag), so a
+    packet of another layout than `version` is refused rather than misread."""
+    message_id, size = decode_header(packet)
+    if message_id != NAT_FRAMEOFDATA:
+        raise NatNetError("not_a_frame", f"message id {message_id} on the data stream")
+    if version not in SUPPORTED_VERSIONS:
+        raise NatNetError("unknown_version", f"NatNet {version[0]}.{version[1]} is not supported")
+    sized = has_section_sizes(version)
+    r = _Reader(packet, _HEADER.size, _HEADER.size + size)
+    frame = Frame(r.i32())
+
+    def begin(min_item_bytes: int, what: str) -> tuple[int, int, int]:
+        n = r.count(min_item_bytes, what)
+        declared = r.i32() if sized else -1
+        return n, declared, r.pos
+
+    def end(declared: int, start: int) -> None:
+        if sized and declared != r.pos - start:
+            frame.size_mismatches += 1
+
+    n, declared, start = begin(5, "marker set")  # name (>= 1 byte) + count
+    for _ in range(n):
+        r.string()
+        r.take(12 * r.count(12, "marker"))
+    end(declared, start)
+    frame.skipped["marker_sets"] = n
+    n, declared, start = begin(12, "unlabelled marker")
+    r.take(12 * n)
+    end(declared, start)
+    frame.skipped["other_markers"] = n
+    n, declared, start = begin(RIGID_BODY_BYTES, "rigid body")
+    frame.rigid_bodies = [_read_rigid_body(r) for _ in range(n)]
+    end(declared, start)
+    n, declared, start = begin(8, "skeleton")
+    for _ in range(n):
+        r.take(4)
+        r.take(RIGID_BODY_BYTES * r.count(RIGID_BODY_BYTES, "skeleton rigid body"))
+    end(declared, start)
+    frame.skipped["skeletons"] = n
+    if version >= (4, 1):
+        n, declared, start = begin(12, "asset")
+        for _ in range(n):
+            r.take(4)
+            r.take(RIGID_BODY_BYTES * r.count(RIGID_BODY_BYTES, "asset rigid body"))
+            r.take(MARKER_BYTES * r.count(MARKER_BYTES, "asset marker"))
+        end(declared, start)
+        frame.skipped["assets"] = n
+    n, declared, start = begin(MARKER_BYTES, "labelled marker")
+    r.take(MARKER_BYTES * n)
+    end(declared, start)
+    frame.skipped["labeled_markers"] = n
+    for what in ("force_plates", "devices"):
+        n, declared, start = begin(8, what)
+        for _ in range(n):
+            _skip_analog(r, what)
+        end(declared, start)
+        frame.skipped[what] = n
+    left = r.remaining
+    precision = version >= (4, 1) or (version == (4, 0) and left - SUFFIX_BYTES in (PRECISION_BYTES,
+                                                                                  PRECISION_BYTES + EOD_BYTES))
+    (frame.timecode, frame.timecode_sub, frame.timestamp, frame.stamp_camera_mid_exposure,
+     frame.stamp_data_received, frame.stamp_transmit) = r.unpack(_SUFFIX)
+    if precision:
+        frame.precision_timestamp = typing.cast(tuple[int, int], r.unpack(_PRECISION))
+    frame.params = r.unpack(_PARAMS)[0]
+    if r.remaining not in (0, EOD_BYTES):
+        raise NatNetError("malformed", f"{r.remaining} bytes left after the frame suffix: not a NatNet "
+                                       f"{version[0]}.{version[1]} frame")
+    return frame
+
+
+def decode_server_info(packet: bytes) -> ServerInfo:
+    message_id, size = decode_header(packet)
+    if message_id != NAT_SERVERINFO:
+        raise NatNetError("not_server_info", f"message id {message_id}")
+    if size < 264:
+        raise NatNetError("truncated", f"server info of {size} bytes")
+    p = packet[_HEADER.size:]
+    info = ServerInfo(p[:256].split(b"\0", 1)[0].decode(errors="replace"), tuple(p[256:260]), tuple(p[260:264]))
+    if size >= 264 + 15:
+        info.clock_frequency, info.data_port, info.multicast = struct.unpack_from("<QH?", p, 264)
+        info.multicast_group = socket.inet_ntoa(p[275:279])
+    return info
+
+
+class FrameDecoder:
+    """decode_frame with the drops counted by reason instead of raised."""
+
+    def __init__(self, version: Version | None = None) -> None:
+        self.version = version
+        self.frames = 0
+        self.dropped: collections.Counter[str] = collections.Counter()
+        self.last_error = ""
+
+    @property
+    def dropped_total(self) -> int:
+        return sum(self.dropped.values())
+
+    def decode(self, packet: bytes) -> Frame | None:
+        if self.version is None:
+            self.dropped["no_version"] += 1
+            self.last_error = "frame before the server said its NatNet version"
+            return None
+        try:
+            frame = decode_frame(packet, self.version)
+        except NatNetError as exc:
+            self.dropped[exc.reason] += 1
+            self.last_error = str(exc)
+            return None
+        self.frames += 1
+        return frame
+
+
+# ---- coordinates ----
+def yup_to_enu_position(p: typing.Sequence[float]) -> Vec3:
+    """Motive Y-up (x, y up, z) -> ENU z-up: (x, -z, y), +90 degrees about x."""
+    return float(p[0]), -float(p[2]), float(p[1])
+
+
+def enu_to_yup_position(p: typing.Sequence[float]) -> Vec3:
+    return float(p[0]), float(p[2]), -float(p[1])
+
+
+def yup_to_enu_quaternion(q_xyzw: typing.Sequence[float]) -> tuple[float, float, float, float]:
+    """Motive (qx, qy, qz, qw), Y-up -> (w, x, y, z) ENU: the rotation's axis maps like a position."""
+    x, y, z, w = (float(v) for v in q_xyzw)
+    return w, x, -z, y
+
+
+def enu_to_yup_quaternion(q_wxyz: typing.Sequence[float]) -> tuple[float, float, float, float]:
+    """(w, x, y, z) ENU -> Motive (qx, qy, qz, qw), Y-up."""
+    w, x, y, z = (float(v) for v in q_wxyz)
+    return x, z, -y, w
+
+
+def to_world(rb: RigidBody, up_axis: str) -> tuple[Vec3, tuple[float, float, float, float], bool]:
+    """A rigid body's ENU position, (w, x, y, z) unit quaternion with w >= 0, and whether it is usable (tracking
+    valid and finite; an unusable one gets the identity and the origin)."""
+    if up_axis == "y":
+        position, q = yup_to_enu_position(rb.position), yup_to_enu_quaternion(rb.quaternion_xyzw)
+    else:
+        qx, qy, qz, qw = rb.quaternion_xyzw
+        position, q = tuple(map(float, rb.position)), (float(qw), float(qx), float(qy), float(qz))
+    norm = math.sqrt(sum(v * v for v in q))
+    if not (rb.tracking_valid and all(map(math.isfinite, position)) and math.isfinite(norm) and norm > 0.5):
+        return (0.0, 0.0, 0.0), (1.0, 0.0, 0.0, 0.0), False
+    sign = 1.0 if q[0] >= 0 else -1.0
+    return typing.cast(Vec3, position), typing.cast(tuple[float, float, float, float],
+                                                    tuple(sign * v / norm for v in q)), True
+
+
+# ---- sockets (shared with natnet_sim) ----
+SO_TIMESTAMPNS = getattr(socket, "SO_TIMESTAMPNS", 35 if sys.platform.startswith("linux") else None)
+
+
+def multicast_receiver(group: str, port: int, local_address: str = "") -> socket.socket:
+    """A non-blocking UDP socket on `port` that has joined `group` on the interface of `local_address` (any when
+    empty), asking for kernel receive timestamps where the platform has them."""
+    s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM, socket.IPPROTO_UDP)
+    s.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+    if hasattr(socket, "SO_REUSEPORT"):
+        s.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEPORT, 1)
+    s.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 1 << 20)
+    s.bind((group if sys.platform.startswith("linux") else "", port))  # Linux: only this group's datagrams
+    mreq = socket.inet_aton(group) + socket.inet_aton(local_address or "0.0.0.0")
+    s.setsockopt(socket.IPPROTO_IP, socket.IP_ADD_MEMBERSHIP, mreq)
+    if SO_TIMESTAMPNS is not None:
+        try:
+            s.setsockopt(socket.SOL_SOCKET, SO_TIMESTAMPNS, 1)
+        except OSError:
+            pass
+    s.setblocking(False)
+    return s
+
+
+def multicast_sender(local_address: str = "", ttl: int = 1) -> socket.socket:
+    s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM, socket.IPPROTO_UDP)
+    s.setsockopt(socket.IPPROTO_IP, socket.IP_MULTICAST_TTL, ttl)
+    s.setsockopt(socket.IPPROTO_IP, socket.IP_MULTICAST_LOOP, 1)
+    if local_address:
+        s.setsockopt(socket.IPPROTO_IP, socket.IP_MULTICAST_IF, socket.inet_aton(local_address))
+    s.setblocking(False)
+    return s
+
+
+def receive(s: socket.socket) -> tuple[bytes, int] | None:
+    """One datagram and its receive time (utime: the kernel's timestamp, else now), or None when none waits."""
+    try:
+        data, ancillary, _, _ = s.recvmsg(MAX_PACKET_BYTES + 1, socket.CMSG_SPACE(16))
+    except (BlockingIOError, InterruptedError):
+        return None
+    for level, kind, value in ancillary:
+        if level == socket.SOL_SOCKET and kind == SO_TIMESTAMPNS and len(value) >= 16:
+            sec, nsec = struct.unpack_from("<qq", value)
+            return data, sec * 1_000_000 + nsec // 1000
+    return data, process.utime_now()
+
+
+def check_address(text: str, what: str) -> str:
+    try:
+        socket.inet_aton(text)
+    except OSError:
+        raise ValueError(f"{what} {text!r} is not an IPv4 address") from None
+    return text
+
+
+def check_port(port: int, what: str) -> int:
+    if not 0 < port < 65536:
+        raise ValueError(f"{what} {port} is not a UDP port")
+    return port
+
+
+class Outage:
+    """An injected mocap outage (SIGUSR2 from its arrival, or --dropout-at S after start), --dropout-s long."""
+
+    def __init__(self, at_s: float | None, length_s: float) -> None:
+        self.t0 = time.monotonic()
+        self.length_s = length_s
+        self.window = None if at_s is None else (self.t0 + at_s, self.t0 + at_s + length_s)
+        self.frames = 0
+
+    def start(self) -> None:
+        now = time.monotonic()
+        self.window = (now, now + self.length_s)
+
+    def drops(self) -> bool:
+        if self.window is not None and self.window[0] <= time.monotonic() < self.window[1]:
+            self.frames += 1
+            return True
+        return False
+
+
+# ---- the process ----
+class NatNetClient(process.Process):
+    name = "mocap"
+    tick_hz = 10.0  # connection retries, the frame-rate figure, health
+    CONNECT_RETRY_S = 0.25
+    STALE_S = 0.5
+
+    def __init__(self, args: argparse.Namespace) -> None:
+        super().__init__(args.lcm_url)
+        self.server_address = check_address(args.server_address, "--server-address")
+        local = check_address(args.local_address, "--local-address") if args.local_address else ""
+        group = check_address(args.multicast_group, "--multicast-group")
+        if (socket.inet_aton(group)[0] & 0xF0) != 0xE0:
+            raise ValueError(f"--multicast-group {group} is not a multicast address")
+        self.command_port = check_port(args.command_port, "--command-port")
+        self.data_port = check_port(args.data_port, "--data-port")
+        self.forced_version = parse_version(args.natnet_version) if args.natnet_version else None
+        if args.clock_frequency is not None and not args.clock_frequency > 0:
+            raise ValueError(f"--clock-frequency {args.clock_frequency} must be positive")
+        self.forced_clock = args.clock_frequency
+        if args.dropout_s < 0:
+            raise ValueError("--dropout-s must not be negative")
+        self.up_axis = args.up_axis
+        self.decoder = FrameDecoder(self.forced_version)
+        self.server: ServerInfo | None = None
+        try:
+            self.data_socket = multicast_receiver(group, self.data_port, local)
+            self.command_socket = socket.socket(socket.AF_INET, socket.SOCK_DGRAM, socket.IPPROTO_UDP)
+            self.command_socket.bind((local or "0.0.0.0", 0))
+            self.command_socket.setblocking(False)
+        except OSError as exc:
+            raise ValueError(f"cannot join {group}:{self.data_port}{' on ' + local if local else ''}: {exc}") \
+                from None
+        self.outage = Outage(args.dropout_at, args.dropout_s)
+        signal.signal(signal.SIGUSR2, lambda *_: self.outage.start())
+        self.connects_sent = self.commands_received = self.commands_malformed = 0
+        self.frames_published = self.latency_unknown = self.frame_gaps = self.out_of_order = 0
+        self.restarts = self.size_mismatches = 0
+        self.last_frame_number: int | None = None
+        self.last_frame_s = -math.inf
+        self.last_connect_s = -math.inf
+        self.rate_window: tuple[float, int] = (time.monotonic(), 0)
+        self.frames_per_s = 0.0
+        self.latencies: collections.deque[float] = collections.deque(maxlen=2000)
+        self.detail = f"asking {self.server_address}:{self.command_port} for its server info"
+        self.health = process.HEALTH_DEGRADED
+        self.send_connect(time.monotonic())
+
+    # ---- the command channel ----
+    def send_connect(self, now_s: float) -> None:
+        try:
+            self.command_socket.sendto(encode_connect(self.forced_version), (self.server_address, self.command_port))
+            self.connects_sent += 1
+        except OSError as exc:  # no route yet: retried
+            self.detail = f"NAT_CONNECT to {self.server_address}:{self.command_port} failed: {exc}"
+        self.last_connect_s = now_s
+
+    def on_command(self, packet: bytes) -> None:
+        self.commands_received += 1
+        try:
+            message_id, _ = decode_header(packet)
+            if message_id != NAT_SERVERINFO:
+                return  # responses, model definitions, message strings: nothing this client needs
+            info = decode_server_info(packet)
+        except NatNetError:
+            self.commands_malformed += 1
+            return
+        self.server = info
+        if self.forced_version is None:
+            self.decoder.version = info.version  # an unsupported one: its frames are counted unknown_version
+        if self.forced_clock is None and info.clock_frequency is None:
+            self.detail = "the server did not send its clock frequency: latency unknown (--clock-frequency)"
+
+    @property
+    def clock_frequency(self) -> float:
+        if self.forced_clock is not None:
+            return float(self.forced_clock)
+        return float(self.server.clock_frequency or 0) if self.server else 0.0
+
+    # ---- frames ----
+    def on_frame(self, packet: bytes, rx_utime: int, now_s: float) -> None:
+        frame = self.decoder.decode(packet)
+        if frame is None:
+            return
+        self.size_mismatches += frame.size_mismatches
+        last = self.last_frame_number
+        if last is not None:
+            if frame.frame_number == last or 0 < last - frame.frame_number < 1000:
+                self.out_of_order += 1  # a duplicate or a late datagram: the newer frame is already out
+                return
+            if frame.frame_number > last + 1:
+                self.frame_gaps += frame.frame_number - last - 1
+            elif frame.frame_number < last:
+                self.restarts += 1  # Motive restarted its frame counter (new take, playback loop)
+        self.last_frame_number = frame.frame_number
+        self.last_frame_s = now_s
+        if self.outage.drops():
+            return
+        latency = frame.latency_s(self.clock_frequency)
+        if latency is None:
+            self.latency_unknown += 1
+            latency = 0.0
+        else:
+            self.latencies.append(latency)
+        msg = self.message("NC_MOCAP")
+        msg.utime = rx_utime - round(latency * 1e6)
+        msg.frame_number, msg.latency_s = frame.frame_number, latency
+        msg.num_bodies = len(frame.rigid_bodies)
+        msg.body_id, msg.position_m, msg.quaternion_wxyz, msg.tracking_valid = [], [], [], []
+        for rb in frame.rigid_bodies:
+            position, q, valid = to_world(rb, self.up_axis)
+            msg.body_id.append(rb.body_id)
+            msg.position_m.append(list(position))
+            msg.quaternion_wxyz.append(list(q))
+            msg.tracking_valid.append(valid)
+        self.publish("NC_MOCAP", msg)
+        self.frames_published += 1
+
+    # ---- the loop ----
+    def fileno_extra(self) -> list[int]:
+        return [self.data_socket.fileno(), self.command_socket.fileno()]
+
+    def poll(self, now_s: float) -> None:
+        while (got := receive(self.command_socket)) is not None:
+            self.on_command(got[0])
+        while (got := receive(self.data_socket)) is not None:
+            self.on_frame(got[0], got[1], now_s)
+
+    def tick(self, now_s: float) -> None:
+        if self.server is None and now_s - self.last_connect_s >= self.CONNECT_RETRY_S:
+            self.send_connect(now_s)
+        t0, n0 = self.rate_window
+        if now_s - t0 >= 1.0:
+            self.frames_per_s = (self.decoder.frames - n0) / (now_s - t0)
+            self.rate_window = (now_s, self.decoder.frames)
+        fresh = now_s - self.last_frame_s < self.STALE_S
+        self.health = process.HEALTH_OK if fresh and self.decoder.version is not None else process.HEALTH_DEGRADED
+        if self.server is not None:
+            server = f"{self.server.name} {'.'.join(map(str, self.server.app_version))}"
+        else:
+            server = f"no answer from {self.server_address}:{self.command_port}"
+        v = self.decoder.version
+        version = "NatNet ?" if v is None else f"NatNet {v[0]}.{v[1]}" + (" (forced)" if self.forced_version else "")
+        self.detail = (f"{server}, {version}, {self.frames_per_s:.1f} frames/s, {self.decoder.dropped_total} "
+                       f"dropped" + (f" (last: {self.decoder.last_error})" if self.decoder.dropped_total else "")
+                       + (f", {self.outage.frames} in outages" if self.outage.frames else ""))
+
+    @property
+    def messages_dropped(self) -> int:
+        return super().messages_dropped + self.decoder.dropped_total + self.commands_malformed
+
+    def stats(self) -> dict[str, typing.Any]:
+        lat = sorted(self.latencies)
+        return {
+            "server": None if self.server is None else {
+                "name": self.server.name, "app_version": ".".join(map(str, self.server.app_version)),
+                "natnet_version": ".".join(map(str, self.server.natnet_version)),
+                "clock_frequency": self.server.clock_frequency},
+            "natnet_version": None if self.decoder.version is None else ".".join(map(str, self.decoder.version)),
+            "frames_received": self.decoder.frames, "frames_published": self.frames_published,
+            "packets_dropped": dict(self.decoder.dropped), "frames_in_outages": self.outage.frames,
+            "frame_gaps": self.frame_gaps, "out_of_order": self.out_of_order, "restarts": self.restarts,
+            "latency_unknown": self.latency_unknown, "section_size_mismatches": self.size_mismatches,
+            "latency_ms": None if not lat else {"median": 1e3 * lat[len(lat) // 2], "max": 1e3 * lat[-1]},
+            "frames_per_s": round(self.frames_per_s, 2), "connects_sent": self.connects_sent,
+            "commands_received": self.commands_received, "commands_malformed": self.commands_malformed}
+
+
+def add_network_options(parser: argparse.ArgumentParser, server_default: str) -> None:
+    parser.add_argument("--server-address", default=server_default,
+                        help="the NatNet server (Motive) address (default: %(default)s)")
+    parser.add_argument("--local-address", default="",
+                        help="this machine's address on the mocap network (default: any interface)")
+    parser.add_argument("--multicast-group", default=MULTICAST_GROUP, help="data group (default: %(default)s)")
+    parser.add_argument("--command-port", type=int, default=COMMAND_PORT, help="default: %(default)s")
+    parser.add_argument("--data-port", type=int, default=DATA_PORT, help="default: %(default)s")
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = process.base_parser(__doc__.splitlines()[0])
+    add_network_options(parser, "127.0.0.1")
+    parser.add_argument("--natnet-version", default=None, metavar="X.Y",
+                        help="parse frames as this NatNet version whatever the server says (or when it does not "
+                             "answer); one of " + ", ".join(f"{a}.{b}" for a, b in SUPPORTED_VERSIONS))
+    parser.add_argument("--clock-frequency", type=float, default=None, metavar="HZ",
+                        help="the server's high-resolution clock frequency (default: from its server info)")
+    parser.add_argument("--up-axis", choices=("y", "z"), default="y",
+                        help="the up axis Motive streams (default y: mapped to ENU as (x, -z, y))")
+    parser.add_argument("--dropout-at", type=float, default=None, metavar="S",
+                        help="inject one outage S seconds after start")
+    parser.add_argument("--dropout-s", type=float, default=0.2, metavar="D", help="its length (default 0.2 s)")
+    return process.main_of(NatNetClient, parser, argv)
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,451 @@
+"""The NatNet mocap source (groundstation/natnet.py), its Motive stand-in (natnet_sim.py) and the replay source
+(mocap_replay.py).
+
+Unit parts: the frame encoder/decoder round trip for every supported NatNet version with every section present;
+the packets checked with an independent parser, OptiTrack's own Python NatNet client (PyPI `natnetsdk`, the
+SDK's NatNetClient.py; the check is skipped where it is not installed); malformed, truncated and random packets
+counted and never raised; the Y-up -> ENU mapping against rotation matrices. Live part: natnet_sim --synthetic
+and natnet.py inside a private network namespace (multicast on lo), NC_MOCAP checked at the subscriber, then
+mocap_replay republishing a log recorded from it."""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import random
+import shutil
+import struct
+import subprocess
+import sys
+import textwrap
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from netcatch.groundstation import natnet as nn
+
+REPO = Path(__file__).resolve().parents[1]
+NAMESPACE = shutil.which("unshare") is not None and os.geteuid() == 0
+
+
+def rb(body_id: int, position, q_xyzw, params: int = 1, err: float = 0.0005) -> nn.RigidBody:
+    return nn.RigidBody(body_id, tuple(map(float, position)), tuple(map(float, q_xyzw)), err, params)
+
+
+def full_frame(version: nn.Version) -> nn.Frame:
+    """A frame with every section populated, so that every skip is exercised."""
+    h = math.sqrt(0.5)
+    frame = nn.Frame(
+        123456,
+        rigid_bodies=[rb(1, (0.5, 1.25, -2.0), (0, h, 0, h)), rb(2, (-1.0, 0.3, 4.0), (0.5, 0.5, 0.5, 0.5)),
+                      rb(7, (0, 0, 0), (0, 0, 0, 1), params=0)],
+        marker_sets=[("pursuer", [(0.1, 0.2, 0.3), (0.4, 0.5, 0.6)]), ("all", [(1, 2, 3)] * 5), ("", [])],
+        other_markers=[(9.0, 8.0, 7.0)] * 3,
+        skeletons=[nn.Skeleton(11, [rb(100 + i, (i, i, i), (0, 0, 0, 1)) for i in range(4)]), nn.Skeleton(12, [])],
+        labeled_markers=[nn.Marker((1 << 16) | i, (i * 0.1, 1.0, 2.0), 0.014, 0x08, 0.0003) for i in range(6)],
+        force_plates=[nn.Analog(1, [[1.0, 2.0, 3.0], [4.0], []]), nn.Analog(2, [])],
+        devices=[nn.Analog(5, [[0.5] * 8, [0.25] * 8])],
+        timecode=0x01020304, timecode_sub=77, timestamp=12.345678901, stamp_camera_mid_exposure=10_000_000_123,
+        stamp_data_received=10_000_020_000, stamp_transmit=10_000_040_123, params=0x02)
+    if version >= (4, 1):
+        frame.assets = [nn.Asset(31, [rb(300, (1, 2, 3), (0, 0, 0, 1))], [nn.Marker(301, (1, 1, 1))]),
+                        nn.Asset(32, [], [])]
+        frame.precision_timestamp = (1_700_000_000, 123_456)
+    return frame
+
+
+# ---- (a) round trip ----
+@pytest.mark.parametrize("version", nn.SUPPORTED_VERSIONS)
+def test_frame_round_trip(version):
+    frame = full_frame(version)
+    packet = nn.encode_frame(frame, version)
+    got = nn.decode_frame(packet, version)
+    assert got.frame_number == frame.frame_number
+    assert len(got.rigid_bodies) == 3
+    for a, b in zip(got.rigid_bodies, frame.rigid_bodies, strict=True):
+        assert a.body_id == b.body_id and a.params == b.params and a.tracking_valid == b.tracking_valid
+        np.testing.assert_allclose(a.position, b.position, rtol=0, atol=1e-6)
+        np.testing.assert_allclose(a.quaternion_xyzw, b.quaternion_xyzw, rtol=0, atol=1e-7)
+        assert a.mean_error == pytest.approx(b.mean_error, rel=1e-6)
+    expected = {"marker_sets": 3, "other_markers": 3, "skeletons": 2, "labeled_markers": 6, "force_plates": 2,
+                "devices": 1} | ({"assets": 2} if version >= (4, 1) else {})
+    assert got.skipped == expected
+    assert (got.timecode, got.timecode_sub, got.timestamp, got.params) == \
+        (frame.timecode, frame.timecode_sub, frame.timestamp, frame.params)
+    assert (got.stamp_camera_mid_exposure, got.stamp_data_received, got.stamp_transmit) == \
+        (frame.stamp_camera_mid_exposure, frame.stamp_data_received, frame.stamp_transmit)
+    assert got.precision_timestamp == (frame.precision_timestamp if version >= (4, 1) else None)
+    assert got.size_mismatches == 0
+    assert got.latency_s(10e6) == pytest.approx(4e-3, abs=1e-9)
+    # every layout is different: a frame of one version is refused as another, not misread
+    for other in nn.SUPPORTED_VERSIONS:
+        if nn.has_section_sizes(other) != nn.has_section_sizes(version):
+            with pytest.raises(nn.NatNetError):
+                nn.decode_frame(packet, other)
+
+
+def test_natnet_40_precision_timestamp_either_way():
+    frame = full_frame((4, 0))
+    frame.precision_timestamp = (5, 6)
+    assert nn.decode_frame(nn.encode_frame(frame, (4, 0), precision_timestamp=True), (4, 0)).precision_timestamp \
+        == (5, 6)
+    assert nn.decode_frame(nn.encode_frame(frame, (4, 0)), (4, 0)).precision_timestamp is None
+    # without the end-of-data tag too
+    packet = nn.encode_frame(frame, (4, 0), precision_timestamp=True)
+    short = nn.message(nn.NAT_FRAMEOFDATA, packet[4:-4])
+    assert nn.decode_frame(short, (4, 0)).precision_timestamp == (5, 6)
+
+
+def test_server_info_and_requests_round_trip():
+    info = nn.ServerInfo("Motive", (3, 1, 0, 0), (4, 1, 0, 0), 10_000_000, 1511, True, "239.255.42.99")
+    assert nn.decode_server_info(nn.encode_server_info(info)) == info
+    bare = nn.ServerInfo("Old", (2, 0, 0, 0), (3, 0, 0, 0))
+    assert nn.decode_server_info(nn.encode_server_info(bare)) == bare
+    assert nn.decode_header(nn.encode_connect((4, 1))) == (nn.NAT_CONNECT, 271)
+    assert nn.encode_connect((4, 1))[4 + 265:4 + 269] == bytes((4, 1, 0, 0))
+    assert nn.parse_version("4.1.0.0") == (4, 1)
+    for bad in ("5.0", "2.9", "four", "4"):
+        with pytest.raises(ValueError):
+            nn.parse_version(bad)
+
+
+# ---- (b) an independent parser: OptiTrack's Python NatNet client ----
+def sdk_client():
+    sdk = pytest.importorskip("natnetsdk.NatNetClient", reason="the independent parser is PyPI natnetsdk==4.1.1")
+    return sdk.NatNetClient()
+
+
+def sdk_unpack(packet: bytes, version: nn.Version):
+    message_id, size = struct.unpack_from("<HH", packet)
+    assert message_id == 7
+    offset, data = sdk_client()._NatNetClient__unpack_mocap_data(packet[4:], size, *version)
+    return offset, size, data
+
+
+@pytest.mark.parametrize("version, sdk_version, precision", [
+    ((3, 0), (3, 0), None), ((3, 1), (3, 1), None), ((4, 0), (4, 0), True), ((4, 0), (3, 1), False),
+    ((4, 1), (4, 1), None)])
+def test_packets_parse_with_the_sdk(version, sdk_version, precision):
+    """natnetsdk 4.1.1 is NatNetClient.py of OptiTrack's SDK. It reads the precision timestamp from NatNet 4.0 on,
+    the SDK's C++ PacketClient from 4.1 on: a 4.0 packet without it is the 3.1 layout, checked as such."""
+    frame = full_frame(version)
+    frame.precision_timestamp = (1_700_000_000, 123_456)
+    packet = nn.encode_frame(frame, version, precision_timestamp=precision)
+    offset, size, data = sdk_unpack(packet, sdk_version)
+    assert offset == size - 4  # all but the end-of-data tag, which the SDK's Python sample does not read
+    assert data.prefix_data.frame_number == frame.frame_number
+    bodies = data.rigid_body_data.rigid_body_list
+    assert [b.id_num for b in bodies] == [b.body_id for b in frame.rigid_bodies]
+    for got, want in zip(bodies, frame.rigid_bodies, strict=True):
+        np.testing.assert_allclose(got.pos, want.position, atol=1e-6)
+        np.testing.assert_allclose(got.rot, want.quaternion_xyzw, atol=1e-7)
+        assert got.tracking_valid == want.tracking_valid
+        assert got.error == pytest.approx(want.mean_error, rel=1e-6)
+    assert [len(m.marker_pos_list) for m in data.marker_set_data.marker_data_list] == [2, 5, 0]
+    assert len(data.legacy_other_markers.marker_pos_list) == 3
+    assert [len(s.rigid_body_list) for s in data.skeleton_data.skeleton_list] == [4, 0]
+    assert len(data.labeled_marker_data.labeled_marker_list) == 6
+    assert [len(f.channel_data_list) for f in data.force_plate_data.force_plate_list] == [3, 0]
+    assert [len(d.channel_data_list) for d in data.device_data.device_list] == [2]
+    if sdk_version >= (4, 1):
+        assert [len(a.rigid_body_list) for a in data.asset_data.asset_list] == [1, 0]
+    s = data.suffix_data
+    assert (s.timecode, s.timecode_sub, s.timestamp, s.param) == \
+        (frame.timecode, frame.timecode_sub, frame.timestamp, frame.params)
+    assert (s.stamp_camera_mid_exposure, s.stamp_data_received, s.stamp_transmit) == \
+        (frame.stamp_camera_mid_exposure, frame.stamp_data_received, frame.stamp_transmit)
+    if precision or version >= (4, 1):
+        assert (s.prec_timestamp_secs, s.prec_timestamp_frac_secs) == frame.precision_timestamp
+
+
+def test_server_info_parses_with_the_sdk():
+    client = sdk_client()
+    packet = nn.encode_server_info(nn.ServerInfo("Motive", (3, 1, 2, 0), (4, 1, 0, 0), 10_000_000, 1511, True))
+    client._NatNetClient__unpack_server_info(packet[4:], len(packet) - 4, 0, 0)
+    assert client.get_application_name() == "Motive"
+    assert list(client.get_server_version()) == [3, 1, 2, 0]
+    assert list(client.get_nat_net_version_server()) == [4, 1, 0, 0]
+
+
+def test_simulator_frames_parse_with_the_sdk():
+    """natnet_sim's own frames (marker sets and labelled markers alongside the bodies), Y-up on the wire."""
+    from netcatch.groundstation import natnet_sim
+
+    sim = natnet_sim.NatNetSim.__new__(natnet_sim.NatNetSim)  # the frame building only, no sockets
+    sim.up_axis, sim.start_utime, sim.frame_number, sim.clock_frequency = "y", 0, 9, 1e7
+    position, q = natnet_sim.circle_pose(9, 200.0, (0.0, 0.0, 1.5), 1.0, 4.0)
+    frame = sim.frame([sim.body(1, position, q)], 2_000_000)
+    frame.stamp_transmit = frame.stamp_camera_mid_exposure + 30_000
+    _, _, data = sdk_unpack(nn.encode_frame(frame, (4, 1)), (4, 1))
+    (body,) = data.rigid_body_data.rigid_body_list
+    np.testing.assert_allclose(body.pos, (position[0], 1.5, -position[1]), atol=1e-6)  # Motive: y up, z = -north
+    assert len(data.labeled_marker_data.labeled_marker_list) == 4
+    assert [m.model_name for m in data.marker_set_data.marker_data_list] == [b"body_1", b"all"]
+
+
+# ---- (c) malformed, truncated, random ----
+@pytest.mark.parametrize("version", [(3, 0), (4, 0), (4, 1)])
+def test_every_truncation_is_refused(version):
+    packet = nn.encode_frame(full_frame(version), version)
+    payload = packet[4:]
+    for cut in range(len(payload) + 1):
+        bad = nn.message(nn.NAT_FRAMEOFDATA, payload[:cut])
+        if cut in (len(payload), len(payload) - 4):  # with and without the end-of-data tag
+            assert nn.decode_frame(bad, version).frame_number == 123456
+            continue
+        with pytest.raises(nn.NatNetError) as info:
+            nn.decode_frame(bad, version)
+        assert info.value.reason in ("truncated", "malformed")
+        with pytest.raises(nn.NatNetError):  # the datagram cut short of its header's size
+            nn.decode_frame(packet[:cut + 3], version)
+
+
+def test_random_and_corrupted_packets_are_counted_never_raised():
+    rng = random.Random(7)
+    good = nn.encode_frame(full_frame((4, 1)), (4, 1))
+    decoder = nn.FrameDecoder((4, 1))
+    packets = []
+    for _ in range(3000):  # random payloads behind a plausible header
+        body = bytes(rng.getrandbits(8) for _ in range(rng.randint(0, 300)))
+        packets.append(nn.message(nn.NAT_FRAMEOFDATA, body))
+    for _ in range(3000):  # a valid packet with bytes overwritten (counts, lengths, strings)
+        b = bytearray(good)
+        for _ in range(rng.randint(1, 6)):
+            b[rng.randrange(4, len(b))] = rng.getrandbits(8)
+        packets.append(bytes(b))
+    packets += [bytes(rng.getrandbits(8) for _ in range(rng.randint(0, 64))) for _ in range(1000)]  # raw noise
+    packets += [b"", b"\x07", b"\x07\x00\xff\xff", nn.encode_empty_modeldef(), nn.encode_connect()]
+    big = bytearray(good)
+    struct.pack_into("<i", big, 8, 2**31 - 1)  # a marker-set count that cannot fit
+    packets.append(bytes(big))
+    for packet in packets:
+        decoder.decode(packet)  # must not raise
+    assert decoder.frames + decoder.dropped_total == len(packets)
+    random_only = nn.FrameDecoder((4, 1))
+    for packet in packets[:3000] + packets[6000:]:
+        assert random_only.decode(packet) is None
+    print(f"fuzz: {decoder.dropped_total} of {len(packets)} dropped: {dict(decoder.dropped)}")
+    assert set(decoder.dropped) <= {"truncated", "malformed", "not_a_frame"}
+    assert nn.FrameDecoder(None).decode(good) is None
+    unknown = nn.FrameDecoder((5, 0))
+    assert unknown.decode(good) is None and unknown.dropped == {"unknown_version": 1}
+    for _ in range(500):  # server info: only NatNetError
+        try:
+            nn.decode_server_info(bytes(rng.getrandbits(8) for _ in range(rng.randint(0, 300))))
+        except nn.NatNetError:
+            pass
+
+
+# ---- (d) Y-up -> ENU ----
+def matrix(q_wxyz) -> np.ndarray:
+    w, x, y, z = q_wxyz
+    return np.array([[1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
+                     [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
+                     [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)]])
+
+
+# Motive Y-up (x, y up, z) -> ENU: +90 degrees about x (so Motive's up is ENU's up and its +z is south).
+R_YUP_TO_ENU = np.array([[1.0, 0.0, 0.0], [0.0, 0.0, -1.0], [0.0, 1.0, 0.0]])
+
+
+def test_yup_to_enu_position_and_quaternion():
+    assert np.linalg.det(R_YUP_TO_ENU) == pytest.approx(1.0)
+    np.testing.assert_allclose(R_YUP_TO_ENU @ [0, 1, 0], [0, 0, 1])
+    assert nn.yup_to_enu_position((1.0, 2.0, 3.0)) == (1.0, -3.0, 2.0)
+    rng = np.random.default_rng(3)
+    for _ in range(200):
+        p = rng.normal(size=3)
+        np.testing.assert_allclose(nn.yup_to_enu_position(p), R_YUP_TO_ENU @ p, atol=1e-12)
+        np.testing.assert_allclose(nn.enu_to_yup_position(nn.yup_to_enu_position(p)), p, atol=1e-12)
+        q = rng.normal(size=4)
+        q /= np.linalg.norm(q)  # Motive's (qx, qy, qz, qw)
+        m_motive = matrix((q[3], q[0], q[1], q[2]))
+        q_enu = nn.yup_to_enu_quaternion(q)
+        np.testing.assert_allclose(matrix(q_enu), R_YUP_TO_ENU @ m_motive @ R_YUP_TO_ENU.T, atol=1e-12)
+        np.testing.assert_allclose(nn.enu_to_yup_quaternion(q_enu), q, atol=1e-12)
+    # a known rotation: +90 degrees about Motive's up (y) is +90 degrees of yaw in ENU, nose from east to north
+    h = math.sqrt(0.5)
+    q_enu = nn.yup_to_enu_quaternion((0.0, h, 0.0, h))
+    np.testing.assert_allclose(q_enu, (h, 0.0, 0.0, h), atol=1e-12)
+    np.testing.assert_allclose(matrix(q_enu) @ [1, 0, 0], [0, 1, 0], atol=1e-12)
+    # +90 degrees about Motive's z (ENU south) tips the nose up
+    np.testing.assert_allclose(matrix(nn.yup_to_enu_quaternion((0.0, 0.0, h, h))) @ [1, 0, 0], [0, 0, 1],
+                               atol=1e-12)
+
+
+def test_to_world_normalises_and_flags_unusable_bodies():
+    position, q, valid = nn.to_world(rb(1, (1, 2, 3), (0, 0, 0, -2.0)), "y")
+    assert valid and position == (1.0, -3.0, 2.0) and q == (1.0, 0.0, 0.0, 0.0)
+    position, q, valid = nn.to_world(rb(1, (1, 2, 3), (0.1, 0.2, 0.3, 0.9)), "z")
+    assert valid and position == (1.0, 2.0, 3.0)
+    np.testing.assert_allclose(q, np.array([0.9, 0.1, 0.2, 0.3]) / np.linalg.norm([0.9, 0.1, 0.2, 0.3]))
+    for bad in (rb(1, (1, 2, 3), (0, 0, 0, 1), params=0), rb(1, (math.nan, 0, 0), (0, 0, 0, 1)),
+                rb(1, (0, 0, 0), (0, 0, 0, 0))):
+        assert nn.to_world(bad, "y") == ((0.0, 0.0, 0.0), (1.0, 0.0, 0.0, 0.0), False)
+
+
+# ---- (e) live, inside a private network namespace ----
+LIVE_PY = textwrap.dedent("""
+    import json, math, random, signal, socket, subprocess, sys, time
+    sys.path.insert(0, sys.argv[1])
+    import lcm
+    from netcatch.groundstation import messages, natnet as nn
+    out, latency = sys.argv[2], float(sys.argv[3])
+    url, py = messages.SESSION_URL, sys.executable
+    nclcm = messages.types()
+    lc = lcm.LCM(url)
+    got, beats = [], {}
+    lc.subscribe("NC_MOCAP", lambda ch, data: got.append((time.time_ns() // 1000, data)))
+    def beat(ch, data):
+        hb = nclcm.heartbeat_t.decode(data)
+        beats[hb.process] = hb.detail
+    lc.subscribe("NC_HEARTBEAT", beat)
+
+    def serve(seconds, until=None):
+        end = time.monotonic() + seconds
+        while time.monotonic() < end and not (until and until()):
+            lc.handle_timeout(20)
+
+    def stop(p):
+        p.send_signal(signal.SIGINT)
+        text = p.communicate(timeout=10)[0]
+        return {"code": p.returncode, "stats": json.loads(text.strip().splitlines()[-1]) if text.strip() else None}
+
+    # the wire itself, as any NatNet client sees it
+    raw = nn.multicast_receiver(nn.MULTICAST_GROUP, nn.DATA_PORT)
+    mod = lambda name, *a: subprocess.Popen([py, "-m", "netcatch.groundstation." + name, "--lcm-url", url, *a],
+                                            stdout=subprocess.PIPE, text=True)
+    sim = mod("natnet_sim", "--synthetic", "--rate-hz", "200", "--latency-s", str(latency))
+    client = mod("natnet")
+    serve(15.0, lambda: len(got) >= 20)
+    got.clear()
+    t0 = time.monotonic()
+    # garbage into the data group while the stream runs: each must be counted and dropped
+    tx = nn.multicast_sender("", 0)
+    rng = random.Random(5)
+    valid = nn.encode_frame(nn.Frame(1, [nn.RigidBody(1, (0, 0, 0), (0, 0, 0, 1))]), (4, 1))
+    garbage = [nn.message(7, bytes(rng.getrandbits(8) for _ in range(rng.randint(1, 120)))) for _ in range(10)]
+    garbage += [valid[:-9], valid[:3], nn.encode_frame(nn.Frame(2), (3, 0)), nn.encode_empty_modeldef(), b"\\x07"]
+    garbage += [bytes(rng.getrandbits(8) for _ in range(40)) for _ in range(5)]
+    for i, g in enumerate(garbage):
+        tx.sendto(g, (nn.MULTICAST_GROUP, nn.DATA_PORT))
+        serve(0.05)
+    serve(2.0 - (time.monotonic() - t0))
+    wire = []
+    while (packet := nn.receive(raw)) is not None and len(wire) < 5000:
+        wire.append(packet[0].hex())
+    live = list(got)
+    stats = {"sim": stop(sim), "client": stop(client)}
+    heartbeats = dict(beats)
+
+    log = lcm.EventLog(out + "/recorded.lcmlog", "w", overwrite=True)
+    for t, data in live:
+        log.write_event(t, "NC_MOCAP", data)
+    log.close()
+    serve(0.3)  # what the stopped processes sent last, before listening for the replay
+    got.clear()
+    replay = mod("mocap_replay", out + "/recorded.lcmlog")
+    serve(15.0, lambda: len(got) >= len(live))
+    serve(0.3)
+    stats["replay"] = stop(replay)
+    json.dump({"live": [[t, d.hex()] for t, d in live], "replayed": [[t, d.hex()] for t, d in got],
+               "stats": stats, "heartbeats": heartbeats, "garbage": len(garbage), "wire": wire[-50:]},
+              open(out + "/live.json", "w"))
+""")
+
+
+@pytest.fixture(scope="module")
+def live(tmp_path_factory):
+    if not NAMESPACE:
+        pytest.skip("needs root and unshare for the private network namespace")
+    from netcatch.groundstation import messages
+
+    messages.types()  # the bindings, built here rather than inside the namespace
+    out = tmp_path_factory.mktemp("natnet")
+    script = out / "live.py"
+    script.write_text(LIVE_PY)
+    result = subprocess.run(["unshare", "-n", "sh", "-c", "ip link set lo up && ip route add 224.0.0.0/4 dev lo && "
+                             f"{sys.executable} {script} {REPO} {out} 0.004"], cwd=REPO, capture_output=True,
+                            text=True, timeout=120)
+    assert result.returncode == 0, result.stdout[-3000:] + result.stderr[-3000:]
+    data = json.loads((out / "live.json").read_text())
+    nclcm = messages.types()
+    for key in ("live", "replayed"):
+        data[key] = [(t, nclcm.mocap_frame_t.decode(bytes.fromhex(d))) for t, d in data[key]]
+    return data
+
+
+def test_live_frames_at_200_hz_on_the_circle(live):
+    frames = live["live"]
+    assert len(frames) > 300, len(frames)
+    rx = np.array([t for t, _ in frames], np.float64) * 1e-6
+    rate = (len(frames) - 1) / (rx[-1] - rx[0])
+    numbers = np.array([m.frame_number for _, m in frames])
+    print(f"live: {len(frames)} frames at {rate:.1f} Hz, frame-number steps {np.unique(np.diff(numbers))}")
+    assert 190.0 < rate < 210.0
+    assert np.all(np.diff(numbers) > 0)
+    assert np.mean(np.diff(numbers) == 1) > 0.99
+    for _, m in frames:
+        assert m.num_bodies == 2 and list(m.body_id) == [1, 2] and all(m.tracking_valid)
+        x, y, z = m.position_m[0]
+        angle = 2 * math.pi * m.frame_number / (200.0 * 4.0)  # natnet_sim.circle_pose, after Y-up and back
+        assert (x, y, z) == pytest.approx((math.cos(angle), math.sin(angle), 1.5), abs=2e-6)
+        yaw = angle + math.pi / 2
+        assert list(m.quaternion_wxyz[0]) == pytest.approx([abs(math.cos(yaw / 2)), 0.0, 0.0,
+                                                            math.copysign(1, math.cos(yaw / 2)) * math.sin(yaw / 2)],
+                                                           abs=2e-6)
+        assert tuple(m.position_m[1]) == pytest.approx((1.0, 2.0, 0.5), abs=1e-6)
+        assert m.latency_s == pytest.approx(0.004, abs=1e-6)
+    # utime is the capture time: the subscriber sees each frame a little more than the latency after it
+    delay = rx - np.array([m.utime for _, m in frames]) * 1e-6
+    print(f"live: receive - utime median {1e3 * np.median(delay):.3f} ms, max {1e3 * delay.max():.3f} ms")
+    assert 0.004 <= np.min(delay) and np.median(delay) < 0.004 + 0.005
+
+
+def test_live_wire_is_yup_natnet_41(live):
+    assert live["wire"], "nothing seen on the data group"
+    frames = [nn.decode_frame(bytes.fromhex(p), (4, 1)) for p in live["wire"] if p and p[:4] == "0700" and
+              len(bytes.fromhex(p)) > 200]
+    assert frames
+    for f in frames:
+        assert f.rigid_bodies[0].position[1] == pytest.approx(1.5, abs=1e-6)  # height on Motive's y
+        assert f.skipped["marker_sets"] == 3 and f.skipped["labeled_markers"] == 8
+
+
+def test_live_client_counts_garbage_and_reports(live):
+    stats = live["stats"]
+    for name in ("sim", "client"):
+        assert stats[name]["code"] == 0, stats
+    client = stats["client"]["stats"]
+    assert client["process"] == "mocap"
+    assert client["server"]["name"].startswith("Motive") and client["natnet_version"] == "4.1"
+    assert client["server"]["clock_frequency"] == 10_000_000
+    dropped = {k: v for k, v in client["packets_dropped"].items() if k != "no_version"}
+    assert sum(dropped.values()) == live["garbage"], client
+    assert client["frames_published"] >= len(live["live"])
+    assert client["latency_unknown"] == 0 and client["section_size_mismatches"] == 0
+    assert client["latency_ms"]["median"] == pytest.approx(4.0, abs=1e-3)
+    detail = live["heartbeats"]["mocap"]
+    print("heartbeat:", detail, "| sim:", live["heartbeats"].get("natnet_sim"))
+    assert "NatNet 4.1" in detail and "frames/s" in detail and "dropped" in detail
+
+
+def test_replay_republishes_the_recorded_frames_at_their_pace(live):
+    recorded, replayed = live["live"], live["replayed"]
+    assert [m.frame_number for _, m in replayed] == [m.frame_number for _, m in recorded]
+    assert live["stats"]["replay"]["code"] == 0
+    assert live["stats"]["replay"]["stats"]["frames_published"] == len(recorded)
+    for (_, a), (_, b) in zip(recorded, replayed, strict=True):
+        assert list(a.body_id) == list(b.body_id) and a.latency_s == b.latency_s
+        assert np.array_equal(a.position_m, b.position_m) and np.array_equal(a.quaternion_wxyz, b.quaternion_wxyz)
+    # re-stamped to now with the recorded spacing, and paced like the recording
+    shift = {b.utime - a.utime for (_, a), (_, b) in zip(recorded, replayed, strict=True)}
+    assert len(shift) == 1 and shift.pop() > 0
+    rec_t = np.array([t for t, _ in recorded], np.float64) * 1e-6
+    rep_t = np.array([t for t, _ in replayed], np.float64) * 1e-6
+    assert rep_t[-1] - rep_t[0] == pytest.approx(rec_t[-1] - rec_t[0], rel=0.05)
+    lag = (rep_t - rep_t[0]) - (rec_t - rec_t[0])
+    print(f"replay: pace error median {1e3 * np.median(np.abs(lag)):.3f} ms, max {1e3 * np.abs(lag).max():.3f} ms")
+    assert np.percentile(np.abs(lag), 95) < 0.005
