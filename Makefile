@@ -30,9 +30,9 @@ run: bootstrap header firmware sim_c lcm groundstation
 stress: bootstrap firmware
 	$(VENV)/bin/python -m netcatch.groundstation.stress_link --count 1000 --json build/stress_link.json
 
-# A 10-minute session at full rates (not in CI): losses, memory growth, latency and jitter percentiles.
+# A 10-minute session (100 episodes) at full rates (not in CI): losses, memory growth, latency and jitter percentiles.
 soak: bootstrap header firmware sim_c lcm groundstation
-	$(NETCATCH) gs run --episodes 60 --no-render --out runs/gs/soak
+	$(NETCATCH) gs run --episodes 100 --no-render --out runs/gs/soak
 
 # The SE(3) controller flying the model through waypoints.
 demo: bootstrap

@@ -533,7 +533,7 @@ def receive(s: socket.socket) -> tuple[bytes, int] | None:
     """One datagram and its receive time (utime: the kernel's timestamp, else now), or None when none waits."""
     try:
         data, ancillary, _, _ = s.recvmsg(MAX_PACKET_BYTES + 1, socket.CMSG_SPACE(16))
-    except (BlockingIOError, InterruptedError):
+    except (BlockingIOError, InterruptedError, ConnectionRefusedError):  # (an ICMP error is no datagram)
         return None
     for level, kind, value in ancillary:
         if level == socket.SOL_SOCKET and kind == SO_TIMESTAMPNS and len(value) >= 16:
@@ -582,6 +582,7 @@ class NatNetClient(process.Process):
     tick_hz = 10.0  # connection retries, the frame-rate figure, health
     CONNECT_RETRY_S = 0.25
     STALE_S = 0.5
+    REORDER_FRAMES = 10  # a frame number at most this far behind the last one (within STALE_S) is a late datagram
 
     def __init__(self, args: argparse.Namespace) -> None:
         super().__init__(args.lcm_url)
@@ -663,13 +664,14 @@ class NatNetClient(process.Process):
         self.size_mismatches += frame.size_mismatches
         last = self.last_frame_number
         if last is not None:
-            if frame.frame_number == last or 0 < last - frame.frame_number < 1000:
+            behind = last - frame.frame_number
+            if 0 <= behind <= self.REORDER_FRAMES and now_s - self.last_frame_s < self.STALE_S:
                 self.out_of_order += 1  # a duplicate or a late datagram: the newer frame is already out
                 return
-            if frame.frame_number > last + 1:
-                self.frame_gaps += frame.frame_number - last - 1
-            elif frame.frame_number < last:
-                self.restarts += 1  # Motive restarted its frame counter (new take, playback loop)
+            if behind < 0:
+                self.frame_gaps += -behind - 1
+            else:
+                self.restarts += 1  # Motive restarted its frame counter (new take, playback loop, restart)
         self.last_frame_number = frame.frame_number
         self.last_frame_s = now_s
         if self.outage.drops():

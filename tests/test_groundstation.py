@@ -357,3 +357,22 @@ def test_bad_inputs_at_the_edges_are_named_and_leave_nothing(tmp_path):
         assert result.returncode == 1, (extra, result.stderr)
         assert message in result.stderr, (extra, result.stderr)
         assert not out.exists(), extra
+
+
+@pytest.mark.skipif(not NAMESPACE or shutil.which("qemu-system-arm") is None,
+                    reason="needs root, unshare and qemu-system-arm")
+def test_qemu_target_flies_an_episode(built, tmp_path):
+    """`--target qemu`: the Cortex-M4F build of the link firmware under qemu-system-arm (its UART carried to TCP)
+    is the flight computer of a whole episode."""
+    out = tmp_path / "qemu"
+    result = subprocess.run([sys.executable, "-m", "netcatch.cli", "gs", "run", "--target", "qemu", "--episodes", "1",
+                             "--evader", "hover", "--no-render", "--out", str(out)], cwd=REPO, capture_output=True,
+                            text=True, timeout=600)
+    assert result.returncode == 0, result.stdout[-3000:] + result.stderr[-3000:]
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["episodes"][0]["outcome"] in analyse.OUTCOMES
+    assert summary["processes"]["processes"]["firmware"]["exit_code"] == 0
+    assert "m4f" in (out / "processes" / "firmware.log").read_text()  # the M4F build's boot line (semihosting)
+    assert summary["channels"]["NC_POLICY_IO"]["messages"] > 100
+    assert summary["timing"]["mocap_to_command_ms"]["n"] > 50
+    print("qemu session:", analyse.console_summary(summary))

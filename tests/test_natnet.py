@@ -19,6 +19,7 @@ import struct
 import subprocess
 import sys
 import textwrap
+import time
 from pathlib import Path
 
 import numpy as np
@@ -350,7 +351,36 @@ LIVE_PY = textwrap.dedent("""
     serve(15.0, lambda: len(got) >= len(live))
     serve(0.3)
     stats["replay"] = stop(replay)
-    json.dump({"live": [[t, d.hex()] for t, d in live], "replayed": [[t, d.hex()] for t, d in got],
+    replayed = list(got)
+
+    # --from-truth: one frame per NC_VEHICLE_TRUTH, sent latency later; SIGUSR2 to the client: a 0.1 s outage
+    sim = mod("natnet_sim", "--from-truth", "--latency-s", "0.003")
+    client = mod("natnet", "--dropout-s", "0.1")
+    truths, n = [], 0
+    def publish_truth():
+        global n
+        t = nclcm.vehicle_truth_t()
+        t.utime, t.seq = time.time_ns() // 1000, n
+        yaw = 0.01 * n
+        t.position_m = [1.0 + 0.001 * n, -2.0, 0.75]
+        t.quaternion_wxyz = [math.cos(yaw / 2), 0.0, 0.0, math.sin(yaw / 2)]
+        lc.publish("NC_VEHICLE_TRUTH", t.encode())
+        truths.append((t.utime, t.position_m, t.quaternion_wxyz))
+        n += 1
+    got.clear()
+    next_t = time.monotonic()
+    while len(truths) < 3000 and len(got) < 350:
+        publish_truth()
+        if len(got) >= 20 and not any(k == "usr2" for k in beats):
+            client.send_signal(signal.SIGUSR2)
+            beats["usr2"] = len(truths)
+        next_t += 0.005
+        serve(max(0.0, next_t - time.monotonic()))
+    serve(0.2)
+    stats["truth_sim"], stats["truth_client"] = stop(sim), stop(client)
+    json.dump({"live": [[t, d.hex()] for t, d in live], "replayed": [[t, d.hex()] for t, d in replayed],
+               "truth": [[t, list(p), list(q)] for t, p, q in truths],
+               "from_truth": [[t, d.hex()] for t, d in got],
                "stats": stats, "heartbeats": heartbeats, "garbage": len(garbage), "wire": wire[-50:]},
               open(out + "/live.json", "w"))
 """)
@@ -372,7 +402,7 @@ def live(tmp_path_factory):
     assert result.returncode == 0, result.stdout[-3000:] + result.stderr[-3000:]
     data = json.loads((out / "live.json").read_text())
     nclcm = messages.types()
-    for key in ("live", "replayed"):
+    for key in ("live", "replayed", "from_truth"):
         data[key] = [(t, nclcm.mocap_frame_t.decode(bytes.fromhex(d))) for t, d in data[key]]
     return data
 
@@ -449,3 +479,85 @@ def test_replay_republishes_the_recorded_frames_at_their_pace(live):
     lag = (rep_t - rep_t[0]) - (rec_t - rec_t[0])
     print(f"replay: pace error median {1e3 * np.median(np.abs(lag)):.3f} ms, max {1e3 * np.abs(lag).max():.3f} ms")
     assert np.percentile(np.abs(lag), 95) < 0.005
+
+
+def test_from_truth_frames_are_the_vehicle_truth_at_capture_time(live):
+    truth, frames = live["truth"], live["from_truth"]
+    assert len(frames) > 300, len(frames)
+    index = [round((m.position_m[0][0] - 1.0) / 0.001) for _, m in frames]  # the truth's x says which it was
+    assert len({m.frame_number - i for (_, m), i in zip(frames, index, strict=True)}) == 1  # one frame per truth
+    for (_, m), i in zip(frames, index, strict=True):
+        utime, position, q = truth[i]
+        assert m.num_bodies == 1 and m.body_id[0] == 1 and m.tracking_valid[0]
+        np.testing.assert_allclose(m.position_m[0], position, atol=1e-6)
+        np.testing.assert_allclose(m.quaternion_wxyz[0], np.copysign(1.0, q[0]) * np.asarray(q), atol=1e-6)
+        assert m.latency_s >= 0.003
+        # the capture time is the truth's: off by the loopback transit and the stamp-to-send time only, even where
+        # the simulator was late (latency_s then says so)
+        assert abs(m.utime - utime) < 2000, (m.utime - utime)
+    numbers = np.array([m.frame_number for _, m in frames])
+    steps = np.diff(numbers)
+    assert np.all(steps > 0)
+    # the SIGUSR2 outage: one hole of about 0.1 s (20 frames) in an otherwise complete sequence
+    assert 15 <= steps.max() <= 26 and np.sum(steps > 1) == 1, np.unique(steps, return_counts=True)
+    client = live["stats"]["truth_client"]["stats"]
+    assert 14 <= client["frames_in_outages"] <= 25 and client["frame_gaps"] == 0
+    offsets = np.array([m.utime - truth[i][0] for (_, m), i in zip(frames, index, strict=True)])
+    lat = np.array([m.latency_s for _, m in frames])
+    assert np.median(lat) < 0.003 + 0.001 and np.percentile(lat, 95) < 0.003 + 0.005
+    assert np.median(np.abs(offsets)) < 300
+    print(f"from truth: latency median {1e3 * np.median(lat):.3f} ms (3 ms modelled), utime - truth utime "
+          f"median {np.median(offsets):.0f} us, max {offsets.max():.0f} us")
+
+
+def write_mocap_log(path: Path, n: int, nclcm, period_us: int = 5000) -> list:
+    import lcm
+
+    log = lcm.EventLog(str(path), "w", overwrite=True)
+    frames = []
+    for i in range(n):
+        m = nclcm.mocap_frame_t()
+        m.utime, m.seq, m.frame_number, m.latency_s = 1_000_000 + i * period_us, i, 500 + i, 0.003
+        m.num_bodies, m.body_id, m.position_m = 1, [1], [[0.1 * i, 0.0, 1.0]]
+        m.quaternion_wxyz, m.tracking_valid = [[1.0, 0.0, 0.0, 0.0]], [True]
+        log.write_event(m.utime + 3000, "NC_MOCAP", m.encode())
+        log.write_event(m.utime + 3100, "NC_OTHER", b"ignored")
+        frames.append(m)
+    log.write_event(2_000_000_000, "NC_MOCAP", b"\x00" * 12)  # malformed: counted, skipped
+    log.close()
+    return frames
+
+
+def test_replay_reads_damaged_logs_and_loops(tmp_path):
+    import signal as signal_mod
+
+    from netcatch.groundstation import messages, mocap_replay
+
+    nclcm = messages.types()
+    path = tmp_path / "m.lcmlog"
+    frames = write_mocap_log(path, 20, nclcm)
+    got, malformed, ending = mocap_replay.read_frames(str(path), "NC_MOCAP", nclcm)
+    assert [m.frame_number for _, m in got] == [m.frame_number for m in frames] and malformed == 1
+    assert ending == "end of log"
+    cut = tmp_path / "cut.lcmlog"
+    cut.write_bytes(path.read_bytes()[: path.stat().st_size // 2 + 7])
+    part, _, _ = mocap_replay.read_frames(str(cut), "NC_MOCAP", nclcm)
+    assert 5 < len(part) < 20 and [m.frame_number for _, m in part] == [m.frame_number for m in frames][: len(part)]
+
+    previous = signal_mod.getsignal(signal_mod.SIGUSR2)
+    try:
+        proc = mocap_replay.MocapReplay(mocap_replay.argparse.Namespace(
+            lcm_url="memq://", params=None, log=str(path), channel="NC_MOCAP", loop=True, start_delay_s=0.0,
+            dropout_at=None, dropout_s=0.2))
+    finally:
+        signal_mod.signal(signal_mod.SIGUSR2, previous)
+    out = []
+    proc.lc.subscribe("NC_MOCAP", lambda ch, data: out.append(nclcm.mocap_frame_t.decode(data)))
+    deadline = time.monotonic() + 5.0
+    while len(out) < 45 and time.monotonic() < deadline:
+        proc.poll(time.monotonic())
+        proc.lc.handle_timeout(1)
+    assert [m.frame_number for m in out[:45]] == ([m.frame_number for m in frames] * 3)[:45]
+    utimes = np.array([m.utime for m in out[:45]])
+    assert set(np.diff(utimes)) == {5000}  # the loop goes on one recorded period after the last frame
+    assert [m.seq for m in out[:45]] == list(range(45)) and proc.loops == 2

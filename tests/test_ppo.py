@@ -138,6 +138,21 @@ def test_checkpoint_round_trip_and_exact_resume(params, tmp_path):
         train.train(cfg, "small", run, resume=False, seed=0, p=params, max_iterations=1, show_progress=False)
 
 
+def test_init_from_carries_the_networks_into_a_new_run(params, tmp_path):
+    cfg = smoke_cfg()
+    train.train(cfg, "small", tmp_path / "a", resume=False, seed=0, p=params, max_iterations=1, show_progress=False)
+    _, _, source = train.load_run(tmp_path / "a" / train.CHECKPOINT_NAME, params)
+    b = train.train(cfg, "small", tmp_path / "b", resume=False, seed=5, p=params, max_iterations=0,
+                    show_progress=False, init_from=tmp_path / "a" / train.CHECKPOINT_NAME)
+    for x, y in zip(jax.tree_util.tree_leaves(b.params), jax.tree_util.tree_leaves(source.params), strict=True):
+        np.testing.assert_array_equal(np.asarray(x), np.asarray(y))
+    assert int(b.iteration) == 0
+    other = train.TrainConfig(**{**cfg.__dict__, "ppo": cfg.ppo.replace(hidden=(16, 16))})
+    with pytest.raises(checkpoint.CheckpointError, match="cannot start"):
+        train.train(other, "small", tmp_path / "c", resume=False, seed=0, p=params, max_iterations=0,
+                    show_progress=False, init_from=tmp_path / "a" / train.CHECKPOINT_NAME)
+
+
 def test_broken_checkpoints_name_the_problem(params, tmp_path):
     cfg = smoke_cfg()
     run = tmp_path / "run"

@@ -72,6 +72,15 @@ CONFIGS = {
                        0.25, 0.25, eval_every_iterations=100, eval_episodes=500, checkpoint_every_iterations=20,
                        imitation=imitation.ImitationConfig("pp", "apf", episodes_per_pairing=1024, fit_steps=8000,
                                                            batch_size=4096, learning_rate=1e-3)),
+    # Fine-tuning a trained run (--init-from, e.g. the shipped policies/small.ckpt) with the pursuer meeting the
+    # heuristic evaders twice as often: the cpu run's pursuer fell from 43 % to 16 % against APF while it
+    # co-evolved with the learned evader (docs/results.md). Same networks, no warm start (the weights come in).
+    "cpu_finetune": TrainConfig("cpu_finetune", PAPER_PPO.replace(rollout_steps=64, total_env_steps=100_000_000,
+                                                                  epochs=4, minibatches=4, hidden=(64, 64),
+                                                                  entropy_coef=0.0, log_std_init=-1.5,
+                                                                  log_std_max=-1.0),
+                                0.5, 0.25, eval_every_iterations=100, eval_episodes=500,
+                                checkpoint_every_iterations=20),
     "smoke": TrainConfig("smoke", PAPER_PPO.replace(num_envs=64, rollout_steps=16, total_env_steps=64 * 16 * 4,
                                                     epochs=2, minibatches=2, hidden=(32, 32), snapshot_pool_size=2,
                                                     snapshot_every_iterations=1),
@@ -212,8 +221,19 @@ def flat_metrics(m: dict[str, typing.Any]) -> dict[str, float]:
     return out
 
 
+def init_from_run(state: ppo.TrainState, cfg: TrainConfig, arena: str, source: Path,
+                  p: params_mod.Params) -> ppo.TrainState:
+    """A fresh TrainState carrying another run's networks and optimiser state (same sizes, same arena)."""
+    meta, src_cfg, src = load_run(source, p)
+    if src_cfg.ppo.hidden != cfg.ppo.hidden or meta["arena"] != arena:
+        raise checkpoint.CheckpointError(f"{source}: networks {src_cfg.ppo.hidden} in the {meta['arena']} arena "
+                                         f"cannot start '{cfg.name}' ({cfg.ppo.hidden}) in {arena}")
+    return state.replace(params=src.params, opt_state=src.opt_state)
+
+
 def train(cfg: TrainConfig, arena: str, out: Path, resume: bool, seed: int, p: params_mod.Params,
-          max_iterations: int | None = None, show_progress: bool = True) -> ppo.TrainState:
+          max_iterations: int | None = None, show_progress: bool = True,
+          init_from: Path | None = None) -> ppo.TrainState:
     import jax
     from tqdm import tqdm
 
@@ -229,7 +249,11 @@ def train(cfg: TrainConfig, arena: str, out: Path, resume: bool, seed: int, p: p
         if ckpt.exists():
             raise checkpoint.CheckpointError(f"{ckpt} exists: pass --resume to continue it, or another --out")
         state = init(jax.random.PRNGKey(seed))
-        if cfg.imitation is not None:
+        if init_from is not None:
+            state = init_from_run(state, cfg, arena, init_from, p)
+            (out / "init_from.txt").parent.mkdir(parents=True, exist_ok=True)
+            (out / "init_from.txt").write_text(f"{init_from}\n")
+        elif cfg.imitation is not None:
             state = imitation.warm_start(state, cfg.ppo.hidden, p, arena, cfg.imitation, seed,
                                          log=lambda m: print(m, file=sys.stderr) if show_progress else None)
     out.mkdir(parents=True, exist_ok=True)
@@ -280,10 +304,15 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--iterations", type=int, default=None, help="stop after this many more iterations")
     parser.add_argument("--params", type=Path, default=None, help="parameter file (default: params.toml)")
+    parser.add_argument("--init-from", type=Path, default=None,
+                        help="start from another run's networks and optimiser state (e.g. policies/small.ckpt)")
     args = parser.parse_args(argv)
     try:
         p = params_mod.load(args.params)
-        train(CONFIGS[args.config], args.arena, args.out, args.resume, args.seed, p, args.iterations)
+        if args.init_from is not None and args.resume:
+            raise checkpoint.CheckpointError("--init-from starts a new run; --resume continues one: pick one")
+        train(CONFIGS[args.config], args.arena, args.out, args.resume, args.seed, p, args.iterations,
+              init_from=args.init_from)
     except (params_mod.ParamsError, checkpoint.CheckpointError) as err:
         print(f"netcatch train: error: {err}", file=sys.stderr)
         return 2
