@@ -96,7 +96,7 @@ class FcLinkProcess(process.Process):
         self.request_seq_sent = -1
         self.last_control_s = 0.0
         self.last_input_utime = 0
-        self.pending: tuple[int, int, list[tuple[int, bytes]]] | None = None
+        self.pending: dict[int, tuple[int, int, list[tuple[int, bytes]]]] = {}
         self.command: dict[str, float] | None = None
         self.fc_status: dict[str, float] | None = None
         self.sent_states = self.skipped_invalid = self.skipped_hold = self.send_errors = self.replies = 0
@@ -160,10 +160,15 @@ class FcLinkProcess(process.Process):
         if not all(math.isfinite(x) for x in values):
             raise ValueError("non-finite estimate")
         self.last_input_utime = msg.utime
+        counter = self.counters.get("GS_OWN_POSITION", 0) % 256  # the five state frames share it
         payloads = [self.encode(name, values) for name, values in state_frames(msg, self.evader)]
-        # The reply can arrive before the last send() returns: record what is pending first.
+        # The reply can arrive before the last send() returns: record what is pending first. The firmware echoes
+        # the counter of the state each step flew on (FC_STATUS INPUT_COUNTER), which pairs reply and input even
+        # when a late state meets a timer step.
         with self.lock:
-            self.pending = (msg.last_mocap_utime, process.utime_now(), payloads)
+            self.pending[counter % 128] = (msg.last_mocap_utime, process.utime_now(), payloads)
+            while len(self.pending) > 8:
+                self.pending.pop(next(iter(self.pending)))
         for payload in payloads:
             self.send(*payload)
         self.sent_states += 1
@@ -194,8 +199,8 @@ class FcLinkProcess(process.Process):
         command, self.command = self.command, None
         if command is None:
             return
-        with self.lock:
-            pending, self.pending = self.pending, None  # a timer step of the firmware answers no new state
+        with self.lock:  # None: a step on a state already answered (a timer step of the firmware)
+            pending = self.pending.pop(int(status["INPUT_COUNTER"]), None)
         io = self.message("NC_POLICY_IO")
         if pending is not None:
             io.input_utime, io.sent_utime, sent = pending

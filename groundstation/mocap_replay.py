@@ -64,12 +64,15 @@ class MocapReplay(process.Process):
         self.outage = natnet.Outage(args.dropout_at, args.dropout_s)
         signal.signal(signal.SIGUSR2, lambda *_: self.outage.start())
         self.index = self.loops = self.published = 0
-        self.shift_us = process.utime_now() + round(args.start_delay_s * 1e6) - times[0]
+        self.start_delay_us = round(args.start_delay_s * 1e6)
+        self.shift_us: int | None = None  # log time -> now, fixed when the loop first asks (not during start-up)
         self.detail = f"replaying {len(self.frames)} frames of {args.log}"
 
     def due_utime(self) -> int | None:
         if self.index >= len(self.frames):
             return None
+        if self.shift_us is None:
+            self.shift_us = process.utime_now() + self.start_delay_us - self.frames[0][0]
         return self.frames[self.index][0] + self.shift_us
 
     def wake_at(self) -> float | None:
@@ -80,11 +83,11 @@ class MocapReplay(process.Process):
         now = process.utime_now()
         while (due := self.due_utime()) is not None and due <= now:
             recorded = self.frames[self.index][1]
-            utime = recorded.utime + self.shift_us
+            utime = recorded.utime + due - self.frames[self.index][0]
             self.index += 1
             if self.index == len(self.frames) and self.loop:
                 self.index, self.loops = 0, self.loops + 1
-                self.shift_us += self.span_us
+                self.shift_us = typing.cast(int, self.shift_us) + self.span_us
             if self.outage.drops():
                 continue
             msg = self.message("NC_MOCAP")

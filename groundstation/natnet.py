@@ -256,6 +256,17 @@ def encode_frame(frame: Frame, version: Version, precision_timestamp: bool | Non
     return message(NAT_FRAMEOFDATA, bytes(out))
 
 
+def restamp(packet: bytes, version: Version, mid_exposure: int, data_received: int, transmit: int,
+            precision_timestamp: bool | None = None) -> bytes:
+    """An encode_frame packet (same version and precision_timestamp) with its three high-resolution stamps
+    rewritten: a server stamps the transmit time last, just before the packet goes."""
+    precision = precision_timestamp if precision_timestamp is not None else version >= (4, 1)
+    at = len(packet) - EOD_BYTES - _PARAMS.size - (PRECISION_BYTES if precision else 0) - 24
+    out = bytearray(packet)
+    struct.pack_into("<QQQ", out, at, mid_exposure, data_received, transmit)
+    return bytes(out)
+
+
 def encode_server_info(info: ServerInfo) -> bytes:
     """NAT_SERVERINFO: the 3.0+ sSender_Server layout when a clock frequency is given, else the bare sSender."""
     name = info.name.encode()[:255]
@@ -582,6 +593,7 @@ class NatNetClient(process.Process):
     tick_hz = 10.0  # connection retries, the frame-rate figure, health
     CONNECT_RETRY_S = 0.25
     STALE_S = 0.5
+    RECONNECT_S = 2.0
     REORDER_FRAMES = 10  # a frame number at most this far behind the last one (within STALE_S) is a late datagram
 
     def __init__(self, args: argparse.Namespace) -> None:
@@ -647,8 +659,6 @@ class NatNetClient(process.Process):
         self.server = info
         if self.forced_version is None:
             self.decoder.version = info.version  # an unsupported one: its frames are counted unknown_version
-        if self.forced_clock is None and info.clock_frequency is None:
-            self.detail = "the server did not send its clock frequency: latency unknown (--clock-frequency)"
 
     @property
     def clock_frequency(self) -> float:
@@ -709,6 +719,8 @@ class NatNetClient(process.Process):
     def tick(self, now_s: float) -> None:
         if self.server is None and now_s - self.last_connect_s >= self.CONNECT_RETRY_S:
             self.send_connect(now_s)
+        elif now_s - self.last_frame_s > self.RECONNECT_S and now_s - self.last_connect_s >= self.RECONNECT_S:
+            self.send_connect(now_s)  # a silent server may have restarted (perhaps with another version): ask again
         t0, n0 = self.rate_window
         if now_s - t0 >= 1.0:
             self.frames_per_s = (self.decoder.frames - n0) / (now_s - t0)
@@ -723,7 +735,8 @@ class NatNetClient(process.Process):
         version = "NatNet ?" if v is None else f"NatNet {v[0]}.{v[1]}" + (" (forced)" if self.forced_version else "")
         self.detail = (f"{server}, {version}, {self.frames_per_s:.1f} frames/s, {self.decoder.dropped_total} "
                        f"dropped" + (f" (last: {self.decoder.last_error})" if self.decoder.dropped_total else "")
-                       + (f", {self.outage.frames} in outages" if self.outage.frames else ""))
+                       + (f", {self.outage.frames} in outages" if self.outage.frames else "")
+                       + (", latency unknown (no clock frequency)" if self.clock_frequency <= 0 else ""))
 
     @property
     def messages_dropped(self) -> int:

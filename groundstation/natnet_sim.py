@@ -132,10 +132,16 @@ class NatNetSim(process.Process):
         frame.stamp_camera_mid_exposure = self.ticks(capture_utime)
         return frame
 
-    def transmit(self, frame: natnet.Frame, now_utime: int) -> None:
-        frame.stamp_transmit = max(self.ticks(now_utime), frame.stamp_camera_mid_exposure)
-        frame.stamp_data_received = (frame.stamp_camera_mid_exposure + frame.stamp_transmit) // 2
-        self.last_packet = natnet.encode_frame(frame, self.version)
+    def transmit(self, frame: natnet.Frame, relative_mid_exposure: bool = False) -> None:
+        """Encode, then stamp the transmit time (and, --synthetic, the mid-exposure latency_s before it) at the
+        last moment, as a server does."""
+        packet = natnet.encode_frame(frame, self.version)
+        now = self.ticks(process.utime_now())
+        mid = now - round(self.latency_s * self.clock_frequency) if relative_mid_exposure \
+            else frame.stamp_camera_mid_exposure
+        frame.stamp_camera_mid_exposure, frame.stamp_transmit = mid, max(now, mid)
+        frame.stamp_data_received = (mid + frame.stamp_transmit) // 2
+        self.last_packet = natnet.restamp(packet, self.version, mid, frame.stamp_data_received, frame.stamp_transmit)
         try:
             self.data_socket.sendto(self.last_packet, (self.group, self.data_port))
             self.frames_sent += 1
@@ -150,9 +156,8 @@ class NatNetSim(process.Process):
         position, q = circle_pose(self.frame_number, self.rate_hz, self.centre, self.radius_m, self.period_s)
         bodies = [self.body(PURSUER_BODY_ID, position, q), self.body(STATIC_BODY_ID, STATIC_BODY_ENU, (1, 0, 0, 0))]
         frame = self.frame(bodies, now)
-        frame.stamp_camera_mid_exposure = self.ticks(now) - round(self.latency_s * self.clock_frequency)
         frame.timestamp = self.frame_number / self.rate_hz
-        self.transmit(frame, now)
+        self.transmit(frame, relative_mid_exposure=True)
 
     def on_truth(self, truth: typing.Any) -> None:
         self.frame_number += 1
@@ -200,7 +205,7 @@ class NatNetSim(process.Process):
             self.answer(packet, address)
         now = process.utime_now()
         while self.queue and self.queue[0][0] <= now:
-            self.transmit(self.queue.popleft()[1], now)
+            self.transmit(self.queue.popleft()[1])
         if self.frames_sent and not self.send_errors:
             self.detail = (f"NatNet {self.version[0]}.{self.version[1]} to {self.group}:{self.data_port}, "
                            f"{self.frames_sent} frames" + (" (synthetic)" if self.synthetic else ""))

@@ -104,7 +104,7 @@ def process_commands(args: argparse.Namespace, paths: dict[str, Path], out: Path
                        "--coast-timeout-s", str(g.estimator_coast_timeout_s),
                        "--position-noise-m", str(max(g.mocap_position_noise_m, 1e-5))]),
         ("vehicle", vehicle),
-        ("mocap", mocap),
+        *mocap_commands(args, mocap, common, g),
         ("evader", python_module("evader") + common + ["--evader", str(paths["evader"]) if args.evader not in
                                                        ("hover", "apf") else args.evader, "--arena", args.arena]),
         ("fc_link", python_module("fc_link") + common + ["--can-interface", "serial", "--can-channel",
@@ -133,6 +133,28 @@ def rss_kb(pid: int) -> int | None:
     except (OSError, ValueError, IndexError):
         pass
     return None
+
+
+def mocap_commands(args: argparse.Namespace, simulated: list[str], common: list[str],
+                   g: params_mod.GroundstationParams) -> list[tuple[str, list[str]]]:
+    """The mocap source (`--mocap`): sim (from the vehicle's truth), natnet (a NatNet stand-in fed by the vehicle,
+    streaming to the NatNet client: the lab's data path, dry), natnet:ADDR (a real Motive server; needs
+    --host-network) or replay:LOG (the NC_MOCAP frames of a log at their recorded pace)."""
+    kind, _, arg = args.mocap.partition(":")
+    dropout = ["--dropout-s", str(args.mocap_dropout_s)]
+    if kind == "sim" and not arg:
+        return [("mocap", simulated)]
+    if kind == "natnet" and not arg:
+        return [("natnet_sim", python_module("natnet_sim") + common +
+                 ["--from-truth", "--position-noise-m", str(g.mocap_position_noise_m), "--seed", str(args.seed)]),
+                ("mocap", python_module("natnet") + common + dropout)]
+    if kind == "natnet":
+        return [("mocap", python_module("natnet") + common + ["--server-address", arg] + dropout)]
+    if kind == "replay" and arg:
+        if not Path(arg).is_file():
+            raise ValueError(f"--mocap replay:{arg}: no such log")
+        return [("mocap", python_module("mocap_replay") + common + [str(Path(arg).resolve())] + dropout)]
+    raise ValueError(f"--mocap {args.mocap!r}: expected sim, natnet, natnet:ADDR or replay:LOG")
 
 
 def firmware_command(args: argparse.Namespace, paths: dict[str, Path], out: Path) -> list[str]:
@@ -359,6 +381,9 @@ def parser() -> argparse.ArgumentParser:
                     help="fly a randomised airframe (model mismatch for the RMSE analysis)")
     ap.add_argument("--params", default=None, help="parameter file (default: params.toml)")
     ap.add_argument("--host-network", action="store_true", help="use the machine's network, not a namespace")
+    ap.add_argument("--mocap", default="sim", help="mocap source: sim (default), natnet (a NatNet stand-in fed by "
+                                                   "the vehicle, through the NatNet client), natnet:ADDR (a real "
+                                                   "Motive server), replay:LOG")
     ap.add_argument("--lcm-url", default=None, help=f"LCM URL (default: {messages.SESSION_URL})")
     ap.add_argument("--firmware-port", type=int, default=FIRMWARE_PORT)
     ap.add_argument("--no-render", action="store_true", help="skip the PNGs")
@@ -383,6 +408,7 @@ def main(argv: list[str] | None = None) -> int:
     try:
         params = params_mod.load(args.params)
         parse_injections(args.inject)
+        mocap_commands(args, [], [], params.groundstation)  # a bad --mocap fails here, before anything starts
         if args.inside:
             return run_processes(args, process_commands(args, prepare_paths(args), out), out)
         print("gs: building what the session needs", flush=True)

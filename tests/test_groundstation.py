@@ -376,3 +376,22 @@ def test_qemu_target_flies_an_episode(built, tmp_path):
     assert summary["channels"]["NC_POLICY_IO"]["messages"] > 100
     assert summary["timing"]["mocap_to_command_ms"]["n"] > 50
     print("qemu session:", analyse.console_summary(summary))
+
+
+@pytest.mark.skipif(not NAMESPACE, reason="needs root and unshare")
+def test_natnet_mocap_source_flies_an_episode(built, tmp_path):
+    """`--mocap natnet`: the lab's data path dry — a NatNet stand-in fed by the vehicle multicasts NatNet frames on
+    239.255.42.99:1511 and the NatNet client publishes them as NC_MOCAP; the episode flies on them."""
+    out = tmp_path / "natnet"
+    result = subprocess.run([sys.executable, "-m", "netcatch.cli", "gs", "run", "--mocap", "natnet", "--episodes", "1",
+                             "--evader", "hover", "--no-render", "--out", str(out)], cwd=REPO, capture_output=True,
+                            text=True, timeout=600)
+    assert result.returncode == 0, result.stdout[-3000:] + result.stderr[-3000:]
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["episodes"][0]["outcome"] in analyse.OUTCOMES
+    assert summary["episodes"][0]["outcome"] != "aborted", summary["episodes"]
+    processes = summary["processes"]["processes"]
+    assert {"natnet_sim", "mocap"} <= set(processes) and all(p["exit_code"] == 0 for p in processes.values())
+    client = processes["mocap"]["final_stats"]  # the NatNet client stood in for the source
+    assert client["natnet_version"] and client["frames_published"] > 100
+    assert summary["channels"]["NC_MOCAP"]["rate_hz"] > 150

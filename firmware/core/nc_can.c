@@ -119,6 +119,7 @@ int nc_can_receive(nc_can_rx *rx, nc_fc *fc, const nc_can_frame *f)
     if (rx->pending_mask == 0x1Fu) {
         rx->pending_mask = 0;
         rx->states_completed++;
+        rx->state_counter = counter;
         nc_fc_input(fc, s);
     }
     return 1;
@@ -150,6 +151,8 @@ void nc_can_status_frame(const nc_fc *fc, const nc_can_rx *rx, uint16_t heartbea
     nc_can_put(f->data, NC_CAN_FC_STATUS_MODE_START, NC_CAN_FC_STATUS_MODE_LENGTH, fc->mode);
     nc_can_put(f->data, NC_CAN_FC_STATUS_FAULTS_START, NC_CAN_FC_STATUS_FAULTS_LENGTH, fc->faults & 0xFFu);
     nc_can_put(f->data, NC_CAN_FC_STATUS_SELFTEST_OK_START, 1, fc->selftest_ok ? 1 : 0);
+    nc_can_put(f->data, NC_CAN_FC_STATUS_INPUT_COUNTER_START, NC_CAN_FC_STATUS_INPUT_COUNTER_LENGTH,
+               rx->state_counter & 0x7Fu);
     nc_can_put(f->data, NC_CAN_FC_STATUS_HEARTBEAT_START, NC_CAN_FC_STATUS_HEARTBEAT_LENGTH, heartbeat);
     nc_can_put(f->data, NC_CAN_FC_STATUS_RX_DROPPED_START, NC_CAN_FC_STATUS_RX_DROPPED_LENGTH,
                dropped > 255 ? 255 : dropped);

@@ -20,6 +20,7 @@ typedef struct {
     int16_t last_counter[6];  /* per GS frame (state frames and control), -1 before the first */
     uint8_t pending_mask;     /* state frames of the pending counter value received so far */
     uint8_t pending_counter;
+    uint8_t state_counter;    /* counter value of the last complete state (echoed in FC_STATUS INPUT_COUNTER) */
     nc_fc_state pending;
 } nc_can_rx;
 
