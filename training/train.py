@@ -17,6 +17,8 @@ Configurations:
   with the paper's entropy bonus and a std allowed up to e^1 the pursuer's std went to the cap
   within 2e6 steps, the stochastic policy caught 60 % of its training episodes by saturating tanh
   at random, and the deployed deterministic policy tanh(mean) crashed 97 % of episodes against Hover.
+- `cpu_finetune`: the `cpu` networks continued from another run (`--init-from CKPT`), the pursuer meeting
+  Hover/APF in half of the environments, 1e8 steps (tried once: no gain against APF; docs/training.md).
 - `smoke`: a few iterations of a tiny configuration, for tests (well under 2 minutes).
 
 RUN_DIR receives metrics.csv (one row per iteration), eval.csv (periodic evaluation against the
