@@ -114,6 +114,16 @@ def test_c_command_frame_equals_cantools(db):
         assert decoded["THRUST"] == pytest.approx(thrust, abs=0.01) and decoded["MOTORS_ENABLED"] == motors
 
 
+def test_c_status_frame_equals_cantools(db):
+    for mode, faults, selftest, heartbeat, dropped, input_counter, counter in (
+            (1, 0, 1, 1234, 0, 77, 5), (2, 0x21, 1, 65535, 300, 200, 255), (4, 0x10, 0, 0, 7, 0, 0)):
+        out = subprocess.run([TOOL, "status", *map(str, (mode, faults, selftest, heartbeat, dropped, input_counter,
+                                                         counter))], capture_output=True, text=True, check=True)
+        values = {"MODE": mode, "FAULTS": faults, "SELFTEST_OK": selftest, "HEARTBEAT": heartbeat,
+                  "RX_DROPPED": min(dropped, 255), "INPUT_COUNTER": input_counter % 128}
+        assert bytes.fromhex(out.stdout.strip()) == frames.encode(db, "FC_STATUS", values, counter)
+
+
 def test_random_frames_never_crash_the_sanitised_codec(db, tmp_path):
     """A fuzz smoke: 20,000 random frames (ids around the GS range, any length, any bytes) through the
     ASan/UBSan build of the codec; nothing valid by chance reaches the runtime unnoticed."""

@@ -157,3 +157,86 @@ def test_udpm_multicast_across_processes_in_a_private_namespace(nclcm, tmp_path)
     assert out.returncode == 0, out.stderr
     received, gaps, malformed = (int(x) for x in out.stdout.split())
     assert (received, gaps, malformed) == (1000, 0, 0)
+
+
+ROUND_TRIP_C = """
+#include <stdio.h>
+#include <stdlib.h>
+#include <string.h>
+%(includes)s
+/* Decode stdin as the named type, encode it again to stdout: the bytes must come back unchanged. */
+#define ROUND_TRIP(T) if (strcmp(argv[1], #T) == 0) { \\
+        nclcm_##T m; \\
+        if (nclcm_##T##_decode(in, 0, n, &m) != n) return 3; \\
+        int size = nclcm_##T##_encoded_size(&m); \\
+        void *out = malloc((size_t)size); \\
+        if (nclcm_##T##_encode(out, 0, size, &m) != size) return 4; \\
+        fwrite(out, 1, (size_t)size, stdout); \\
+        free(out); \\
+        nclcm_##T##_decode_cleanup(&m); \\
+        return 0; }
+int main(int argc, char **argv) {
+    if (argc != 2) return 2;
+    static unsigned char in[1 << 16];
+    int n = (int)fread(in, 1, sizeof in, stdin);
+    %(dispatch)s
+    return 5;
+}
+"""
+
+ROUND_TRIP_CPP = """
+#include <cstdio>
+#include <cstring>
+#include <vector>
+%(includes)s
+template <class T> int round_trip(const unsigned char *in, int n) {
+    T m;
+    if (m.decode(in, 0, n) != n) return 3;
+    std::vector<unsigned char> out(m.getEncodedSize());
+    if (m.encode(out.data(), 0, (int)out.size()) != (int)out.size()) return 4;
+    fwrite(out.data(), 1, out.size(), stdout);
+    return 0;
+}
+int main(int argc, char **argv) {
+    if (argc != 2) return 2;
+    static unsigned char in[1 << 16];
+    int n = (int)fread(in, 1, sizeof in, stdin);
+    %(dispatch)s
+    return 5;
+}
+"""
+
+
+def test_every_type_round_trips_through_c_and_cpp(nclcm, tmp_path):
+    """Python encodes a sample of every type; the C and the C++ bindings decode it and encode it again, byte for
+    byte the same."""
+    import lcm as lcm_pkg
+
+    site = os.path.dirname(os.path.dirname(lcm_pkg.__file__))
+    names = sorted(set(messages.CHANNELS.values()))
+    c_src = tmp_path / "rt.c"
+    c_src.write_text(ROUND_TRIP_C % {"includes": "\n".join(f'#include "nclcm_{n}.h"' for n in names),
+                                     "dispatch": "\n    ".join(f"ROUND_TRIP({n})" for n in names)})
+    cpp_src = tmp_path / "rt.cpp"
+    cpp_src.write_text(ROUND_TRIP_CPP % {
+        "includes": "\n".join(f'#include "nclcm/{n}.hpp"' for n in names),
+        "dispatch": "\n    ".join(f'if (strcmp(argv[1], "{n}") == 0) return round_trip<nclcm::{n}>(in, n);'
+                                   for n in names)})
+    c_exe, cpp_exe = tmp_path / "rt_c", tmp_path / "rt_cpp"
+    build_c = subprocess.run(["gcc", "-std=c11", "-Wall", "-Wextra", "-Werror", f"-I{REPO}/build/lcm/c",
+                              f"-I{site}/include", str(c_src), *[f"{REPO}/build/lcm/c/nclcm_{n}.c" for n in names],
+                              f"-L{site}/lib", "-llcm", f"-Wl,-rpath,{site}/lib", "-o", str(c_exe)],
+                             capture_output=True, text=True)
+    assert build_c.returncode == 0, build_c.stderr
+    build_cpp = subprocess.run(["g++", "-std=c++17", "-Wall", "-Wextra", "-Werror", f"-I{REPO}/build/lcm/cpp",
+                                f"-I{site}/include", str(cpp_src), "-o", str(cpp_exe)], capture_output=True, text=True)
+    assert build_cpp.returncode == 0, build_cpp.stderr
+    for channel, type_name in messages.CHANNELS.items():
+        data = sample(nclcm, channel).encode()
+        for exe in (c_exe, cpp_exe):
+            back = subprocess.run([str(exe), type_name], input=data, capture_output=True, timeout=30)
+            assert back.returncode == 0, (exe.name, type_name, back.returncode)
+            assert back.stdout == data, (exe.name, type_name)
+        # and a different message of the same type does not come back as this one (the check can fail)
+        other = sample(nclcm, channel, seq=8).encode()
+        assert subprocess.run([str(c_exe), type_name], input=other, capture_output=True).stdout != data

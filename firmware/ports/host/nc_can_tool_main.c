@@ -2,6 +2,7 @@
  *   nc_can_tool receive FRAMES      frames (id u32 LE, dlc u8, 8 data bytes) into a fresh runtime; prints the
  *                                   counters and the last state accepted
  *   nc_can_tool command T WX WY WZ MOTORS COUNTER   prints the FC_COMMAND frame's 8 bytes in hex
+ *   nc_can_tool status MODE FAULTS SELFTEST HEARTBEAT DROPPED INPUT_COUNTER COUNTER   the FC_STATUS frame's
  */
 #include <stdio.h>
 #include <stdlib.h>
@@ -48,6 +49,23 @@ int main(int argc, char **argv)
         printf("\n");
         return 0;
     }
-    fprintf(stderr, "usage: %s receive FRAMES | command T WX WY WZ MOTORS COUNTER\n", argv[0]);
+    if (argc == 9 && strcmp(argv[1], "status") == 0) {
+        static nc_fc fc;
+        static nc_can_rx rx;
+        nc_fc_init(&fc);
+        nc_can_rx_init(&rx);
+        fc.mode = (nc_fc_mode)atoi(argv[2]);
+        fc.faults = (uint32_t)atoi(argv[3]);
+        fc.selftest_ok = (uint8_t)atoi(argv[4]);
+        rx.bad_checksum = (uint32_t)atoi(argv[6]);
+        rx.state_counter = (uint8_t)atoi(argv[7]);
+        nc_can_frame f;
+        nc_can_status_frame(&fc, &rx, (uint16_t)atoi(argv[5]), (uint8_t)atoi(argv[8]), &f);
+        for (int i = 0; i < 8; i++) printf("%02x", f.data[i]);
+        printf("\n");
+        return 0;
+    }
+    fprintf(stderr, "usage: %s receive FRAMES | command T WX WY WZ MOTORS COUNTER | "
+            "status MODE FAULTS SELFTEST HEARTBEAT DROPPED INPUT_COUNTER COUNTER\n", argv[0]);
     return 2;
 }
