@@ -332,7 +332,7 @@ def report(s: dict[str, typing.Any]) -> str:
               "|---|---:|---:|---:|---:|"]
     rows = [("mocap -> command at the vehicle", t["mocap_to_command_ms"])] + \
         [(k.replace("_", " "), v) for k, v in t["parts_ms"].items()] + \
-        [("100 Hz loop period", t["loop_period_ms"]), ("100 Hz loop jitter |period - 10 ms|", t["loop_jitter_ms"])]
+        [("100 Hz loop period", t["loop_period_ms"]), ("100 Hz loop jitter, abs(period - 10 ms)", t["loop_jitter_ms"])]
     for name, st in rows:
         lines.append(f"| {name} | {st['n'] if st else 0} | {_fmt(st, 'median')} | {_fmt(st, 'p99')} | "
                      f"{_fmt(st, 'max')} |")

@@ -466,7 +466,7 @@ def bench_main(argv: list[str] | None = None) -> int:
     print(f"machine: {cpu_name()}, {os.cpu_count()} cores; loopback udpm in a private namespace")
     rows = [("mocap frame -> command at the vehicle (beyond modelled)", t["mocap_to_command_ms"]),
             *[(k.replace("_", " "), v) for k, v in t["parts_ms"].items()],
-            ("100 Hz loop jitter |period - 10 ms|", t["loop_jitter_ms"])]
+            ("100 Hz loop jitter, abs(period - 10 ms)", t["loop_jitter_ms"])]
     for name, st in rows:
         if st:
             print(f"  {name:58s} median {st['median']:.3f} ms  p99 {st['p99']:.3f} ms  max {st['max']:.3f} ms  "
