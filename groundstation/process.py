@@ -54,7 +54,7 @@ class Process:
                 return
             try:
                 handler(msg)
-            except (ValueError, ArithmeticError, IndexError) as exc:
+            except (ValueError, TypeError, ArithmeticError, IndexError) as exc:
                 # A message that decodes but holds values a handler cannot use (wrong sizes, NaN where a
                 # number is needed) is counted and dropped like a malformed one.
                 self.handler_errors += 1
