@@ -238,7 +238,10 @@ def run_processes(args: argparse.Namespace, commands: list[tuple[str, list[str]]
     for name, argv in commands:
         argv = prefix + argv
         with open(logs / f"{name}.log", "wb") as log:
-            procs[name] = subprocess.Popen(argv, stdout=log, stderr=subprocess.STDOUT, cwd=REPO, env=env)
+            # Own session: a terminal's Ctrl-C reaches only the launcher, which turns it into the kill switch
+            # and an orderly stop instead of every process dying at once.
+            procs[name] = subprocess.Popen(argv, stdout=log, stderr=subprocess.STDOUT, cwd=REPO, env=env,
+                                           start_new_session=True)
         started[name] = time.monotonic()
         print(f"gs: started {name} (pid {procs[name].pid})", flush=True)
         time.sleep(0.05)
@@ -362,7 +365,14 @@ def in_namespace(argv: list[str]) -> int:
                            "install them (scripts/bootstrap.sh) or pass --host-network")
     flags = "-n" if os.geteuid() == 0 else "-rn"
     inner = " ".join(shlex.quote(a) for a in [sys.executable, "-m", "netcatch.groundstation.session", *argv])
-    return subprocess.call([unshare, flags, "sh", "-c", f"{NAMESPACE_SETUP} && exec {inner}"])
+    child = subprocess.Popen([unshare, flags, "sh", "-c", f"{NAMESPACE_SETUP} && exec {inner}"])
+    forward = lambda signum, _frame: child.send_signal(signum)  # noqa: E731 - the inner launcher decides
+    previous = {sig: signal.signal(sig, forward) for sig in (signal.SIGINT, signal.SIGTERM)}
+    try:
+        return child.wait()
+    finally:
+        for sig, handler in previous.items():
+            signal.signal(sig, handler)
 
 
 def parser() -> argparse.ArgumentParser:
