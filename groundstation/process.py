@@ -108,6 +108,13 @@ class Process:
         self.publish("NC_HEARTBEAT", hb)
 
     def run(self) -> int:
+        priority = int(os.environ.get("NETCATCH_RT_PRIORITY", "0") or 0)
+        if priority > 0:  # set by the launcher when permitted: SCHED_FIFO from here on, after the imports,
+            try:  # for every thread already running (e.g. fc_link's CAN receiver); later ones inherit it
+                for tid in os.listdir("/proc/self/task"):
+                    os.sched_setscheduler(int(tid), os.SCHED_FIFO, os.sched_param(priority))
+            except (PermissionError, OSError):
+                self.detail = "no real-time priority"
         signal.signal(signal.SIGTERM, lambda *_: self.stop())
         signal.signal(signal.SIGINT, lambda *_: self.stop())
         fd = self.lc.fileno()

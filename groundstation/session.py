@@ -235,8 +235,10 @@ def run_processes(args: argparse.Namespace, commands: list[tuple[str, list[str]]
     prefix = realtime_prefix(args.realtime_priority)
     print(f"gs: {'SCHED_FIFO priority ' + str(args.realtime_priority) if prefix else 'no real-time priority'}",
           flush=True)
+    if prefix:  # the Python processes raise themselves once imported (process.Process.run): imports at
+        env["NETCATCH_RT_PRIORITY"] = str(args.realtime_priority)  # FIFO priority would starve each other
     for name, argv in commands:
-        argv = prefix + argv
+        argv = argv if argv[0] == sys.executable else prefix + argv
         with open(logs / f"{name}.log", "wb") as log:
             # Own session: a terminal's Ctrl-C reaches only the launcher, which turns it into the kill switch
             # and an orderly stop instead of every process dying at once.
