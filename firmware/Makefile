@@ -12,7 +12,7 @@ VARIANT := $(shell grep -q 'NC_MODEL_VARIANT_INT8 1' $(MODEL_DIR)/nc_model.h 2>/
 WARN := -std=c99 -Wall -Wextra -Werror -pedantic -Wshadow -Wstrict-prototypes -ffp-contract=off
 INCLUDES := -Ipolicy -Icore -I$(MODEL_DIR) -I$(PARAMS_INCLUDE)
 POLICY_SRC := policy/nc_policy_$(VARIANT).c policy/nc_crc32.c
-CORE_SRC := core/nc_fc.c core/nc_vectors.c core/nc_can.c
+CORE_SRC := core/nc_fc.c core/nc_vectors.c core/nc_can.c core/nc_link.c
 HOST_OPT ?= -O2
 # The host build uses the build machine's instructions (FMA: fmaf inline, not a libm call). Portable
 # builds can pass HOST_ARCH=; results do not change (fmaf is exact either way), only speed.

@@ -38,11 +38,9 @@
 
 #include "nc_can.h"
 #include "nc_fc.h"
+#include "nc_link.h"
 #include "netcatch_params.h"
 
-#define NC_LINK_SOF 0xAAu
-#define NC_LINK_EOF 0xBBu
-#define NC_LINK_MAX_FRAME 19 /* 1 + 4 + 1 + 4 + 8 + 1 */
 #define NC_LINK_TX_CAPACITY 4096
 
 /* The control period from the generated parameter header, in nanoseconds. */
@@ -61,57 +59,6 @@ static int64_t nc_now_ns(void)
     struct timespec ts;
     clock_gettime(CLOCK_MONOTONIC, &ts);
     return (int64_t)ts.tv_sec * 1000000000 + ts.tv_nsec;
-}
-
-/* The serial-framing parser: a sliding window of at most one frame. Bytes before a 0xAA are skipped; a
- * header with DLC > 8 or a frame without its 0xBB is a framing error, and the search resumes one byte after
- * the 0xAA it started from (a real frame inside garbage is still found). */
-typedef struct {
-    uint8_t buf[NC_LINK_MAX_FRAME];
-    size_t len;
-    uint64_t frames, framing_errors, bytes_skipped;
-} nc_link_parser;
-
-static void nc_parser_drop(nc_link_parser *p, size_t n)
-{
-    memmove(p->buf, p->buf + n, p->len - n);
-    p->len -= n;
-}
-
-/* Appends one byte; returns 1 with *frame filled when it completed a frame. */
-static int nc_parser_push(nc_link_parser *p, uint8_t byte, nc_can_frame *frame)
-{
-    p->buf[p->len++] = byte; /* len < NC_LINK_MAX_FRAME on entry: a full window always resolves below */
-    for (;;) {
-        size_t skip = 0;
-        while (skip < p->len && p->buf[skip] != NC_LINK_SOF) skip++;
-        if (skip) {
-            p->bytes_skipped += skip;
-            nc_parser_drop(p, skip);
-        }
-        if (p->len < 6) return 0;
-        uint8_t dlc = p->buf[5];
-        if (dlc > 8) {
-            p->framing_errors++;
-            nc_parser_drop(p, 1);
-            continue;
-        }
-        size_t need = 11u + dlc;
-        if (p->len < need) return 0;
-        if (p->buf[need - 1] != NC_LINK_EOF) {
-            p->framing_errors++;
-            nc_parser_drop(p, 1);
-            continue;
-        }
-        memset(frame, 0, sizeof *frame);
-        frame->id = (uint32_t)p->buf[6] | (uint32_t)p->buf[7] << 8 | (uint32_t)p->buf[8] << 16
-                    | (uint32_t)p->buf[9] << 24;
-        frame->dlc = dlc;
-        memcpy(frame->data, p->buf + 10, dlc);
-        p->frames++;
-        nc_parser_drop(p, need);
-        return 1;
-    }
 }
 
 typedef struct {
@@ -158,19 +105,14 @@ static void nc_flush(nc_link *l)
 static void nc_queue(nc_link *l, const nc_can_frame *f, int64_t now)
 {
     if (l->conn_fd < 0) return;
-    size_t size = 11u + f->dlc;
+    uint8_t b[NC_LINK_MAX_FRAME];
+    uint32_t ms = (uint32_t)((uint64_t)((now - l->start_ns) / 1000000) & 0xFFFFFFFFu);
+    size_t size = nc_link_encode(f, ms, b);
     if (l->tx_len + size > sizeof l->tx) {
         l->tx_dropped++;
         return;
     }
-    uint32_t ms = (uint32_t)((uint64_t)((now - l->start_ns) / 1000000) & 0xFFFFFFFFu);
-    uint8_t *b = l->tx + l->tx_len;
-    b[0] = NC_LINK_SOF;
-    for (int i = 0; i < 4; i++) b[1 + i] = (uint8_t)(ms >> (8 * i));
-    b[5] = f->dlc;
-    for (int i = 0; i < 4; i++) b[6 + i] = (uint8_t)(f->id >> (8 * i));
-    memcpy(b + 10, f->data, f->dlc);
-    b[10 + f->dlc] = NC_LINK_EOF;
+    memcpy(l->tx + l->tx_len, b, size);
     l->tx_len += size;
     l->tx_frames++;
 }
@@ -226,7 +168,7 @@ static void nc_receive(nc_link *l)
         }
         for (ssize_t i = 0; i < n; i++) {
             nc_can_frame f;
-            if (!nc_parser_push(&l->parser, chunk[i], &f)) continue;
+            if (!nc_link_parser_push(&l->parser, chunk[i], &f)) continue;
             uint32_t before = l->rx.states_completed;
             nc_can_receive(&l->rx, &l->fc, &f);
             if (l->rx.states_completed != before) nc_on_state(l);

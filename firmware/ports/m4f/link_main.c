@@ -25,6 +25,7 @@
 
 #include "nc_can.h"
 #include "nc_fc.h"
+#include "nc_link.h"
 #include "netcatch_params.h"
 
 extern void initialise_monitor_handles(void);
@@ -48,9 +49,6 @@ extern void initialise_monitor_handles(void);
 /* 25 MHz / 27 = 926 kbaud: the link needs ~10 kB/s from the ground (five state frames per period). */
 #define UART_BAUDDIV 27u
 
-#define NC_LINK_SOF 0xAAu
-#define NC_LINK_EOF 0xBBu
-#define NC_LINK_MAX_FRAME 19
 #define NC_TX_SIZE 512u /* a power of two */
 #ifndef NC_IDLE_LOOPS
 #define NC_IDLE_LOOPS "200"
@@ -85,64 +83,17 @@ static void nc_tx_pump(void)
 
 static void nc_queue(const nc_can_frame *f, uint64_t now)
 {
-    uint32_t size = 11u + f->dlc;
+    uint8_t b[NC_LINK_MAX_FRAME];
+    uint32_t size = nc_link_encode(f, (uint32_t)(now / (NC_M4F_CLOCK_HZ / 1000u)), b);
     if (NC_TX_SIZE - (nc_tx_head - nc_tx_tail) < size) {
         nc_tx_dropped++;
         return;
     }
-    uint32_t ms = (uint32_t)(now / (NC_M4F_CLOCK_HZ / 1000u));
-    uint8_t b[NC_LINK_MAX_FRAME];
-    b[0] = NC_LINK_SOF;
-    for (int i = 0; i < 4; i++) b[1 + i] = (uint8_t)(ms >> (8 * i));
-    b[5] = f->dlc;
-    for (int i = 0; i < 4; i++) b[6 + i] = (uint8_t)(f->id >> (8 * i));
-    memcpy(b + 10, f->data, f->dlc);
-    b[10 + f->dlc] = NC_LINK_EOF;
     for (uint32_t i = 0; i < size; i++) nc_tx[(nc_tx_head + i) % NC_TX_SIZE] = b[i];
     nc_tx_head += size;
 }
 
-/* The serial-framing parser of the host port: skip to 0xAA; DLC > 8 or no 0xBB is a framing error, and the
- * search resumes one byte after that 0xAA. */
-static uint8_t nc_rx_buf[NC_LINK_MAX_FRAME];
-static uint32_t nc_rx_len, nc_framing_errors;
-
-static void nc_rx_drop(uint32_t n)
-{
-    memmove(nc_rx_buf, nc_rx_buf + n, nc_rx_len - n);
-    nc_rx_len -= n;
-}
-
-static int nc_parser_push(uint8_t byte, nc_can_frame *frame)
-{
-    nc_rx_buf[nc_rx_len++] = byte;
-    for (;;) {
-        uint32_t skip = 0;
-        while (skip < nc_rx_len && nc_rx_buf[skip] != NC_LINK_SOF) skip++;
-        if (skip) nc_rx_drop(skip);
-        if (nc_rx_len < 6) return 0;
-        uint8_t dlc = nc_rx_buf[5];
-        if (dlc > 8) {
-            nc_framing_errors++;
-            nc_rx_drop(1);
-            continue;
-        }
-        uint32_t need = 11u + dlc;
-        if (nc_rx_len < need) return 0;
-        if (nc_rx_buf[need - 1] != NC_LINK_EOF) {
-            nc_framing_errors++;
-            nc_rx_drop(1);
-            continue;
-        }
-        memset(frame, 0, sizeof *frame);
-        frame->id = (uint32_t)nc_rx_buf[6] | (uint32_t)nc_rx_buf[7] << 8 | (uint32_t)nc_rx_buf[8] << 16
-                    | (uint32_t)nc_rx_buf[9] << 24;
-        frame->dlc = dlc;
-        memcpy(frame->data, nc_rx_buf + 10, dlc);
-        nc_rx_drop(need);
-        return 1;
-    }
-}
+static nc_link_parser nc_parser;
 
 static uint64_t nc_last_step, nc_deadline;
 static uint8_t nc_command_counter, nc_status_counter;
@@ -165,7 +116,7 @@ static void nc_receive(void)
     while (UART0_STATE & UART_STATE_RXFULL) {
         uint8_t byte = (uint8_t)UART0_DATA;
         nc_can_frame f;
-        if (!nc_parser_push(byte, &f)) continue;
+        if (!nc_link_parser_push(&nc_parser, byte, &f)) continue;
         uint32_t before = nc_the_rx.states_completed;
         nc_can_receive(&nc_the_rx, &nc_the_fc, &f);
         if (nc_the_rx.states_completed == before) continue;
