@@ -181,6 +181,11 @@ def write_csv(path: Path, rows: np.ndarray) -> None:
     write_atomic(path, "\n".join(lines) + "\n")
 
 
+def state17(m: typing.Any) -> list[float]:
+    """A vehicle_truth_t as the simulator's 17 values (p, v, q, w, motors)."""
+    return [*m.position_m, *m.velocity_m_s, *m.quaternion_wxyz, *m.body_rate_rad_s, *m.motor_speed_rad_s]
+
+
 def airframe_rmse(params: params_mod.Params, log: dict[str, list[tuple[int, typing.Any]]]) -> dict[str, typing.Any]:
     """The paper's next-state RMSE: the nominal JAX model predicts 10 ms ahead from each logged true state with the
     logged delay line of applied commands; samples where the command stayed the same for the 10 ms."""
@@ -205,11 +210,8 @@ def airframe_rmse(params: params_mod.Params, log: dict[str, list[tuple[int, typi
             continue
         past = np.asarray([w.applied_command for w in truths[i - history_ticks + 1:i + 1]], np.float64)
         hists.append(np.repeat(past, per_tick, axis=0)[-params.max_command_delay_steps:])
-        t0, t1 = truths[i], truths[i + ticks_per_env]
-        state = lambda m: [*m.position_m, *m.velocity_m_s, *m.quaternion_wxyz, *m.body_rate_rad_s,  # noqa: E731
-                           *m.motor_speed_rad_s]
-        starts.append(state(t0))
-        targets.append(state(t1))
+        starts.append(state17(truths[i]))
+        targets.append(state17(truths[i + ticks_per_env]))
         cmds.append(future[0])
     if not starts:
         return {"samples": 0}
@@ -254,8 +256,7 @@ def fault_reactions(log: dict[str, list[tuple[int, typing.Any]]], injected: list
                         and m.last_mocap_utime < t0]
             rec["coasted_estimates"] = len(coasting)
             rec["estimate_invalid_ms"] = ms(first_invalid, t0)
-            rec["watchdog_ms"] = ms(after(events, t0, lambda m: m.kind == "watchdog"), t0)
-            rec["hold_ms"] = rec["watchdog_ms"]
+            rec["watchdog_ms"] = ms(after(events, t0, lambda m: m.kind == "watchdog"), t0)  # the hold starts here
             rec["land_ms"] = ms(after(events, t0, lambda m: m.kind == "land"), t0)
         elif fault == "kill-evader":
             rec["watchdog_ms"] = ms(after(events, t0, lambda m: m.kind == "watchdog" and "evader" in m.detail), t0)

@@ -9,7 +9,6 @@ publish the same NC_MOCAP type.
 from __future__ import annotations
 
 import argparse
-import collections
 import signal
 import time
 import typing
@@ -55,7 +54,6 @@ class MocapProcess(process.Process):
         self.dropout_s = args.dropout_s
         signal.signal(signal.SIGUSR2, lambda *_: self.start_outage())
         self.rng = np.random.default_rng(args.seed)
-        self.queue: collections.deque[tuple[int, typing.Any]] = collections.deque()
         self.frame_number = 0
         self.frames_published = self.frames_dropped = 0
         self.t0 = time.monotonic()
@@ -82,18 +80,11 @@ class MocapProcess(process.Process):
         frame.frame_number, frame.latency_s, frame.num_bodies = self.frame_number, self.latency_s, 1
         frame.body_id, frame.position_m, frame.quaternion_wxyz = [PURSUER_BODY_ID], [list(position)], [list(q)]
         frame.tracking_valid = [bool(np.all(np.isfinite(position)))]
-        self.queue.append((truth.utime + round(self.latency_s * 1e6), frame))
+        self.send_later(truth.utime + round(self.latency_s * 1e6), frame)
         self.poll(0.0)
 
-    def wake_at(self) -> float | None:
-        if not self.queue:
-            return None
-        return time.monotonic() + (self.queue[0][0] - process.utime_now()) * 1e-6
-
     def poll(self, now_s: float) -> None:
-        now = process.utime_now()
-        while self.queue and self.queue[0][0] <= now:
-            _, frame = self.queue.popleft()
+        for frame in self.due():
             frame.seq = self.frames_published
             self.publish("NC_MOCAP", frame)
             self.frames_published += 1

@@ -25,7 +25,6 @@ import argparse
 import collections
 import math
 import socket
-import time
 import typing
 
 import numpy as np
@@ -92,7 +91,6 @@ class NatNetSim(process.Process):
         self.synthetic = args.synthetic
         self.frame_number = 0
         self.start_utime = process.utime_now()
-        self.queue: collections.deque[tuple[int, natnet.Frame]] = collections.deque()
         self.last_packet = b""
         self.frames_sent = self.send_errors = 0
         self.commands: collections.Counter[str] = collections.Counter()
@@ -166,13 +164,8 @@ class NatNetSim(process.Process):
             position = position + self.rng.normal(0.0, self.noise_m, 3)
         valid = bool(np.all(np.isfinite(position))) and self.rng.random() >= self.dropout_probability
         frame = self.frame([self.body(PURSUER_BODY_ID, position, truth.quaternion_wxyz, valid)], truth.utime)
-        self.queue.append((truth.utime + round(self.latency_s * 1e6), frame))
+        self.send_later(truth.utime + round(self.latency_s * 1e6), frame)
         self.poll(0.0)
-
-    def wake_at(self) -> float | None:
-        if not self.queue:
-            return None
-        return time.monotonic() + (self.queue[0][0] - process.utime_now()) * 1e-6
 
     # ---- commands ----
     def answer(self, packet: bytes, address: tuple[str, int]) -> None:
@@ -203,9 +196,8 @@ class NatNetSim(process.Process):
             except (BlockingIOError, InterruptedError):
                 break
             self.answer(packet, address)
-        now = process.utime_now()
-        while self.queue and self.queue[0][0] <= now:
-            self.transmit(self.queue.popleft()[1])
+        for frame in self.due():
+            self.transmit(frame)
         if self.frames_sent and not self.send_errors:
             self.detail = (f"NatNet {self.version[0]}.{self.version[1]} to {self.group}:{self.data_port}, "
                            f"{self.frames_sent} frames" + (" (synthetic)" if self.synthetic else ""))

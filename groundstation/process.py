@@ -10,6 +10,7 @@ ticks never race.
 from __future__ import annotations
 
 import argparse
+import collections
 import json
 import os
 import select
@@ -45,6 +46,7 @@ class Process:
         self._seq: dict[str, int] = {}
         self._stop = False
         self.started_utime = utime_now()
+        self._delayed: collections.deque[tuple[int, typing.Any]] = collections.deque()
 
     # ---- messages ----
     def on(self, channel: str, handler: typing.Callable[[typing.Any], None]) -> None:
@@ -89,9 +91,21 @@ class Process:
     def stats(self) -> dict[str, typing.Any]:
         return {}
 
+    def send_later(self, due_utime: int, item: typing.Any) -> None:
+        """Queue an output until due_utime (a modelled latency); in due order, `due()` hands it back."""
+        self._delayed.append((due_utime, item))
+
+    def due(self) -> typing.Iterator[typing.Any]:
+        """The queued outputs whose time has come, oldest first."""
+        now = utime_now()
+        while self._delayed and self._delayed[0][0] <= now:
+            yield self._delayed.popleft()[1]
+
     def wake_at(self) -> float | None:
-        """A monotonic time at which to wake besides the tick (e.g. a queued publication), or None."""
-        return None
+        """A monotonic time at which to wake besides the tick: the next queued output's, or None."""
+        if not self._delayed:
+            return None
+        return time.monotonic() + (self._delayed[0][0] - utime_now()) * 1e-6
 
     def fileno_extra(self) -> list[int]:
         """Further file descriptors to wake on (e.g. a socket)."""

@@ -90,7 +90,7 @@ def process_commands(args: argparse.Namespace, paths: dict[str, Path], out: Path
     """(name, argv) of every process, in start order (the logger first, the supervisor last)."""
     p = params_mod.load(args.params)
     g = p.groundstation
-    url = messages.SESSION_URL if not args.lcm_url else args.lcm_url
+    url = args.lcm_url or messages.SESSION_URL
     common = ["--lcm-url", url] + (["--params", args.params] if args.params else [])
     logger = REPO / ".venv" / "bin" / "lcm-logger"
     vehicle = python_module("vehicle") + common
@@ -203,10 +203,11 @@ class SessionWatch:
 
         self.lc = lcm.LCM(url)
         self.state: typing.Any = None
+        self.receiver = messages.Receiver()
         self.lc.subscribe("NC_SUPERVISOR_STATE", self._on_state)
 
     def _on_state(self, channel: str, data: bytes) -> None:
-        msg = messages.Receiver().decode(channel, data)
+        msg = self.receiver.decode(channel, data)
         if msg is not None:
             self.state = msg
 

@@ -27,6 +27,8 @@ from netcatch.groundstation import supervisor_states as ss
 from netcatch.sim_c import bindings
 
 REQUIRED = ("vehicle", "mocap", "estimator", "evader", "fc_link", "firmware")
+# training/task.py DONE_REASONS (sim_c's nc_task.h indices), repeated so that the supervisor does not import JAX;
+# tests/test_groundstation.py holds the two equal.
 DONE_REASONS = ("running", "catch", "pursuer_crash", "evader_crash", "double_crash", "timeout")
 ARM_RETRY_S = 0.3
 ARM_ATTEMPTS = 10

@@ -311,6 +311,13 @@ def test_state_frames_decode_to_the_quantised_state():
     np.testing.assert_allclose(state[10:16], [*ev.position_m, *ev.velocity_m_s], atol=0.0005)
 
 
+def test_supervisor_outcomes_are_the_tasks():
+    from netcatch.training import task
+
+    assert supervisor.DONE_REASONS == task.DONE_REASONS
+    assert set(task.DONE_REASONS[1:]) <= set(analyse.OUTCOMES)
+
+
 def test_bad_spawn_file_is_a_clear_error(tmp_path):
     bad = tmp_path / "spawns.json"
     bad.write_text("[[1, 2, 3]]")
