@@ -73,6 +73,7 @@ def test_clipped_losses_on_a_constructed_batch():
     # Sample 0: advantage +1, ratio 1.5 -> clipped to 1.2. Sample 1: advantage -1, ratio 0.5 -> clipped 0.8.
     batch = {
         "obs": obs, "pre_tanh": pre_tanh, "critic": crit_in, "mask": jnp.ones(2),
+        "demonstration": jnp.zeros((2, 4)), "demonstration_weight": jnp.zeros(2),
         "log_prob": new_logp - jnp.log(jnp.asarray([1.5, 0.5])),
         "advantage": jnp.asarray([1.0, -1.0]),
         # Old values 0.5 below the new ones: the clipped value moves only clip_eps = 0.2.
@@ -92,6 +93,13 @@ def test_clipped_losses_on_a_constructed_batch():
     masked = {**batch, "mask": jnp.asarray([1.0, 0.0])}
     _, m = ppo.ppo_loss(a_params, c_params, actor, critic, masked, cfg)
     assert float(m["clip_fraction"]) == pytest.approx(1.0)
+    # The imitation term: imitation_coef x squared distance of tanh(mean) from the demonstration, where it counts.
+    demo = jnp.asarray([[0.5, -0.5, 0.2, 0.0], [0.9, 0.9, 0.9, 0.9]])
+    shown = {**batch, "demonstration": demo, "demonstration_weight": jnp.asarray([1.0, 0.0])}
+    with_demo, m = ppo.ppo_loss(a_params, c_params, actor, critic, shown, cfg.replace(imitation_coef=3.0))
+    expected_imitation = 0.5 * float(jnp.sum((jnp.tanh(mean[0]) - demo[0]) ** 2))  # averaged over the 2 samples
+    assert float(m["imitation_loss"]) == pytest.approx(expected_imitation, rel=1e-5)
+    assert float(with_demo) == pytest.approx(float(total) + 3.0 * expected_imitation, rel=1e-5)
 
 
 def test_ppo_really_learns_the_reach_task(params):
@@ -139,7 +147,7 @@ def test_checkpoint_round_trip_and_exact_resume(params, tmp_path):
 
 
 def test_init_from_carries_the_networks_into_a_new_run(params, tmp_path):
-    cfg = smoke_cfg()
+    cfg = train.TrainConfig(**{**smoke_cfg().__dict__, "imitation": None})  # a warm start would refit them
     train.train(cfg, "small", tmp_path / "a", resume=False, seed=0, p=params, max_iterations=1, show_progress=False)
     _, _, source = train.load_run(tmp_path / "a" / train.CHECKPOINT_NAME, params)
     b = train.train(cfg, "small", tmp_path / "b", resume=False, seed=5, p=params, max_iterations=0,
@@ -243,3 +251,116 @@ def test_snapshot_pool_fills_with_past_actors(params):
     for slot, it in ((0, 2), (1, 1)):
         got = jax.tree_util.tree_map(lambda p, s=slot: p[s], state.pool)
         jax.tree_util.tree_map(np.testing.assert_array_equal, got, actors[it])
+
+
+def test_pp_demonstrations_where_the_pursuer_meets_a_heuristic_evader(params):
+    from netcatch.training import policies, quadrotor, task
+
+    env = envs.PursuitEnv(params, "small", p_heuristic_evader=1.0, pp_demonstrations="heuristic_evaders")
+    state, obs = env.reset(jax.random.PRNGKey(3))
+    actions = jnp.zeros((2, 4))
+    out = env.step(state, actions, jax.random.PRNGKey(4), actions)
+    pp = quadrotor.normalised_from_command(params, policies.pure_pursuit_command(params, params.arena("small"),
+                                                                                 obs[task.PURSUER]))
+    np.testing.assert_allclose(out.demonstration[task.PURSUER], pp, rtol=1e-6)
+    np.testing.assert_array_equal(out.demonstration_weight, [1.0, 0.0])
+    # Against the learned evader: no demonstration unless asked for everywhere.
+    learned = envs.PursuitEnv(params, "small", pp_demonstrations="heuristic_evaders")
+    state, _ = learned.reset(jax.random.PRNGKey(3))
+    np.testing.assert_array_equal(learned.step(state, actions, jax.random.PRNGKey(4), actions).demonstration_weight,
+                                  [0.0, 0.0])
+    everywhere = envs.PursuitEnv(params, "small", pp_demonstrations="everywhere")
+    np.testing.assert_array_equal(everywhere.step(state, actions, jax.random.PRNGKey(4), actions)
+                                  .demonstration_weight, [1.0, 0.0])
+    with pytest.raises(ValueError, match="pp_demonstrations"):
+        envs.PursuitEnv(params, "small", pp_demonstrations="sometimes")
+
+
+def test_imitation_loss_pulls_the_pursuer_towards_pp_during_ppo(params):
+    # With a strong imitation weight and every environment a heuristic evader, PPO's iterations must bring the
+    # pursuer's deterministic action closer to PP's on a fixed set of PP's states; the evader gets no demonstration.
+    from netcatch.training import imitation, policies
+
+    arena = params.arena("small")
+    pp = policies.HeuristicPolicy("pp", params, arena)
+    obs, pp_actions = imitation.record_role(params, "small", "pursuer", pp,
+                                            [policies.HeuristicPolicy("apf", params, arena)], episodes=4, seed=1)
+    env = envs.PursuitEnv(params, "small", p_heuristic_evader=1.0, pp_demonstrations="heuristic_evaders")
+
+    def distance_after_training(imitation_coef: float) -> tuple[float, float]:
+        cfg = train.CONFIGS["smoke"].ppo.replace(imitation_coef=imitation_coef, learning_rate=1e-3, epochs=4)
+        init, iteration = ppo.make_train(cfg, env)
+        state = init(jax.random.PRNGKey(0))
+        actor = ppo.Actor(cfg.hidden)
+
+        def distance(s: ppo.TrainState) -> float:
+            pursuer = ppo.ActorPolicy(actor, jax.tree_util.tree_map(lambda x: x[0], s.params["actor"]), "pursuer")
+            return float(jnp.mean((pursuer.act(None, jnp.asarray(obs), None)[1] - pp_actions) ** 2))
+
+        before = distance(state)
+        step = jax.jit(iteration)
+        for _ in range(6):
+            state, m = step(state)
+            assert float(m["imitation_loss"][1]) == 0.0
+        return before, distance(state)
+
+    before, pure_ppo = distance_after_training(0.0)
+    _, imitating = distance_after_training(50.0)
+    assert imitating < 0.7 * min(before, pure_ppo), (before, pure_ppo, imitating)
+
+
+def test_dagger_labels_the_students_states_with_the_teacher(params):
+    from netcatch.training import imitation, policies
+
+    arena = params.arena("small")
+    obs, acts = imitation.record_role(params, "small", "pursuer", policies.HeuristicPolicy("pp", params, arena),
+                                      [policies.HeuristicPolicy("hover", params, arena)], episodes=2, seed=0)
+    assert obs.shape[1] == 24 and len(obs) == len(acts) > 0
+    # On the teacher's own states its labels are the actions it took.
+    np.testing.assert_allclose(imitation.teacher_actions(policies.HeuristicPolicy("pp", params, arena), obs), acts,
+                               atol=1e-6)
+    with pytest.raises(ValueError, match="spawn point"):
+        imitation.teacher_actions(policies.HeuristicPolicy("hover", params, arena), obs)
+    cfg = train.CONFIGS["smoke_anchor"]
+    init, _ = ppo.make_train(cfg.ppo, train.make_env(params, cfg, "small"))
+    messages: list[str] = []
+    imitation.warm_start(init(jax.random.PRNGKey(0)), cfg.ppo.hidden, params, "small", cfg.imitation, 0,
+                         log=messages.append)
+    # Round 0 fits the teacher's episodes, round 1 adds the student's own (against one more opponent).
+    counts = [int(m.split(" on ")[1].split(" samples")[0].replace(",", "")) for m in messages]
+    assert len(messages) == 4 and "DAgger round 1" in messages[1] and counts[1] > counts[0], messages
+
+
+def test_csv_logs_keep_their_columns_when_a_newer_version_adds_some(tmp_path):
+    log = tmp_path / "eval.csv"
+    train.append_csv(log, {"iteration": 1, "a": 0.5})
+    train.append_csv(log, {"a": 0.6, "iteration": 2})  # same columns, other order
+    train.append_csv(log, {"iteration": 3, "b": 7, "a": 0.7})  # a new column
+    train.append_csv(log, {"iteration": 4, "a": 0.8})  # and one missing
+    import csv
+
+    rows = list(csv.DictReader(log.open()))
+    assert list(rows[0]) == ["iteration", "a", "b"]
+    assert [(r["iteration"], r["a"], r["b"]) for r in rows] == [("1", "0.5", ""), ("2", "0.6", ""), ("3", "0.7", "7"),
+                                                               ("4", "0.8", "")]
+
+
+def test_an_agent_that_never_acts_stays_frozen(params):
+    # Every environment puts a frozen snapshot in the evader's place: the evader has no samples, so neither its
+    # networks nor its optimiser state may change (Adam's momentum from earlier updates included), while the
+    # pursuer learns.
+    env = envs.PursuitEnv(params, "small", p_snapshot_evader=1.0)
+    cfg = train.CONFIGS["smoke"].ppo.replace(snapshot_pool_size=1, snapshot_every_iterations=1 << 30)
+    init, iteration = ppo.make_train(cfg, env)
+    state = init(jax.random.PRNGKey(0))
+    # Give the evader's Adam a non-zero momentum, as a run continued from another (--init-from) has.
+    state = state.replace(opt_state=jax.tree_util.tree_map(lambda x: x + 0.01 if x.dtype == jnp.float32 else x,
+                                                           state.opt_state))
+    after, _ = jax.jit(iteration)(state)
+    for before_leaf, after_leaf in zip(jax.tree_util.tree_leaves((state.params, state.opt_state)),
+                                       jax.tree_util.tree_leaves((after.params, after.opt_state)), strict=True):
+        np.testing.assert_array_equal(np.asarray(after_leaf)[1], np.asarray(before_leaf)[1])
+    pursuer_moved = [not np.array_equal(np.asarray(a)[0], np.asarray(b)[0])
+                     for a, b in zip(jax.tree_util.tree_leaves(state.params), jax.tree_util.tree_leaves(after.params),
+                                     strict=True)]
+    assert all(pursuer_moved)

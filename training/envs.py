@@ -7,6 +7,11 @@ probability `p_heuristic_evader` the pursuer meets a heuristic evader (Hover or 
 `p_snapshot_pursuer` a frozen past snapshot of the other side (ppo.py keeps the pool), otherwise both
 current policies fly. The side a stand-in replaced has learner_mask 0 on those steps, so it never
 learns from actions it did not take.
+
+`pp_demonstrations` gives the pursuer Pure Pursuit's action as a demonstration (ppo.py adds
+imitation_coef x its squared error to the loss): "heuristic_evaders" where the pursuer meets Hover or
+APF, "everywhere" wherever it flies, "none" (the paper) nowhere. It anchors the pursuer to PP's skill
+against the heuristic evaders while co-evolution improves it against the learned one.
 """
 
 from __future__ import annotations
@@ -22,6 +27,7 @@ from netcatch.training import policies, ppo, quadrotor, task
 
 Array = jax.Array
 BOTH_LEARNED, HEURISTIC_EVADER, HEURISTIC_PURSUER, SNAPSHOT_EVADER, SNAPSHOT_PURSUER = 0, 1, 2, 3, 4
+PP_DEMONSTRATIONS = ("none", "heuristic_evaders", "everywhere")
 INFO_KEYS = ("catch", "pursuer_crash", "evader_crash", "double_crash", "timeout")
 
 
@@ -42,10 +48,15 @@ class PursuitEnv:
     p_heuristic_pursuer: float = 0.0
     p_snapshot_evader: float = 0.0
     p_snapshot_pursuer: float = 0.0
+    pp_demonstrations: str = "none"  # one of PP_DEMONSTRATIONS
     n_agents: int = 2
     obs_size: int = task.OBS_SIZE
     critic_size: int = task.CRITIC_SIZE
     info_keys: tuple[str, ...] = INFO_KEYS
+
+    def __post_init__(self) -> None:
+        if self.pp_demonstrations not in PP_DEMONSTRATIONS:
+            raise ValueError(f"pp_demonstrations '{self.pp_demonstrations}' is not one of {PP_DEMONSTRATIONS}")
 
     def _episode(self, key: Array) -> PursuitState:
         k_reset, k_mode, k_kind = jax.random.split(key, 3)
@@ -77,6 +88,15 @@ class PursuitEnv:
                                policies.apf_command(p, arena, obs_e))
         return quadrotor.normalised_from_command(p, pursuer_cmd), quadrotor.normalised_from_command(p, evader_cmd)
 
+    def _demonstrations(self, state: PursuitState, pursuer_learns: Array) -> tuple[Array, Array]:
+        """PP's action for the pursuer where pp_demonstrations asks for it; none for the evader."""
+        if self.pp_demonstrations == "none":
+            return jnp.zeros((2, 4)), jnp.zeros(2)
+        p, arena = self.params, self.params.arena(self.arena_name)
+        pp = quadrotor.normalised_from_command(p, policies.pure_pursuit_command(p, arena, state.obs[task.PURSUER]))
+        where = state.mode == HEURISTIC_EVADER if self.pp_demonstrations == "heuristic_evaders" else pursuer_learns
+        return jnp.stack([pp, jnp.zeros(4)]), jnp.stack([where, False]).astype(jnp.float32)
+
     def step(self, state: PursuitState, actions: Array, key: Array, frozen_actions: Array) -> ppo.EnvStep:
         heur_p, heur_e = self._heuristic_actions(state)
         m = state.mode
@@ -88,6 +108,7 @@ class PursuitEnv:
         ])
         pursuer_learns = (m != HEURISTIC_PURSUER) & (m != SNAPSHOT_PURSUER)
         evader_learns = (m != HEURISTIC_EVADER) & (m != SNAPSHOT_EVADER)
+        demonstration, demonstration_weight = self._demonstrations(state, pursuer_learns)
         result = task.step(self.params, self.arena_name, state.task_state, actions)
         fresh = self._episode(key)
         running = state.replace(task_state=result.state, obs=result.obs)
@@ -102,6 +123,7 @@ class PursuitEnv:
             truncated=reason == task.TIMEOUT,
             terminal_critic=result.critic,
             learner_mask=jnp.stack([pursuer_learns, evader_learns]).astype(jnp.float32),
+            demonstration=demonstration, demonstration_weight=demonstration_weight,
             info={name: reason == task.DONE_REASONS.index(name) for name in INFO_KEYS},
         )
 
@@ -162,5 +184,6 @@ class ReachEnv:
         return ppo.EnvStep(
             state=next_state, obs=jnp.where(done, fresh_obs, terminal_obs),
             critic=self._observe(state.drone, state.target_m), reward=reward, done=done, truncated=timeout,
-            terminal_critic=terminal_obs, learner_mask=jnp.ones(1), info={"crash": crash, "timeout": timeout},
+            terminal_critic=terminal_obs, learner_mask=jnp.ones(1), demonstration=jnp.zeros((1, 4)),
+            demonstration_weight=jnp.zeros(1), info={"crash": crash, "timeout": timeout},
         )

@@ -7,11 +7,18 @@ Pure Pursuit (the pursuer) and APF (the evader) puts both actors on a flying, pu
 from the first PPO iteration; PPO then improves on the heuristics (and the mixture of heuristic and
 learned opponents keeps the pursuer honest against all of them).
 
-Demonstrations: both heuristics fly whole episodes against each other's kind (the pursuer against
-Hover and APF evaders, the evader against PP and FRPN pursuers), each step records (observation,
-normalised action) for both roles. The fit minimises the squared error between tanh(mean) and the
-heuristic's action (clipped into the open box, where tanh can reach it), with Adam over shuffled
-minibatches. The log-std head is left as initialised: it sets PPO's initial exploration.
+Demonstrations: the teacher flies whole episodes against the other role's heuristics (the pursuer
+against Hover and APF, the evader against PP and FRPN), each step records (observation, normalised
+action). With `dagger_rounds` > 0 (DAgger, Ross et al. 2011) the fitted student then flies itself,
+against the same heuristics and the other role's current actor, the teacher labels the states the
+student reached, and the student is refitted on everything gathered so far: plain cloning only sees
+the teacher's states and drifts off them in closed loop (measured: the cloned PP caught 67 % of APF
+episodes, after 4 DAgger rounds 72 %, PP itself 74 %). DAgger needs a teacher whose action follows
+from the observation alone (pp, frpn, apf; Hover also needs its spawn point).
+
+The fit minimises the squared error between tanh(mean) and the teacher's action (clipped into the
+open box, where tanh can reach it), with Adam over shuffled minibatches. The log-std head is left as
+initialised: it sets PPO's initial exploration.
 """
 
 from __future__ import annotations
@@ -39,28 +46,32 @@ class ImitationConfig:
     fit_steps: int  # Adam steps
     batch_size: int
     learning_rate: float
+    dagger_rounds: int = 0  # rounds in which the student flies and the teacher labels its states
 
 
-def demonstrations(params: Params, arena_name: str, pursuer_teacher: str, evader_teacher: str,
-                   episodes_per_pairing: int, seed: int) -> dict[str, np.ndarray]:
-    """{"pursuer": (obs (M, 24), action (M, 4)), "evader": ...} from episodes of the teachers against
-    the heuristics of the other role (steps after an episode ended are not recorded)."""
-    arena = params.arena(arena_name)
-    teacher = {"pursuer": policies.HeuristicPolicy(pursuer_teacher, params, arena),
-               "evader": policies.HeuristicPolicy(evader_teacher, params, arena)}
-    pairings = ([("pursuer", teacher["pursuer"], policies.HeuristicPolicy(e, params, arena))
-                 for e in policies.EVADER_HEURISTICS]
-                + [("evader", policies.HeuristicPolicy(q, params, arena), teacher["evader"])
-                   for q in policies.PURSUER_HEURISTICS])
-    out: dict[str, list] = {"pursuer_obs": [], "pursuer_action": [], "evader_obs": [], "evader_action": []}
-    for index, (role, pursuer, evader) in enumerate(pairings):
-        obs, actions, alive = evaluate.record_episodes(params, arena_name, pursuer, evader, episodes_per_pairing,
-                                                      seed + index)
-        column = task.PURSUER if role == "pursuer" else task.EVADER
+def record_role(params: Params, arena_name: str, role: str, flyer: policies.Policy,
+                opponents: typing.Sequence[policies.Policy], episodes: int, seed: int
+                ) -> tuple[np.ndarray, np.ndarray]:
+    """(observations (M, 24), actions taken (M, 4)) of `role` while `flyer` flies it against each opponent
+    for `episodes` episodes (steps after an episode ended are not recorded)."""
+    column = task.PURSUER if role == "pursuer" else task.EVADER
+    observations, actions = [], []
+    for index, opponent in enumerate(opponents):
+        pursuer, evader = (flyer, opponent) if role == "pursuer" else (opponent, flyer)
+        obs, acts, alive = evaluate.record_episodes(params, arena_name, pursuer, evader, episodes, seed + index)
         keep = np.asarray(alive).reshape(-1)
-        out[f"{role}_obs"].append(np.asarray(obs[:, :, column]).reshape(-1, task.OBS_SIZE)[keep])
-        out[f"{role}_action"].append(np.asarray(actions[:, :, column]).reshape(-1, 4)[keep])
-    return {k: np.concatenate(v) for k, v in out.items()}
+        observations.append(np.asarray(obs[:, :, column]).reshape(-1, task.OBS_SIZE)[keep])
+        actions.append(np.asarray(acts[:, :, column]).reshape(-1, 4)[keep])
+    return np.concatenate(observations), np.concatenate(actions)
+
+
+def teacher_actions(teacher: policies.HeuristicPolicy, obs: np.ndarray, chunk: int = 65536) -> np.ndarray:
+    """What a stateless heuristic does at each observation (its DAgger labels)."""
+    if teacher.name == "hover":
+        raise ValueError("Hover cannot label a student's states (its action needs the spawn point): "
+                         "DAgger needs a pp, frpn or apf teacher")
+    act = jax.jit(lambda o: teacher.act(teacher.init(o), o, jax.random.PRNGKey(0))[1])
+    return np.concatenate([np.asarray(act(jnp.asarray(obs[i:i + chunk]))) for i in range(0, len(obs), chunk)])
 
 
 def fit(actor: ppo.Actor, actor_params: typing.Any, obs: np.ndarray, actions: np.ndarray, cfg: ImitationConfig,
@@ -92,21 +103,32 @@ def fit(actor: ppo.Actor, actor_params: typing.Any, obs: np.ndarray, actions: np
 
 def warm_start(state: ppo.TrainState, hidden: tuple[int, ...], params: Params, arena_name: str,
                cfg: ImitationConfig, seed: int, log: typing.Callable[[str], None] = print) -> ppo.TrainState:
-    """The TrainState with each taught agent's actor replaced by its fit to the teacher."""
-    teachers = {"pursuer": cfg.pursuer_teacher, "evader": cfg.evader_teacher}
-    if not any(teachers.values()):
-        return state
-    data = demonstrations(params, arena_name, cfg.pursuer_teacher or "pp", cfg.evader_teacher or "apf",
-                          cfg.episodes_per_pairing, seed)
+    """The TrainState with each taught agent's actor replaced by its fit to the teacher (refitted over
+    cfg.dagger_rounds rounds of DAgger), starting from the actor the state holds."""
+    arena = params.arena(arena_name)
     actor = ppo.Actor(hidden)
     actors = state.params["actor"]
-    for index, role in enumerate(("pursuer", "evader")):
-        if teachers[role] is None:
+    for index, (role, teacher_name, opponent_names) in enumerate((
+            ("pursuer", cfg.pursuer_teacher, policies.EVADER_HEURISTICS),
+            ("evader", cfg.evader_teacher, policies.PURSUER_HEURISTICS))):
+        if teacher_name is None:
             continue
-        own = jax.tree_util.tree_map(lambda x, i=index: x[i], actors)
-        fitted, mse = fit(actor, own, data[f"{role}_obs"], data[f"{role}_action"], cfg,
-                          jax.random.fold_in(jax.random.PRNGKey(seed), index))
-        actors = jax.tree_util.tree_map(lambda all_, new, i=index: all_.at[i].set(new), actors, fitted)
-        log(f"warm start: {role} imitates {teachers[role]} on {len(data[f'{role}_obs']):,} samples, "
-            f"final mse {mse:.4f}")
+        teacher = policies.HeuristicPolicy(teacher_name, params, arena)
+        opponents = [policies.HeuristicPolicy(name, params, arena) for name in opponent_names]
+        other_actor = ppo.ActorPolicy(actor, jax.tree_util.tree_map(lambda x, i=1 - index: x[i], actors), "current")
+        student = jax.tree_util.tree_map(lambda x, i=index: x[i], actors)
+        key = jax.random.fold_in(jax.random.PRNGKey(seed), index)
+        obs, labels = record_role(params, arena_name, role, teacher, opponents, cfg.episodes_per_pairing,
+                                  seed + 10 * index)
+        for round_ in range(cfg.dagger_rounds + 1):
+            if round_:
+                flown, _ = record_role(params, arena_name, role, ppo.ActorPolicy(actor, student, "student"),
+                                       [*opponents, other_actor], cfg.episodes_per_pairing,
+                                       seed + 100 * round_ + 10 * index)
+                obs, labels = np.concatenate([obs, flown]), np.concatenate([labels, teacher_actions(teacher, flown)])
+            student, mse = fit(actor, student, obs, labels, cfg, jax.random.fold_in(key, round_))
+            log(f"warm start: {role} imitates {teacher_name}" + (f", DAgger round {round_}" if round_ else "")
+                + f" on {len(obs):,} samples, final mse {mse:.4f}")
+        actors = jax.tree_util.tree_map(lambda all_, new, i=index: jnp.asarray(all_).at[i].set(new),
+                                        actors, student)
     return state.replace(params={**state.params, "actor": actors})

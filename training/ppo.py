@@ -49,6 +49,7 @@ class PPOConfig:
     log_std_max: float = 1.0  # upper clip of the actor's log std
     snapshot_pool_size: int = 0  # frozen past actors kept per agent (0: no pool)
     snapshot_every_iterations: int = 0  # a snapshot of the current actors every this many iterations
+    imitation_coef: float = 0.0  # weight of the squared error to the env's demonstrations (0: pure PPO)
 
     @property
     def steps_per_iteration(self) -> int:
@@ -77,6 +78,8 @@ class EnvStep:
     truncated: Array  # () bool, ended by the time limit (bootstrap from terminal_critic)
     terminal_critic: Array  # (A, critic_size) critic inputs of the state reached, before any reset
     learner_mask: Array  # (A,) 1 where the agent's own policy acted (0 when a heuristic or snapshot stood in)
+    demonstration: Array  # (A, 4) a teacher's normalised action in the state the actions were taken in
+    demonstration_weight: Array  # (A,) how much that demonstration counts (0: none)
     info: dict[str, Array]  # () per-episode outcome flags, counted where done
 
 
@@ -127,6 +130,21 @@ class Critic(nn.Module):
         return nn.Dense(1, kernel_init=nn.initializers.orthogonal(1.0))(x)[..., 0]
 
 
+class ActorPolicy:
+    """One agent's actor as a `policies.Policy` (deterministic: tanh of the mean), for evaluation and imitation."""
+
+    def __init__(self, actor: Actor, actor_params: typing.Any, name: str) -> None:
+        self.actor, self.actor_params, self.name = actor, actor_params, name
+
+    def init(self, obs: Array) -> Array:
+        return jnp.zeros((*obs.shape[:-1], 0), obs.dtype)
+
+    def act(self, policy_state: Array, obs: Array, key: Array) -> tuple[Array, Array]:
+        del key
+        mean, _ = self.actor.apply(self.actor_params, obs)
+        return policy_state, jnp.tanh(mean)
+
+
 def tanh_gaussian_log_prob(pre_tanh: Array, mean: Array, log_std: Array) -> Array:
     """log density of a = tanh(u), u ~ N(mean, exp(log_std)^2), summed over action dimensions.
 
@@ -174,7 +192,8 @@ def gae(rewards: Array, values: Array, dones: Array, truncated: Array, terminal_
 
 def ppo_loss(actor_params: typing.Any, critic_params: typing.Any, actor: Actor, critic: Critic, batch: dict,
              cfg: PPOConfig) -> tuple[Array, dict[str, Array]]:
-    """Clipped PPO objective + clipped value loss - entropy bonus for one agent, masked by learner_mask."""
+    """Clipped PPO objective + clipped value loss - entropy bonus for one agent, masked by learner_mask,
+    + imitation_coef x the squared distance of tanh(mean) from the demonstrations where they count."""
     mask = batch["mask"]
     weight = mask / jnp.maximum(mask.sum(), 1.0)
     mean, log_std = actor.apply(actor_params, batch["obs"])
@@ -190,14 +209,17 @@ def ppo_loss(actor_params: typing.Any, critic_params: typing.Any, actor: Actor, 
     value_clipped = batch["value"] + jnp.clip(value - batch["value"], -cfg.clip_eps, cfg.clip_eps)
     value_loss = 0.5 * jnp.maximum((value - batch["target"]) ** 2, (value_clipped - batch["target"]) ** 2)
     entropy = gaussian_entropy(log_std)
+    imitation = jnp.sum((jnp.tanh(mean) - batch["demonstration"]) ** 2, axis=-1) * batch["demonstration_weight"]
 
-    total = jnp.sum(weight * (policy_loss + cfg.value_coef * value_loss - cfg.entropy_coef * entropy))
+    total = jnp.sum(weight * (policy_loss + cfg.value_coef * value_loss - cfg.entropy_coef * entropy
+                              + cfg.imitation_coef * imitation))
     metrics = {
         "policy_loss": jnp.sum(weight * policy_loss),
         "value_loss": jnp.sum(weight * value_loss),
         "entropy": jnp.sum(weight * entropy),
         "approx_kl": jnp.sum(weight * ((ratio - 1.0) - log_ratio)),
         "clip_fraction": jnp.sum(weight * (jnp.abs(ratio - 1.0) > cfg.clip_eps)),
+        "imitation_loss": jnp.sum(weight * imitation),
     }
     return total, metrics
 
@@ -285,6 +307,7 @@ def make_train(cfg: PPOConfig, env: Env) -> tuple[typing.Callable, typing.Callab
             "obs": ts.obs, "pre_tanh": pre_tanh, "log_prob": log_prob, "value": value, "reward": out.reward,
             "done": out.done, "truncated": out.truncated, "terminal_value": terminal_value,
             "critic": out.critic, "mask": out.learner_mask,
+            "demonstration": out.demonstration, "demonstration_weight": out.demonstration_weight,
             # Finished-episode statistics, summed where an episode ended on this step.
             "ended": done_f, "ended_return": done_f[:, None] * ep_return,
             "ended_length": done_f * ep_length,
@@ -303,8 +326,13 @@ def make_train(cfg: PPOConfig, env: Env) -> tuple[typing.Callable, typing.Callab
         def one_agent(p: dict, o: typing.Any, b: dict) -> tuple[dict, typing.Any, dict[str, Array]]:
             grad_fn = jax.grad(lambda pp: ppo_loss(pp["actor"], pp["critic"], actor, critic, b, cfg), has_aux=True)
             grads, metrics = grad_fn(p)
-            updates, o = optimiser.update(grads, o, p)
-            return optax.apply_updates(p, updates), o, metrics
+            updates, new_o = optimiser.update(grads, o, p)
+            # An agent that acted nowhere in this minibatch (every opponent a stand-in) stays exactly as it is:
+            # Adam's momentum would otherwise keep moving it without a sample.
+            acted = b["mask"].sum() > 0
+            keep = lambda new, old: jnp.where(acted, new, old)  # noqa: E731
+            return (jax.tree_util.tree_map(keep, optax.apply_updates(p, updates), p),
+                    jax.tree_util.tree_map(keep, new_o, o), metrics)
 
         params, opt_state, metrics = jax.vmap(one_agent, in_axes=(0, 0, 1))(params, opt_state, batch)
         return (params, opt_state), metrics
@@ -337,7 +365,8 @@ def make_train(cfg: PPOConfig, env: Env) -> tuple[typing.Callable, typing.Callab
         advantage, target = gae(traj["reward"], traj["value"], done_ta, trunc_ta, traj["terminal_value"],
                                 last_value, cfg.gamma, cfg.gae_lambda)
 
-        batch = {k: traj[k] for k in ("obs", "pre_tanh", "log_prob", "value", "critic", "mask")}
+        batch = {k: traj[k] for k in ("obs", "pre_tanh", "log_prob", "value", "critic", "mask", "demonstration",
+                                      "demonstration_weight")}
         batch.update(advantage=advantage, target=target)
         batch = jax.tree_util.tree_map(lambda x: x.reshape(batch_size, *x.shape[2:]), batch)  # (B, A, ...)
 

@@ -17,9 +17,20 @@ Configurations:
   with the paper's entropy bonus and a std allowed up to e^1 the pursuer's std went to the cap
   within 2e6 steps, the stochastic policy caught 60 % of its training episodes by saturating tanh
   at random, and the deployed deterministic policy tanh(mean) crashed 97 % of episodes against Hover.
-- `cpu_finetune`: the `cpu` networks continued from another run (`--init-from CKPT`), the pursuer meeting
-  Hover/APF in half of the environments, 1e8 steps (tried once: no gain against APF; docs/training.md).
-- `smoke`: a few iterations of a tiny configuration, for tests (well under 2 minutes).
+- `cpu_anchor`: continues a `cpu` run (`--init-from CKPT`; for the shipped policy the v1 checkpoint, `git show
+  0ab34f9:policies/small.ckpt`) after re-teaching its pursuer Pure Pursuit by DAgger (4 rounds), then
+  co-evolves with PP's action as a demonstration wherever the pursuer meets Hover or APF (imitation_coef 2),
+  the pursuer meeting them in 40 % of the environments.
+  Why: PPO alone let the pursuer's skill against APF decay from the warm start's 43 % to 16 % while it
+  co-evolved (docs/results.md); a fine-tune with heuristics in half of the environments did not bring it
+  back (11 % after 1.3e7 steps, docs/training.md). The anchor keeps PP's 72-74 % against APF while
+  PPO works on the learned evader.
+- `cpu_pursuer_response`: continues `cpu_anchor` (`--init-from`) with the evader frozen (the snapshot pool's one
+  snapshot flies it wherever no heuristic does) and the pursuer anchored to PP against Hover and APF
+  (imitation_coef 1): during cpu_anchor the co-evolving evader learned to exploit the PP-like pursuer faster than
+  the pursuer learned against it. The shipped policies/small.ckpt is cpu -> cpu_anchor -> this (docs/training.md).
+- `smoke`, `smoke_anchor`: a few iterations of a tiny configuration, for tests (well under 2 minutes); the
+  second with cpu_anchor's pieces (DAgger, PP demonstrations, the imitation loss).
 
 RUN_DIR receives metrics.csv (one row per iteration), eval.csv (periodic evaluation against the
 heuristics), the same scalars for TensorBoard in tensorboard/, and checkpoint.ckpt (atomic,
@@ -57,6 +68,7 @@ class TrainConfig:
     imitation: imitation.ImitationConfig | None = None  # warm start from heuristics (None: random init)
     p_snapshot_evader: float = 0.0  # share where the pursuer meets a frozen past evader (needs a ppo pool)
     p_snapshot_pursuer: float = 0.0  # share where the evader meets a frozen past pursuer
+    pp_demonstrations: str = "none"  # where PP's action is the pursuer's demonstration (envs.PP_DEMONSTRATIONS)
 
     def to_dict(self) -> dict[str, typing.Any]:
         return dataclasses.asdict(self)
@@ -74,15 +86,15 @@ CONFIGS = {
                        0.25, 0.25, eval_every_iterations=100, eval_episodes=500, checkpoint_every_iterations=20,
                        imitation=imitation.ImitationConfig("pp", "apf", episodes_per_pairing=1024, fit_steps=8000,
                                                            batch_size=4096, learning_rate=1e-3)),
-    # Fine-tuning a trained run (--init-from, e.g. the shipped policies/small.ckpt) with the pursuer meeting the
-    # heuristic evaders twice as often: the cpu run's pursuer fell from 43 % to 16 % against APF while it
-    # co-evolved with the learned evader (docs/results.md). Same networks, no warm start (the weights come in).
-    "cpu_finetune": TrainConfig("cpu_finetune", PAPER_PPO.replace(rollout_steps=64, total_env_steps=100_000_000,
-                                                                  epochs=4, minibatches=4, hidden=(64, 64),
-                                                                  entropy_coef=0.0, log_std_init=-1.5,
-                                                                  log_std_max=-1.0),
-                                0.5, 0.25, eval_every_iterations=100, eval_episodes=500,
-                                checkpoint_every_iterations=20),
+    "cpu_anchor": TrainConfig("cpu_anchor", PAPER_PPO.replace(rollout_steps=64, total_env_steps=150_000_000, epochs=4,
+                                                              minibatches=4, hidden=(64, 64), entropy_coef=0.0,
+                                                              log_std_init=-1.5, log_std_max=-1.0,
+                                                              imitation_coef=2.0),
+                              0.4, 0.2, eval_every_iterations=50, eval_episodes=500, checkpoint_every_iterations=10,
+                              imitation=imitation.ImitationConfig("pp", None, episodes_per_pairing=256,
+                                                                  fit_steps=8000, batch_size=4096,
+                                                                  learning_rate=1e-3, dagger_rounds=4),
+                              pp_demonstrations="heuristic_evaders"),
     "smoke": TrainConfig("smoke", PAPER_PPO.replace(num_envs=64, rollout_steps=16, total_env_steps=64 * 16 * 4,
                                                     epochs=2, minibatches=2, hidden=(32, 32), snapshot_pool_size=2,
                                                     snapshot_every_iterations=1),
@@ -90,6 +102,26 @@ CONFIGS = {
                          imitation=imitation.ImitationConfig("pp", "apf", episodes_per_pairing=4, fit_steps=20,
                                                              batch_size=256, learning_rate=1e-3),
                          p_snapshot_evader=0.125, p_snapshot_pursuer=0.125),
+    # The pursuer's best response after cpu_anchor (--init-from its checkpoint): the evader frozen as it was (the
+    # pool's one snapshot, taken at iteration 0, flies in every environment without a heuristic evader, so the
+    # evader itself never acts and never changes), the pursuer anchored to PP against Hover and APF.
+    "cpu_pursuer_response": TrainConfig("cpu_pursuer_response",
+                                        PAPER_PPO.replace(rollout_steps=64, total_env_steps=150_000_000, epochs=4,
+                                                          minibatches=4, hidden=(64, 64), entropy_coef=0.0,
+                                                          log_std_init=-1.5, log_std_max=-1.0, imitation_coef=1.0,
+                                                          snapshot_pool_size=1, snapshot_every_iterations=1 << 30),
+                                        0.4, 0.0, eval_every_iterations=50, eval_episodes=500,
+                                        checkpoint_every_iterations=10, p_snapshot_evader=0.6,
+                                        pp_demonstrations="heuristic_evaders"),
+    # smoke with the anchor's pieces: DAgger after the warm start, PP demonstrations, imitation loss.
+    "smoke_anchor": TrainConfig("smoke_anchor", PAPER_PPO.replace(num_envs=64, rollout_steps=16,
+                                                                  total_env_steps=64 * 16 * 2, epochs=2,
+                                                                  minibatches=2, hidden=(32, 32), imitation_coef=2.0),
+                                0.5, 0.25, eval_every_iterations=2, eval_episodes=16, checkpoint_every_iterations=2,
+                                imitation=imitation.ImitationConfig("pp", "apf", episodes_per_pairing=4,
+                                                                    fit_steps=20, batch_size=256,
+                                                                    learning_rate=1e-3, dagger_rounds=1),
+                                pp_demonstrations="heuristic_evaders"),
 }
 
 
@@ -97,7 +129,7 @@ def make_env(p: params_mod.Params, cfg: TrainConfig, arena: str) -> typing.Any:
     from netcatch.training import envs
 
     return envs.PursuitEnv(p, arena, cfg.p_heuristic_evader, cfg.p_heuristic_pursuer, cfg.p_snapshot_evader,
-                           cfg.p_snapshot_pursuer)
+                           cfg.p_snapshot_pursuer, cfg.pp_demonstrations)
 
 
 def metadata(cfg: TrainConfig, arena: str, p: params_mod.Params, iteration: int) -> dict[str, typing.Any]:
@@ -137,7 +169,7 @@ def load_run(path: Path, p: params_mod.Params) -> tuple[dict[str, typing.Any], T
     return meta, cfg, state
 
 
-class LearnedPolicy:
+class LearnedPolicy(ppo.ActorPolicy):
     """A trained actor (pursuer or evader) from a checkpoint, acting deterministically: tanh(mean)."""
 
     def __init__(self, path: Path, role: str, p: params_mod.Params, arena_name: str) -> None:
@@ -148,37 +180,27 @@ class LearnedPolicy:
             raise checkpoint.CheckpointError(f"{path}: trained in the {meta['arena']} arena, not {arena_name} "
                                              "(observations are scaled per arena)")
         index = 0 if role == "pursuer" else 1
-        self.name = f"{path.name}:{role}"
-        self.actor = ppo.Actor(cfg.ppo.hidden)
-        self.actor_params = jax.tree_util.tree_map(lambda x: x[index], state.params["actor"])
-
-    def init(self, obs: typing.Any) -> typing.Any:
-        import jax.numpy as jnp
-
-        return jnp.zeros((*obs.shape[:-1], 0), obs.dtype)
-
-    def act(self, policy_state: typing.Any, obs: typing.Any, key: typing.Any) -> tuple[typing.Any, typing.Any]:
-        import jax.numpy as jnp
-
-        mean, _ = self.actor.apply(self.actor_params, obs)
-        return policy_state, jnp.tanh(mean)
+        super().__init__(ppo.Actor(cfg.ppo.hidden), jax.tree_util.tree_map(lambda x: x[index], state.params["actor"]),
+                         f"{path.name}:{role}")
 
 
 def evaluate_against_heuristics(run_ckpt: Path, p: params_mod.Params, arena: str, episodes: int,
                                 seed: int) -> dict[str, float]:
+    """Catch and pursuer-crash rates of the learned pursuer against Hover, APF and the learned evader, and of
+    PP and FRPN against the learned evader."""
     from netcatch.training import evaluate, policies, task
 
+    learned = {role: LearnedPolicy(run_ckpt, role, p, arena) for role in ("pursuer", "evader")}
+    pairings = [(f"learned_vs_{e}", learned["pursuer"], policies.load_policy(e, "evader", p, arena))
+                for e in policies.EVADER_HEURISTICS]
+    pairings.append(("learned_vs_learned", learned["pursuer"], learned["evader"]))
+    pairings += [(f"{q}_vs_learned", policies.load_policy(q, "pursuer", p, arena), learned["evader"])
+                 for q in policies.PURSUER_HEURISTICS]
     out = {}
-    for role, opponents in (("pursuer", policies.EVADER_HEURISTICS), ("evader", policies.PURSUER_HEURISTICS)):
-        learned = LearnedPolicy(run_ckpt, role, p, arena)
-        for opp in opponents:
-            heuristic = policies.load_policy(opp, "evader" if role == "pursuer" else "pursuer", p, arena)
-            pursuer, evader = (learned, heuristic) if role == "pursuer" else (heuristic, learned)
-            reasons, _ = evaluate.run_episodes(p, arena, pursuer, evader, episodes, seed, min(episodes, 500))
-            name = f"{'learned' if role == 'pursuer' else opp}_vs_{opp if role == 'pursuer' else 'learned'}"
-            out[f"{name}_catch"] = float(np.mean(reasons == task.CATCH))
-            out[f"{name}_pursuer_crash"] = float(np.mean((reasons == task.PURSUER_CRASH)
-                                                         | (reasons == task.DOUBLE_CRASH)))
+    for name, pursuer, evader in pairings:
+        reasons, _ = evaluate.run_episodes(p, arena, pursuer, evader, episodes, seed, min(episodes, 500))
+        out[f"{name}_catch"] = float(np.mean(reasons == task.CATCH))
+        out[f"{name}_pursuer_crash"] = float(np.mean((reasons == task.PURSUER_CRASH) | (reasons == task.DOUBLE_CRASH)))
     return out
 
 
@@ -203,10 +225,30 @@ def place_on_devices(state: ppo.TrainState) -> ppo.TrainState:
 
 
 def append_csv(path: Path, row: dict[str, typing.Any]) -> None:
-    new = not path.exists()
+    """Append a row under the file's header. A row with columns the file lacks (a run resumed by a newer
+    netcatch) rewrites the file once, atomically, with the union of the columns: no value lands under
+    another's header."""
+    import io
+
+    from netcatch.codegen import write_atomic
+
+    header: list[str] = []
+    if path.exists():
+        with path.open(newline="") as fh:
+            header = next(csv.reader(fh), [])
+    added = [k for k in row if k not in header]
+    if header and added:
+        with path.open(newline="") as fh:
+            rows = list(csv.DictReader(fh))
+        buffer = io.StringIO()
+        writer = csv.DictWriter(buffer, fieldnames=header + added)
+        writer.writeheader()
+        writer.writerows([*rows, row])
+        write_atomic(path, buffer.getvalue())
+        return
     with path.open("a", newline="") as fh:
-        writer = csv.DictWriter(fh, fieldnames=list(row))
-        if new:
+        writer = csv.DictWriter(fh, fieldnames=header or list(row))
+        if not header:
             writer.writeheader()
         writer.writerow(row)
 
@@ -255,7 +297,7 @@ def train(cfg: TrainConfig, arena: str, out: Path, resume: bool, seed: int, p: p
             state = init_from_run(state, cfg, arena, init_from, p)
             (out / "init_from.txt").parent.mkdir(parents=True, exist_ok=True)
             (out / "init_from.txt").write_text(f"{init_from}\n")
-        elif cfg.imitation is not None:
+        if cfg.imitation is not None:
             state = imitation.warm_start(state, cfg.ppo.hidden, p, arena, cfg.imitation, seed,
                                          log=lambda m: print(m, file=sys.stderr) if show_progress else None)
     out.mkdir(parents=True, exist_ok=True)
@@ -307,7 +349,8 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--iterations", type=int, default=None, help="stop after this many more iterations")
     parser.add_argument("--params", type=Path, default=None, help="parameter file (default: params.toml)")
     parser.add_argument("--init-from", type=Path, default=None,
-                        help="start from another run's networks and optimiser state (e.g. policies/small.ckpt)")
+                        help="start from another run's networks and optimiser state (e.g. policies/small.ckpt); "
+                             "a config with a warm start (cpu_anchor) then re-teaches them")
     args = parser.parse_args(argv)
     try:
         p = params_mod.load(args.params)
