@@ -28,6 +28,9 @@ EXPECTED_HZ = {"NC_MOCAP": 200.0, "NC_ESTIMATE": 200.0, "NC_VEHICLE_TRUTH": 200.
 STATE_NAMES = ("px", "py", "pz", "vx", "vy", "vz", "qw", "qx", "qy", "qz")
 
 
+EVENT_HEADER_BYTES = 28  # an LCM log event: sync word (4), event number (8), timestamp (8), channel and data lengths
+
+
 class LogError(ValueError):
     """A log that cannot be analysed; the message names the problem."""
 
@@ -47,8 +50,13 @@ def read_log(path: Path) -> tuple[dict[str, list[tuple[int, typing.Any]]], messa
     by_channel: dict[str, list[tuple[int, typing.Any]]] = {}
     note, unknown, end_of_last_event = "", 0, 0
     try:
-        while (event := log.read_next_event()) is not None:
-            end_of_last_event = log.tell()
+        while True:
+            start = log.tell()
+            if (event := log.read_next_event()) is None:
+                break
+            # Where this event ends, from its own size (sync word, event number, timestamp, two lengths = 28 bytes):
+            # after the last whole event lcm's tell() can already stand past a few trailing bytes of a torn one.
+            end_of_last_event = start + EVENT_HEADER_BYTES + len(event.channel.encode()) + len(event.data)
             if event.channel not in messages.CHANNELS:
                 unknown += event.channel != "LCM_SELF_TEST"  # udpm's own start-up probe
                 continue

@@ -234,8 +234,11 @@ def test_analyse_reproduces_the_summary_and_survives_a_truncated_log(session, tm
 
     whole = tmp_path / "whole.lcmlog"
     reader, writer = lcm.EventLog(str(log), "r"), lcm.EventLog(str(whole), "w", overwrite=True)
+    ends, end = [], 0
     while (event := reader.read_next_event()) is not None:
         writer.write_event(event.timestamp, event.channel, event.data)
+        end += analyse.EVENT_HEADER_BYTES + len(event.channel.encode()) + len(event.data)
+        ends.append(end)
     writer.close()
     clean = subprocess.run([sys.executable, "-m", "netcatch.cli", "gs", "analyse", str(whole), "--no-render",
                             "--out", str(tmp_path / "whole")], capture_output=True, text=True, timeout=300)
@@ -243,7 +246,8 @@ def test_analyse_reproduces_the_summary_and_survives_a_truncated_log(session, tm
     assert json.loads((tmp_path / "whole" / "summary.json").read_text())["note"] == ""
     data = whole.read_bytes()
     cut = tmp_path / "cut.lcmlog"
-    cut.write_bytes(data[: len(data) * 2 // 3 + 5])  # ends inside an event
+    assert ends[-1] == len(data)
+    cut.write_bytes(data[: ends[len(ends) * 2 // 3] + 5])  # 5 bytes into the event after two thirds of them
     partial = subprocess.run([sys.executable, "-m", "netcatch.cli", "gs", "analyse", str(cut), "--no-render"],
                              capture_output=True, text=True, timeout=300)
     assert partial.returncode == 0, partial.stderr
