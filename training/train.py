@@ -77,19 +77,17 @@ class TrainConfig:
 PAPER_PPO = ppo.PPOConfig(num_envs=1024, rollout_steps=128, total_env_steps=2_000_000_000, learning_rate=5e-4,
                           gamma=0.99, gae_lambda=0.95, epochs=15, minibatches=1, clip_eps=0.2, entropy_coef=0.01,
                           value_coef=0.5, max_grad_norm=0.5, hidden=(256, 256))
+# The cpu config's PPO settings; cpu_anchor and cpu_pursuer_response continue a cpu run with the same networks.
+CPU_PPO = PAPER_PPO.replace(rollout_steps=64, total_env_steps=300_000_000, epochs=4, minibatches=4, hidden=(64, 64),
+                            entropy_coef=0.0, log_std_init=-1.5, log_std_max=-1.0)
 CONFIGS = {
     "paper": TrainConfig("paper", PAPER_PPO, 0.0, 0.0, eval_every_iterations=500, eval_episodes=1000,
                          checkpoint_every_iterations=100),
-    "cpu": TrainConfig("cpu", PAPER_PPO.replace(rollout_steps=64, total_env_steps=300_000_000, epochs=4,
-                                                minibatches=4, hidden=(64, 64), entropy_coef=0.0,
-                                                log_std_init=-1.5, log_std_max=-1.0),
+    "cpu": TrainConfig("cpu", CPU_PPO,
                        0.25, 0.25, eval_every_iterations=100, eval_episodes=500, checkpoint_every_iterations=20,
                        imitation=imitation.ImitationConfig("pp", "apf", episodes_per_pairing=1024, fit_steps=8000,
                                                            batch_size=4096, learning_rate=1e-3)),
-    "cpu_anchor": TrainConfig("cpu_anchor", PAPER_PPO.replace(rollout_steps=64, total_env_steps=150_000_000, epochs=4,
-                                                              minibatches=4, hidden=(64, 64), entropy_coef=0.0,
-                                                              log_std_init=-1.5, log_std_max=-1.0,
-                                                              imitation_coef=2.0),
+    "cpu_anchor": TrainConfig("cpu_anchor", CPU_PPO.replace(total_env_steps=150_000_000, imitation_coef=2.0),
                               0.4, 0.2, eval_every_iterations=50, eval_episodes=500, checkpoint_every_iterations=10,
                               imitation=imitation.ImitationConfig("pp", None, episodes_per_pairing=256,
                                                                   fit_steps=8000, batch_size=4096,
@@ -106,10 +104,8 @@ CONFIGS = {
     # pool's one snapshot, taken at iteration 0, flies in every environment without a heuristic evader, so the
     # evader itself never acts and never changes), the pursuer anchored to PP against Hover and APF.
     "cpu_pursuer_response": TrainConfig("cpu_pursuer_response",
-                                        PAPER_PPO.replace(rollout_steps=64, total_env_steps=150_000_000, epochs=4,
-                                                          minibatches=4, hidden=(64, 64), entropy_coef=0.0,
-                                                          log_std_init=-1.5, log_std_max=-1.0, imitation_coef=1.0,
-                                                          snapshot_pool_size=1, snapshot_every_iterations=1 << 30),
+                                        CPU_PPO.replace(total_env_steps=150_000_000, imitation_coef=1.0,
+                                                        snapshot_pool_size=1, snapshot_every_iterations=1 << 30),
                                         0.4, 0.0, eval_every_iterations=50, eval_episodes=500,
                                         checkpoint_every_iterations=10, p_snapshot_evader=0.6,
                                         pp_demonstrations="heuristic_evaders"),
