@@ -127,6 +127,10 @@ class ArenaParams:
     velocity_scale_m_s: float = _doc("k_v: observation velocity scale", positive=True)
     min_spawn_separation_m: float = _doc("minimum pursuer-evader distance at reset")
     heuristic_speed_m_s: float = _doc("v_max of Pure Pursuit and APF", positive=True)
+    approach_speed_far_m_s: float = _doc("teacher ppa (beyond the paper): its speed far from the target",
+                                         positive=True)
+    approach_gain_1_s: float = _doc("teacher ppa: speed per metre of range near the target", positive=True)
+    approach_speed_min_m_s: float = _doc("teacher ppa: its lowest speed", positive=True)
     apf_influence_m: float = _doc("rho_0: APF wall influence distance", positive=True)
     apf_gain_m3: float = _doc("eta: APF wall gain", positive=True)
 

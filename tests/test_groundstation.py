@@ -226,8 +226,10 @@ def test_analyse_reproduces_the_summary_and_survives_a_truncated_log(session, tm
     second = json.loads((tmp_path / "again" / "summary.json").read_text())
     assert second["episodes"] == first["episodes"] and second["timing"] == first["timing"]
     rmse = second["rmse"]
-    # The nominal airframe against the nominal model: only float32 prediction noise.
-    assert rmse["samples"] > 100 and rmse["position_xy_m"] < 1e-4, rmse
+    # The nominal airframe against the nominal model: only float32 prediction noise. Samples are the 200 Hz ticks
+    # whose command holds for 10 ms, about 95 per second of flight (a catch of Hover takes about a second).
+    flight_s = sum(e["time_s"] for e in first["episodes"])
+    assert rmse["samples"] > 40 * flight_s and rmse["position_xy_m"] < 1e-4, (rmse, flight_s)
     # A whole log (the session's events rewritten: lcm-logger may tear its very last event when stopped) has no
     # note; the same log cut inside an event is analysed up to the cut and says so.
     import lcm

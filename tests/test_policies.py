@@ -38,6 +38,29 @@ def test_apf_pushes_away_from_a_wall_it_approaches(params):
     np.testing.assert_allclose(np.linalg.norm(near), arena.heuristic_speed_m_s, rtol=1e-5)
 
 
+def test_ppa_flies_pp_faster_far_away_and_slower_near_the_target(params):
+    arena = params.arena_small
+    for range_m, speed in ((5.0, arena.approach_speed_far_m_s), (1.0, arena.approach_gain_1_s * 1.0),
+                           (0.1, arena.approach_speed_min_m_s)):
+        assert float(policies.pursuit_speed_m_s(arena, jnp.asarray(range_m), approach=True)) == \
+            pytest.approx(speed, rel=1e-6)
+        assert float(policies.pursuit_speed_m_s(arena, jnp.asarray(range_m), approach=False)) == \
+            pytest.approx(arena.heuristic_speed_m_s)
+
+
+def test_ppa_catches_more_apf_episodes_than_pp_and_crashes_less(params):
+    # The reason the teacher exists (policies.py): same seeds, 1,000 episodes; measured 83.8 vs 74.7 % catches
+    # and 3.6 vs 6.3 % pursuer crashes on 2,000.
+    apf = policies.load_policy("apf", "evader", params, "small")
+    rates = {}
+    for name in ("pp", "ppa"):
+        pursuer = policies.load_policy(name, "pursuer", params, "small")
+        reasons, _ = evaluate.run_episodes(params, "small", pursuer, apf, 1000, 5, 1000)
+        rates[name] = (np.mean(reasons == task.CATCH), np.mean(reasons == task.PURSUER_CRASH))
+    assert rates["ppa"][0] > rates["pp"][0] + 0.04
+    assert rates["ppa"][1] < rates["pp"][1]
+
+
 def test_hover_holds_its_spawn_point_within_5cm_over_10s(params):
     hover = policies.load_policy("hover", "evader", params, "small")
     keys = jax.random.split(jax.random.PRNGKey(7), 32)

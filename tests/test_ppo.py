@@ -274,6 +274,16 @@ def test_pp_demonstrations_where_the_pursuer_meets_a_heuristic_evader(params):
                                   .demonstration_weight, [1.0, 0.0])
     with pytest.raises(ValueError, match="pp_demonstrations"):
         envs.PursuitEnv(params, "small", pp_demonstrations="sometimes")
+    # The teacher ppa demonstrates its own action, not PP's (its speed differs at this range).
+    ppa_env = envs.PursuitEnv(params, "small", p_heuristic_evader=1.0, pp_demonstrations="heuristic_evaders",
+                              demonstrator="ppa")
+    state, obs = ppa_env.reset(jax.random.PRNGKey(3))
+    ppa = policies.HeuristicPolicy("ppa", params, params.arena("small"))
+    demo = ppa_env.step(state, actions, jax.random.PRNGKey(4), actions).demonstration[task.PURSUER]
+    np.testing.assert_allclose(demo, ppa.act(ppa.init(obs[task.PURSUER]), obs[task.PURSUER], None)[1], rtol=1e-6)
+    assert np.abs(np.asarray(demo) - np.asarray(pp)).max() > 1e-3
+    with pytest.raises(ValueError, match="demonstrator"):
+        envs.PursuitEnv(params, "small", demonstrator="frpn")
 
 
 def test_imitation_loss_pulls_the_pursuer_towards_pp_during_ppo(params):

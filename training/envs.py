@@ -8,10 +8,11 @@ probability `p_heuristic_evader` the pursuer meets a heuristic evader (Hover or 
 current policies fly. The side a stand-in replaced has learner_mask 0 on those steps, so it never
 learns from actions it did not take.
 
-`pp_demonstrations` gives the pursuer Pure Pursuit's action as a demonstration (ppo.py adds
+`pp_demonstrations` gives the pursuer a teacher's action as a demonstration (ppo.py adds
 imitation_coef x its squared error to the loss): "heuristic_evaders" where the pursuer meets Hover or
-APF, "everywhere" wherever it flies, "none" (the paper) nowhere. It anchors the pursuer to PP's skill
-against the heuristic evaders while co-evolution improves it against the learned one.
+APF, "everywhere" wherever it flies, "none" (the paper) nowhere. It anchors the pursuer to the
+teacher's skill against the heuristic evaders while co-evolution improves it against the learned one.
+The teacher (`demonstrator`) is Pure Pursuit or ppa, PP with an approach-speed profile (policies.py).
 """
 
 from __future__ import annotations
@@ -49,6 +50,7 @@ class PursuitEnv:
     p_snapshot_evader: float = 0.0
     p_snapshot_pursuer: float = 0.0
     pp_demonstrations: str = "none"  # one of PP_DEMONSTRATIONS
+    demonstrator: str = "pp"  # one of policies.PURSUER_TEACHERS
     n_agents: int = 2
     obs_size: int = task.OBS_SIZE
     critic_size: int = task.CRITIC_SIZE
@@ -57,6 +59,8 @@ class PursuitEnv:
     def __post_init__(self) -> None:
         if self.pp_demonstrations not in PP_DEMONSTRATIONS:
             raise ValueError(f"pp_demonstrations '{self.pp_demonstrations}' is not one of {PP_DEMONSTRATIONS}")
+        if self.demonstrator not in policies.PURSUER_TEACHERS:
+            raise ValueError(f"demonstrator '{self.demonstrator}' is not one of {policies.PURSUER_TEACHERS}")
 
     def _episode(self, key: Array) -> PursuitState:
         k_reset, k_mode, k_kind = jax.random.split(key, 3)
@@ -89,11 +93,12 @@ class PursuitEnv:
         return quadrotor.normalised_from_command(p, pursuer_cmd), quadrotor.normalised_from_command(p, evader_cmd)
 
     def _demonstrations(self, state: PursuitState, pursuer_learns: Array) -> tuple[Array, Array]:
-        """PP's action for the pursuer where pp_demonstrations asks for it; none for the evader."""
+        """The demonstrator's action for the pursuer where pp_demonstrations asks for it; none for the evader."""
         if self.pp_demonstrations == "none":
             return jnp.zeros((2, 4)), jnp.zeros(2)
         p, arena = self.params, self.params.arena(self.arena_name)
-        pp = quadrotor.normalised_from_command(p, policies.pure_pursuit_command(p, arena, state.obs[task.PURSUER]))
+        pp = quadrotor.normalised_from_command(p, policies.pure_pursuit_command(
+            p, arena, state.obs[task.PURSUER], approach=self.demonstrator == "ppa"))
         where = state.mode == HEURISTIC_EVADER if self.pp_demonstrations == "heuristic_evaders" else pursuer_learns
         return jnp.stack([pp, jnp.zeros(4)]), jnp.stack([where, False]).astype(jnp.float32)
 

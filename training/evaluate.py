@@ -225,7 +225,7 @@ def format_summary(m: dict[str, typing.Any]) -> str:
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="netcatch eval", description=__doc__.split("\n\n")[0])
     parser.add_argument("--arena", choices=params_mod.ARENAS, default="small")
-    parser.add_argument("--pursuer", default="pp", help="pp, frpn or a checkpoint path")
+    parser.add_argument("--pursuer", default="pp", help="pp, frpn, ppa (a training teacher) or a checkpoint path")
     parser.add_argument("--evader", default="hover", help="hover, apf or a checkpoint path")
     parser.add_argument("--episodes", type=int, default=1000)
     parser.add_argument("--seed", type=int, default=0)

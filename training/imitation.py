@@ -40,7 +40,7 @@ TARGET_LIMIT = 0.995  # |action| targets clipped here: tanh(mean) never reaches 
 
 @dataclass(frozen=True)
 class ImitationConfig:
-    pursuer_teacher: str | None  # pp or frpn; None keeps the random initialisation
+    pursuer_teacher: str | None  # pp, frpn or ppa (policies.py); None keeps the random initialisation
     evader_teacher: str | None  # apf or hover
     episodes_per_pairing: int  # demonstration episodes for each (pursuer, evader) pairing
     fit_steps: int  # Adam steps

@@ -9,6 +9,15 @@ carrying whatever internal state it needs:
 Heuristics see exactly what a learned policy sees (the observation: own velocity and attitude, the
 opponent's relative position and velocity, wall distances, which also give the own position), and
 fly through the SE(3) controller. `load_policy` turns a CLI name or checkpoint path into a policy.
+
+Beyond the paper, `ppa` (Pure Pursuit with an approach-speed profile) is a training teacher, not a
+baseline: it flies along the line of sight like PP, but at min(v_far, k_approach * range) and never
+below v_min. Far away it closes faster than the 4 m/s APF evader can run, near the target it slows
+down, so it neither overshoots into a wall nor stalls next to a hovering target. Small arena,
+2,000 episodes (seed 777): APF 83.8 % catches (PP 74.7 %), pursuer crashes 3.6 % (PP 6.3 %),
+Hover 99.1 %. A plain faster PP crashes more (5 m/s: 12.6 %, 7 m/s: 31 %), and a braking limit
+on the commanded velocity towards each wall did not help (the SE(3) loop overshoots the command).
+It is loadable wherever a pursuer heuristic is (`netcatch eval --pursuer ppa`).
 """
 
 from __future__ import annotations
@@ -24,7 +33,8 @@ from netcatch.params import ArenaParams, Params
 from netcatch.training import quadrotor, se3
 
 Array = jax.Array
-PURSUER_HEURISTICS = ("pp", "frpn")
+PURSUER_HEURISTICS = ("pp", "frpn")  # the paper's baselines
+PURSUER_TEACHERS = ("pp", "ppa")  # what the pursuer can imitate (training/imitation.py, envs.py)
 EVADER_HEURISTICS = ("hover", "apf")
 _EPS = 1e-3
 
@@ -88,10 +98,20 @@ def _saturate(x: Array, limit: float) -> Array:
     return x * jnp.minimum(1.0, limit / jnp.maximum(norm, 1e-9))
 
 
-def pure_pursuit_command(params: Params, arena: ArenaParams, obs: Array) -> Array:
+def pursuit_speed_m_s(arena: ArenaParams, range_m: Array, approach: bool) -> Array:
+    """PP's v_max; with `approach` the teacher ppa's min(v_far, k_approach * range), never below v_min."""
+    if not approach:
+        return jnp.full_like(range_m, arena.heuristic_speed_m_s)
+    return jnp.clip(arena.approach_gain_1_s * range_m, arena.approach_speed_min_m_s, arena.approach_speed_far_m_s)
+
+
+def pure_pursuit_command(params: Params, arena: ArenaParams, obs: Array, approach: bool = False) -> Array:
+    """PP (or, with `approach`, the teacher ppa): along the line of sight at pursuit_speed_m_s."""
     d = decode(arena, obs)
-    los = d.opponent_offset_m / jnp.maximum(jnp.linalg.norm(d.opponent_offset_m, axis=-1, keepdims=True), _EPS)
-    ref = se3.reference(velocity_m_s=arena.heuristic_speed_m_s * los, yaw_rad=_net_yaw(params, d), dtype=obs.dtype)
+    range_m = jnp.linalg.norm(d.opponent_offset_m, axis=-1, keepdims=True)
+    los = d.opponent_offset_m / jnp.maximum(range_m, _EPS)
+    speed = pursuit_speed_m_s(arena, range_m, approach)
+    ref = se3.reference(velocity_m_s=speed * los, yaw_rad=_net_yaw(params, d), dtype=obs.dtype)
     return se3.command_from_pose(params, d.position_m, d.velocity_m_s, d.rot, ref, "velocity")
 
 
@@ -144,7 +164,7 @@ def hover_command(params: Params, arena: ArenaParams, obs: Array, spawn: Array) 
 
 @dataclass(frozen=True)
 class HeuristicPolicy:
-    """One of pp, frpn (pursuers) and hover, apf (evaders); stateless but for Hover's spawn point."""
+    """One of pp, frpn, ppa (pursuers) and hover, apf (evaders); stateless but for Hover's spawn point."""
 
     name: str
     params: Params
@@ -159,8 +179,8 @@ class HeuristicPolicy:
     def act(self, policy_state: Array, obs: Array, key: Array) -> tuple[Array, Array]:
         del key  # deterministic
         p, a = self.params, self.arena
-        if self.name == "pp":
-            cmd = pure_pursuit_command(p, a, obs)
+        if self.name in ("pp", "ppa"):
+            cmd = pure_pursuit_command(p, a, obs, approach=self.name == "ppa")
         elif self.name == "frpn":
             cmd = frpn_command(p, a, obs)
         elif self.name == "apf":
@@ -171,8 +191,9 @@ class HeuristicPolicy:
 
 
 def load_policy(spec: str, role: typing.Literal["pursuer", "evader"], params: Params, arena_name: str) -> Policy:
-    """A heuristic by name, a trained checkpoint by path, or a `netcatch export` folder (float or int8)."""
-    names = PURSUER_HEURISTICS if role == "pursuer" else EVADER_HEURISTICS
+    """A heuristic (or the ppa teacher) by name, a trained checkpoint by path, or a `netcatch export` folder
+    (float or int8)."""
+    names = (*PURSUER_HEURISTICS, "ppa") if role == "pursuer" else EVADER_HEURISTICS
     if spec in names:
         return HeuristicPolicy(spec, params, params.arena(arena_name))
     other = EVADER_HEURISTICS if role == "pursuer" else PURSUER_HEURISTICS

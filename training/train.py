@@ -28,7 +28,12 @@ Configurations:
 - `cpu_pursuer_response`: continues `cpu_anchor` (`--init-from`) with the evader frozen (the snapshot pool's one
   snapshot flies it wherever no heuristic does) and the pursuer anchored to PP against Hover and APF
   (imitation_coef 1): during cpu_anchor the co-evolving evader learned to exploit the PP-like pursuer faster than
-  the pursuer learned against it. The shipped policies/small.ckpt is cpu -> cpu_anchor -> this (docs/training.md).
+  the pursuer learned against it.
+- `cpu_ppa_response`: continues `cpu_pursuer_response` the same way, but the pursuer is first re-taught by DAgger
+  and then anchored to `ppa` (Pure Pursuit with an approach-speed profile, training/policies.py), a teacher that
+  catches APF 84 % of the time where PP catches 75 %.
+- `cpu_large_anchor`: the large arena from a fresh start: DAgger warm start of both sides (PP, APF), the PP
+  anchor against Hover and APF from iteration 0 (the pursuer meets them in 40 % of its environments).
 - `smoke`, `smoke_anchor`: a few iterations of a tiny configuration, for tests (well under 2 minutes); the
   second with cpu_anchor's pieces (DAgger, PP demonstrations, the imitation loss).
 
@@ -69,6 +74,7 @@ class TrainConfig:
     p_snapshot_evader: float = 0.0  # share where the pursuer meets a frozen past evader (needs a ppo pool)
     p_snapshot_pursuer: float = 0.0  # share where the evader meets a frozen past pursuer
     pp_demonstrations: str = "none"  # where PP's action is the pursuer's demonstration (envs.PP_DEMONSTRATIONS)
+    demonstrator: str = "pp"  # whose action that is: pp or ppa (policies.PURSUER_TEACHERS)
 
     def to_dict(self) -> dict[str, typing.Any]:
         return dataclasses.asdict(self)
@@ -109,6 +115,27 @@ CONFIGS = {
                                         0.4, 0.0, eval_every_iterations=50, eval_episodes=500,
                                         checkpoint_every_iterations=10, p_snapshot_evader=0.6,
                                         pp_demonstrations="heuristic_evaders"),
+    # The shipped run 4 (--init-from cpu_pursuer_response's checkpoint): as cpu_pursuer_response, but the teacher is
+    # ppa (PP with an approach-speed profile, 84 % against APF where PP gets 75 %), taught by DAgger first.
+    "cpu_ppa_response": TrainConfig("cpu_ppa_response",
+                                    CPU_PPO.replace(total_env_steps=120_000_000, imitation_coef=1.0,
+                                                    snapshot_pool_size=1, snapshot_every_iterations=1 << 30),
+                                    0.4, 0.0, eval_every_iterations=50, eval_episodes=500,
+                                    checkpoint_every_iterations=10, p_snapshot_evader=0.6,
+                                    imitation=imitation.ImitationConfig("ppa", None, episodes_per_pairing=256,
+                                                                        fit_steps=8000, batch_size=4096,
+                                                                        learning_rate=1e-3, dagger_rounds=4),
+                                    pp_demonstrations="heuristic_evaders", demonstrator="ppa"),
+    # The large arena in one run: the v1 recipe (cpu) let the pursuer collapse against Hover there (docs/training.md),
+    # so this one starts with DAgger for both sides and keeps PP's anchor against Hover and APF from iteration 0.
+    "cpu_large_anchor": TrainConfig("cpu_large_anchor",
+                                    CPU_PPO.replace(total_env_steps=150_000_000, imitation_coef=2.0),
+                                    0.4, 0.25, eval_every_iterations=100, eval_episodes=300,
+                                    checkpoint_every_iterations=10,
+                                    imitation=imitation.ImitationConfig("pp", "apf", episodes_per_pairing=512,
+                                                                        fit_steps=8000, batch_size=4096,
+                                                                        learning_rate=1e-3, dagger_rounds=4),
+                                    pp_demonstrations="heuristic_evaders"),
     # smoke with the anchor's pieces: DAgger after the warm start, PP demonstrations, imitation loss.
     "smoke_anchor": TrainConfig("smoke_anchor", PAPER_PPO.replace(num_envs=64, rollout_steps=16,
                                                                   total_env_steps=64 * 16 * 2, epochs=2,
@@ -125,7 +152,7 @@ def make_env(p: params_mod.Params, cfg: TrainConfig, arena: str) -> typing.Any:
     from netcatch.training import envs
 
     return envs.PursuitEnv(p, arena, cfg.p_heuristic_evader, cfg.p_heuristic_pursuer, cfg.p_snapshot_evader,
-                           cfg.p_snapshot_pursuer, cfg.pp_demonstrations)
+                           cfg.p_snapshot_pursuer, cfg.pp_demonstrations, cfg.demonstrator)
 
 
 def metadata(cfg: TrainConfig, arena: str, p: params_mod.Params, iteration: int) -> dict[str, typing.Any]:
