@@ -97,10 +97,10 @@ class PursuitEnv:
         if self.pp_demonstrations == "none":
             return jnp.zeros((2, 4)), jnp.zeros(2)
         p, arena = self.params, self.params.arena(self.arena_name)
-        pp = quadrotor.normalised_from_command(p, policies.pure_pursuit_command(
+        teacher = quadrotor.normalised_from_command(p, policies.pure_pursuit_command(
             p, arena, state.obs[task.PURSUER], approach=self.demonstrator == "ppa"))
         where = state.mode == HEURISTIC_EVADER if self.pp_demonstrations == "heuristic_evaders" else pursuer_learns
-        return jnp.stack([pp, jnp.zeros(4)]), jnp.stack([where, False]).astype(jnp.float32)
+        return jnp.stack([teacher, jnp.zeros(4)]), jnp.stack([where, False]).astype(jnp.float32)
 
     def step(self, state: PursuitState, actions: Array, key: Array, frozen_actions: Array) -> ppo.EnvStep:
         heur_p, heur_e = self._heuristic_actions(state)
