@@ -65,6 +65,14 @@ build/export/%/nc_model.h: $(EXPORT_DEPS)
 build/export/evader_float/nc_model.h: $(EXPORT_DEPS)
 	$(NETCATCH) export --checkpoint $(POLICY) --role evader --variant float --out build/export/evader_float
 
+# The large arena's shipped policy (`netcatch gs run --arena large` builds these and its firmware itself).
+LARGE_POLICY := policies/large.ckpt
+LARGE_EXPORT_DEPS := $(LARGE_POLICY) $(wildcard export/*.py) $(wildcard firmware/policy/*) params.toml
+build/export/large_%/nc_model.h: $(LARGE_EXPORT_DEPS)
+	$(NETCATCH) export --checkpoint $(LARGE_POLICY) --variant $* --out build/export/large_$*
+build/export/large_evader_float/nc_model.h: $(LARGE_EXPORT_DEPS)
+	$(NETCATCH) export --checkpoint $(LARGE_POLICY) --role evader --variant float --out build/export/large_evader_float
+
 # The ground station's native parts: the C++/Eigen estimator and the OSMesa renderer; the evader export.
 groundstation: bootstrap header lcm build/export/evader_float/nc_model.h
 	@$(MAKE) --no-print-directory -C groundstation/estimator OUT=../../build/groundstation LCM_CPP=../../build/lcm/cpp

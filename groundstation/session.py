@@ -1,5 +1,5 @@
 """`netcatch gs run`: one headless lab session. It builds what is missing (LCM bindings, firmware, estimator,
-renderer, the shipped policies' exports), draws the episodes' spawns (those of `netcatch eval` with the same
+renderer, the exports of the arena's shipped policies), draws the episodes' spawns (those of `netcatch eval` with the same
 seed), then starts every process inside a private network namespace whose loopback carries the 224.0.0.0/4
 multicast route (`--host-network` uses the machine's network instead), waits for the supervisor to finish the
 episodes, stops everything (SIGTERM; the logger last, so it flushes), and analyses the log into the session
@@ -49,22 +49,33 @@ def python_module(module: str) -> list[str]:
 
 
 def prepare(args: argparse.Namespace) -> dict[str, Path]:
-    """Build what the session needs (make is a no-op when up to date); the pursuer and evader exports."""
+    """Build what the session needs (make is a no-op when up to date): the arena's shipped exports, or check the
+    export folders given instead, and the firmware with that pursuer built in."""
     paths = prepare_paths(args)
     from netcatch.sim_c import sil
 
-    for role, directory in (("pursuer", Path(args.pursuer) if args.pursuer else None),
-                            ("evader", None if args.evader in ("learned", "hover", "apf") else Path(args.evader))):
-        if directory is not None:
-            try:
-                sil.check_export(directory, role, args.arena)
-            except sil.SilError as exc:
-                raise SessionError(f"--{role}: {exc}") from exc
-    targets = ["lcm", "groundstation", "sim_c"] + (["firmware"] if args.pursuer is None else [])
+    def check(role: str, directory: Path) -> None:
+        try:
+            sil.check_export(directory, role, args.arena)
+        except sil.SilError as exc:
+            raise SessionError(f"--{role}: {exc}") from exc
+
+    shipped = [role for role, is_shipped in (("pursuer", args.pursuer is None), ("evader", args.evader == "learned"))
+               if is_shipped]
+    if args.pursuer is not None:  # the folders given, before the build, so a wrong one fails at once
+        check("pursuer", paths["pursuer"])
+    if args.evader not in ("learned", "hover", "apf"):
+        check("evader", paths["evader"])
+    # The small arena's shipped pursuer is built by `make firmware` (both variants, every target); others below.
+    firmware_built = args.pursuer is None and args.arena == "small"
+    targets = ["lcm", "groundstation", "sim_c", "firmware" if firmware_built else "can"]
+    targets += [str((paths[role] / "nc_model.h").relative_to(REPO)) for role in shipped]
     out = subprocess.run(["make", "-s", *targets], cwd=REPO, capture_output=True, text=True, timeout=1800)
     if out.returncode != 0:
         raise SessionError(f"make {' '.join(targets)} failed:\n{out.stdout[-4000:]}{out.stderr[-4000:]}")
-    if args.pursuer is not None:
+    for role in shipped:  # the arena's own policies, never the other arena's
+        check(role, paths[role])
+    if not firmware_built:
         out = subprocess.run(["make", "-s", "-C", "firmware", f"MODEL_DIR={paths['pursuer'].resolve()}",
                               f"OUT={paths['firmware'].parents[1].resolve()}", "PARAMS_INCLUDE=../build/include",
                               "host", *(["m4f"] if args.target == "qemu" else [])],
@@ -450,8 +461,10 @@ def main(argv: list[str] | None = None) -> int:
 
 def prepare_paths(args: argparse.Namespace) -> dict[str, Path]:
     """The paths `prepare` built (inside the namespace nothing is rebuilt)."""
-    pursuer = Path(args.pursuer) if args.pursuer else BUILD / "export" / args.variant
-    evader = str(BUILD / "export" / "evader_float") if args.evader == "learned" else args.evader
+    # The shipped exports of each arena: build/export/{float,int8,evader_float}, large_ before them for large.
+    prefix = "" if args.arena == "small" else f"{args.arena}_"
+    pursuer = Path(args.pursuer) if args.pursuer else BUILD / "export" / f"{prefix}{args.variant}"
+    evader = str(BUILD / "export" / f"{prefix}evader_float") if args.evader == "learned" else args.evader
     return {"pursuer": pursuer, "firmware": BUILD / "firmware" / pursuer.name / "host" / "nc_fc_link",
             "firmware_m4f": BUILD / "firmware" / pursuer.name / "m4f" / "nc_fc_link.elf",
             "estimator": BUILD / "groundstation" / "nc_estimator", "evader": Path(evader)}

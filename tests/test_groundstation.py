@@ -362,7 +362,9 @@ def test_bad_inputs_at_the_edges_are_named_and_leave_nothing(tmp_path):
     cases = [(["--pursuer", str(evader_export)], "exports the evader"),
              (["--params", str(bad_params)], "groundstation.mocap_rate_hz"),
              (["--inject", "bogus@1"], "--inject"),
-             (["--evader", str(tmp_path)], "not an export folder")]
+             (["--evader", str(tmp_path)], "not an export folder"),
+             (["--arena", "large", "--pursuer", str(REPO / "build" / "export" / "float")],
+              "exports the pursuer of the small arena, not the pursuer of large")]
     for extra, message in cases:
         out = tmp_path / "session"
         result = subprocess.run([sys.executable, "-m", "netcatch.cli", "gs", "run", "--out", str(out), *extra],
@@ -370,6 +372,25 @@ def test_bad_inputs_at_the_edges_are_named_and_leave_nothing(tmp_path):
         assert result.returncode == 1, (extra, result.stderr)
         assert message in result.stderr, (extra, result.stderr)
         assert not out.exists(), extra
+
+
+@pytest.mark.skipif(not NAMESPACE, reason="needs root and unshare")
+def test_large_arena_session_flies_the_large_shipped_policies(built, tmp_path):
+    """`--arena large` builds and flies policies/large.ckpt (its exports, its own firmware build), not the small
+    arena's policy in a large arena: the firmware reports the large export's fingerprint."""
+    out = tmp_path / "large"
+    result = subprocess.run([sys.executable, "-m", "netcatch.cli", "gs", "run", "--arena", "large", "--episodes", "1",
+                             "--no-render", "--out", str(out)], cwd=REPO, capture_output=True, text=True, timeout=900)
+    assert result.returncode == 0, result.stdout[-3000:] + result.stderr[-3000:]
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["episodes"][0]["outcome"] in analyse.OUTCOMES
+    exports = {name: json.loads((REPO / "build" / "export" / name / "model.json").read_text())
+               for name in ("large_float", "large_evader_float", "float")}
+    assert {exports[n]["source"]["arena"] for n in ("large_float", "large_evader_float")} == {"large"}
+    fingerprint = summary["processes"]["processes"]["firmware"]["final_stats"]["fingerprint"]
+    assert fingerprint == exports["large_float"]["fingerprint"] != exports["float"]["fingerprint"]
+    by_channel, _, _ = analyse.read_log(out / "session.lcmlog")
+    assert {msg.policy for _, msg in by_channel["NC_EVADER"]} == {exports["large_evader_float"]["fingerprint"]}
 
 
 @pytest.mark.skipif(not NAMESPACE or shutil.which("qemu-system-arm") is None,
