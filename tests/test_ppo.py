@@ -182,6 +182,23 @@ def test_broken_checkpoints_name_the_problem(params, tmp_path):
         checkpoint.restore(run / train.CHECKPOINT_NAME, init(jax.random.PRNGKey(0)))
 
 
+def test_a_stalled_run_stops_with_an_error_that_says_how_to_go_on(tmp_path):
+    """The stall watchdog: with a timeout shorter than the compilation no progress arrives in time, so the run
+    stops with exit code 3, naming the phase; the message says whether to --resume; a negative timeout is refused."""
+    run = tmp_path / "run"
+    result = run_cli("train", "--config", "smoke", "--out", str(run), "--stall-timeout-s", "0.3")
+    assert result.returncode == train.StallWatchdog.EXIT_CODE, result.stderr[-2000:]
+    assert "no progress for" in result.stderr and "after start-up" in result.stderr, result.stderr[-2000:]
+    assert "start it again" in result.stderr and not (run / train.CHECKPOINT_NAME).exists()
+    watchdog = train.StallWatchdog(60.0, run / train.CHECKPOINT_NAME)
+    watchdog.progress("iteration 7")
+    (run / train.CHECKPOINT_NAME).parent.mkdir(parents=True, exist_ok=True)
+    (run / train.CHECKPOINT_NAME).write_bytes(b"")
+    assert "after iteration 7" in watchdog.message(61.0) and "continue with --resume" in watchdog.message(61.0)
+    result = run_cli("train", "--config", "smoke", "--out", str(tmp_path / "other"), "--stall-timeout-s", "-1")
+    assert result.returncode == 2 and "--stall-timeout-s must be >= 0" in result.stderr
+
+
 def test_eval_loads_a_trained_checkpoint(params, tmp_path):
     run = tmp_path / "run"
     train.train(smoke_cfg(), "small", run, resume=False, seed=0, p=params, max_iterations=1, show_progress=False)

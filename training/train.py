@@ -34,6 +34,8 @@ Configurations:
   catches APF 84 % of the time where PP catches 75 %.
 - `cpu_large_anchor`: the large arena from a fresh start: DAgger warm start of both sides (PP, APF), the PP
   anchor against Hover and APF from iteration 0 (the pursuer meets them in 40 % of its environments).
+- `cpu_large_response`: the large arena's best response after `cpu_large_anchor` (`--init-from`), as
+  `cpu_pursuer_response` but with gamma 0.998 (a 5 s horizon where catches take 5 s on average).
 - `smoke`, `smoke_anchor`: a few iterations of a tiny configuration, for tests (well under 2 minutes); the
   second with cpu_anchor's pieces (DAgger, PP demonstrations, the imitation loss).
 
@@ -146,6 +148,14 @@ CONFIGS = {
                                                                     learning_rate=1e-3, dagger_rounds=1),
                                 pp_demonstrations="heuristic_evaders"),
 }
+
+# The large arena's best response (--init-from cpu_large_anchor's checkpoint): cpu_pursuer_response with a longer
+# discount horizon. There catches come after 5 s on average (small arena: 1-4 s), and at gamma 0.99 (a 1 s horizon)
+# the catch reward is worth 0.99^500 = 0.7 % of itself 5 s ahead; cpu_pursuer_response itself left learned-vs-learned
+# flat at 41-49 % for 52 M steps (docs/training.md). 0.998: a 500-step (5 s) horizon.
+CONFIGS["cpu_large_response"] = dataclasses.replace(
+    CONFIGS["cpu_pursuer_response"], name="cpu_large_response",
+    ppo=CONFIGS["cpu_pursuer_response"].ppo.replace(gamma=0.998))
 
 
 def make_env(p: params_mod.Params, cfg: TrainConfig, arena: str) -> typing.Any:
@@ -298,9 +308,61 @@ def init_from_run(state: ppo.TrainState, cfg: TrainConfig, arena: str, source: P
     return state.replace(params=src.params, opt_state=src.opt_state)
 
 
+class StallWatchdog:
+    """Ends the process (exit code 3, with a message naming the phase) when no progress is reported for
+    `timeout_s`: XLA:CPU's thread-pool deadlock (docs/training.md, "Known XLA:CPU issue") parks every thread
+    without an error, and would otherwise hold an unattended run, and the machine, forever. A checkpoint is
+    never torn by this (checkpoint.save renames a complete file into place)."""
+
+    EXIT_CODE = 3
+
+    def __init__(self, timeout_s: float | None, checkpoint_path: Path) -> None:
+        import threading
+
+        self.timeout_s, self.checkpoint_path = timeout_s, checkpoint_path
+        self.phase, self.last = "start-up", time.monotonic()
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._watch, name="stall-watchdog", daemon=True)
+
+    def progress(self, phase: str) -> None:
+        self.phase, self.last = phase, time.monotonic()
+
+    def message(self, idle_s: float) -> str:
+        again = (f"continue with --resume ({self.checkpoint_path} holds the last checkpoint)"
+                 if self.checkpoint_path.exists() else "start it again (no checkpoint was written yet)")
+        return (f"netcatch train: error: no progress for {idle_s:.1f} s after {self.phase} (the XLA:CPU thread-pool "
+                f"deadlock of docs/training.md, or --stall-timeout-s too short); stopping: {again}")
+
+    def _watch(self) -> None:
+        import os
+
+        assert self.timeout_s is not None
+        while not self._stop.wait(min(self.timeout_s / 4, 30.0)):
+            idle_s = time.monotonic() - self.last
+            if idle_s > self.timeout_s:
+                print("\n" + self.message(idle_s), file=sys.stderr, flush=True)
+                os._exit(self.EXIT_CODE)
+
+    def __enter__(self) -> StallWatchdog:
+        if self.timeout_s:
+            self._thread.start()
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self._stop.set()
+
+
 def train(cfg: TrainConfig, arena: str, out: Path, resume: bool, seed: int, p: params_mod.Params,
           max_iterations: int | None = None, show_progress: bool = True,
-          init_from: Path | None = None) -> ppo.TrainState:
+          init_from: Path | None = None, stall_timeout_s: float | None = None) -> ppo.TrainState:
+    """Train (or continue) a run in `out`. `stall_timeout_s`: see StallWatchdog (None: no watchdog)."""
+    with StallWatchdog(stall_timeout_s, out / CHECKPOINT_NAME) as watchdog:
+        return _train(cfg, arena, out, resume, seed, p, max_iterations, show_progress, init_from, watchdog)
+
+
+def _train(cfg: TrainConfig, arena: str, out: Path, resume: bool, seed: int, p: params_mod.Params,
+           max_iterations: int | None, show_progress: bool, init_from: Path | None,
+           watchdog: StallWatchdog) -> ppo.TrainState:
     import jax
     from tqdm import tqdm
 
@@ -321,12 +383,17 @@ def train(cfg: TrainConfig, arena: str, out: Path, resume: bool, seed: int, p: p
             (out / "init_from.txt").parent.mkdir(parents=True, exist_ok=True)
             (out / "init_from.txt").write_text(f"{init_from}\n")
         if cfg.imitation is not None:
-            state = imitation.warm_start(state, cfg.ppo.hidden, p, arena, cfg.imitation, seed,
-                                         log=lambda m: print(m, file=sys.stderr) if show_progress else None)
+            def log(message: str) -> None:
+                watchdog.progress(message)
+                if show_progress:
+                    print(message, file=sys.stderr)
+
+            state = imitation.warm_start(state, cfg.ppo.hidden, p, arena, cfg.imitation, seed, log=log)
     out.mkdir(parents=True, exist_ok=True)
     state = place_on_devices(state)
     step = jax.jit(iteration)
-    start = int(state.iteration)
+    start = int(state.iteration)  # waits for the initialisation programs to finish
+    watchdog.progress("initialisation")
     total = cfg.ppo.iterations if max_iterations is None else min(cfg.ppo.iterations, start + max_iterations)
     per_iter = cfg.ppo.steps_per_iteration
     from tensorboardX import SummaryWriter
@@ -338,6 +405,7 @@ def train(cfg: TrainConfig, arena: str, out: Path, resume: bool, seed: int, p: p
             t0 = time.perf_counter()
             state, metrics = step(state)
             flat = flat_metrics(jax.device_get(metrics))
+            watchdog.progress(f"iteration {it + 1}")
             elapsed = time.perf_counter() - t0
             row = {"iteration": it + 1, "env_steps": (it + 1) * per_iter, "steps_per_s": per_iter / elapsed, **flat}
             append_csv(out / "metrics.csv", row)
@@ -352,6 +420,7 @@ def train(cfg: TrainConfig, arena: str, out: Path, resume: bool, seed: int, p: p
                 checkpoint.save(ckpt, state, metadata(cfg, arena, p, it + 1))
             if (it + 1) % cfg.eval_every_iterations == 0 or last:
                 ev = evaluate_against_heuristics(ckpt, p, arena, cfg.eval_episodes, seed=1000 + it)
+                watchdog.progress(f"the evaluation after iteration {it + 1}")
                 append_csv(out / "eval.csv", {"iteration": it + 1, "env_steps": (it + 1) * per_iter, **ev})
                 for key, value in ev.items():
                     board.add_scalar(f"eval/{key}", value, (it + 1) * per_iter)
@@ -374,13 +443,18 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--init-from", type=Path, default=None,
                         help="start from another run's networks and optimiser state (e.g. policies/small.ckpt); "
                              "a config with a warm start (cpu_anchor) then re-teaches them")
+    parser.add_argument("--stall-timeout-s", type=float, default=900.0,
+                        help="stop with exit code 3 when nothing progresses for this long (an XLA:CPU deadlock, "
+                             "docs/training.md); 0: never (default: %(default)s)")
     args = parser.parse_args(argv)
+    if args.stall_timeout_s < 0:
+        parser.error(f"--stall-timeout-s must be >= 0, not {args.stall_timeout_s}")
     try:
         p = params_mod.load(args.params)
         if args.init_from is not None and args.resume:
             raise checkpoint.CheckpointError("--init-from starts a new run; --resume continues one: pick one")
         train(CONFIGS[args.config], args.arena, args.out, args.resume, args.seed, p, args.iterations,
-              init_from=args.init_from)
+              init_from=args.init_from, stall_timeout_s=args.stall_timeout_s or None)
     except (params_mod.ParamsError, checkpoint.CheckpointError) as err:
         print(f"netcatch train: error: {err}", file=sys.stderr)
         return 2
