@@ -48,14 +48,16 @@ def test_ppa_flies_pp_faster_far_away_and_slower_near_the_target(params):
             pytest.approx(arena.heuristic_speed_m_s)
 
 
-def test_ppa_catches_more_apf_episodes_than_pp_and_crashes_less(params):
-    # The reason the teacher exists (policies.py): same seeds, 1,000 episodes; measured 83.8 vs 74.7 % catches
-    # and 3.6 vs 6.3 % pursuer crashes on 2,000.
-    apf = policies.load_policy("apf", "evader", params, "small")
+@pytest.mark.parametrize("arena", ["small", "large"])
+def test_ppa_catches_more_apf_episodes_than_pp_and_crashes_less(params, arena):
+    # The reason the teacher exists (policies.py): same seeds, 1,000 episodes; measured (seed 777) 83.8 vs 74.7 %
+    # catches and 3.6 vs 6.3 % pursuer crashes on 2,000 in the small arena, 70.9 vs 52.5 % and 3.4 vs 6.9 % on
+    # 1,000 in the large one.
+    apf = policies.load_policy("apf", "evader", params, arena)
     rates = {}
     for name in ("pp", "ppa"):
-        pursuer = policies.load_policy(name, "pursuer", params, "small")
-        reasons, _ = evaluate.run_episodes(params, "small", pursuer, apf, 1000, 5, 1000)
+        pursuer = policies.load_policy(name, "pursuer", params, arena)
+        reasons, _ = evaluate.run_episodes(params, arena, pursuer, apf, 1000, 5, 1000)
         rates[name] = (np.mean(reasons == task.CATCH), np.mean(reasons == task.PURSUER_CRASH))
     assert rates["ppa"][0] > rates["pp"][0] + 0.04
     assert rates["ppa"][1] < rates["pp"][1]
