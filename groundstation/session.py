@@ -1,6 +1,6 @@
 """`netcatch gs run`: one headless lab session. It builds what is missing (LCM bindings, firmware, estimator,
-renderer, the exports of the arena's shipped policies), draws the episodes' spawns (those of `netcatch eval` with the same
-seed), then starts every process inside a private network namespace whose loopback carries the 224.0.0.0/4
+renderer, the exports of the arena's shipped policies), draws the episodes' spawns (those of `netcatch eval` with
+the same seed), then starts every process inside a private network namespace whose loopback carries the 224.0.0.0/4
 multicast route (`--host-network` uses the machine's network instead), waits for the supervisor to finish the
 episodes, stops everything (SIGTERM; the logger last, so it flushes), and analyses the log into the session
 folder: session.lcmlog, summary.json, report.md, episode CSVs and the OSMesa trajectory PNGs.

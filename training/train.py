@@ -31,11 +31,10 @@ Configurations:
   the pursuer learned against it.
 - `cpu_ppa_response`: continues `cpu_pursuer_response` the same way, but the pursuer is first re-taught by DAgger
   and then anchored to `ppa` (Pure Pursuit with an approach-speed profile, training/policies.py), a teacher that
-  catches APF 84 % of the time where PP catches 75 %.
+  catches APF 84 % of the time where PP catches 75 %. The shipped large-arena pursuer is this config too
+  (`--arena large --init-from` cpu_large_anchor's checkpoint; ppa there: APF 71 % where PP catches 52 %).
 - `cpu_large_anchor`: the large arena from a fresh start: DAgger warm start of both sides (PP, APF), the PP
   anchor against Hover and APF from iteration 0 (the pursuer meets them in 40 % of its environments).
-- `cpu_large_response`: the large arena's best response after `cpu_large_anchor` (`--init-from`), as
-  `cpu_pursuer_response` but with gamma 0.998 (a 5 s horizon where catches take 5 s on average).
 - `smoke`, `smoke_anchor`: a few iterations of a tiny configuration, for tests (well under 2 minutes); the
   second with cpu_anchor's pieces (DAgger, PP demonstrations, the imitation loss).
 
@@ -149,13 +148,6 @@ CONFIGS = {
                                 pp_demonstrations="heuristic_evaders"),
 }
 
-# The large arena's best response (--init-from cpu_large_anchor's checkpoint): cpu_pursuer_response with a longer
-# discount horizon. There catches come after 5 s on average (small arena: 1-4 s), and at gamma 0.99 (a 1 s horizon)
-# the catch reward is worth 0.99^500 = 0.7 % of itself 5 s ahead; cpu_pursuer_response itself left learned-vs-learned
-# flat at 41-49 % for 52 M steps (docs/training.md). 0.998: a 500-step (5 s) horizon.
-CONFIGS["cpu_large_response"] = dataclasses.replace(
-    CONFIGS["cpu_pursuer_response"], name="cpu_large_response",
-    ppo=CONFIGS["cpu_pursuer_response"].ppo.replace(gamma=0.998))
 
 
 def make_env(p: params_mod.Params, cfg: TrainConfig, arena: str) -> typing.Any:
