@@ -149,7 +149,6 @@ CONFIGS = {
 }
 
 
-
 def make_env(p: params_mod.Params, cfg: TrainConfig, arena: str) -> typing.Any:
     from netcatch.training import envs
 
