@@ -12,12 +12,14 @@ fly through the SE(3) controller. `load_policy` turns a CLI name or checkpoint p
 
 Beyond the paper, `ppa` (Pure Pursuit with an approach-speed profile) is a training teacher, not a
 baseline: it flies along the line of sight like PP, but at min(v_far, k_approach * range) and never
-below v_min. Far away it closes faster than the 4 m/s APF evader can run, near the target it slows
+below v_min. Far away (small arena) it closes faster than the 4 m/s APF evader can run, near the target it slows
 down, so it neither overshoots into a wall nor stalls next to a hovering target. Small arena,
 2,000 episodes (seed 777): APF 83.8 % catches (PP 74.7 %), pursuer crashes 3.6 % (PP 6.3 %),
 Hover 99.1 %. A plain faster PP crashes more (5 m/s: 12.6 %, 7 m/s: 31 %), and a braking limit
 on the commanded velocity towards each wall did not help (the SE(3) loop overshoots the command).
-It is loadable wherever a pursuer heuristic is (`netcatch eval --pursuer ppa`).
+Large arena (10 m/s far away, as fast as APF there; 3 m/s per metre of range, floor 3 m/s): APF 70.2 %
+(PP 49.6 %), 10,000 episodes, seed 0. It is loadable wherever a pursuer heuristic is (`netcatch eval --pursuer
+ppa`).
 """
 
 from __future__ import annotations
