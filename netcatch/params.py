@@ -131,6 +131,7 @@ class ArenaParams:
                                          positive=True)
     approach_gain_1_s: float = _doc("teacher ppa: speed per metre of range near the target", positive=True)
     approach_speed_min_m_s: float = _doc("teacher ppa: its lowest speed", positive=True)
+    approach_lead_gain: float = _doc("teacher ppa: share of the target's velocity added to its command (0: none)")
     apf_influence_m: float = _doc("rho_0: APF wall influence distance", positive=True)
     apf_gain_m3: float = _doc("eta: APF wall gain", positive=True)
 

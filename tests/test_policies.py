@@ -2,7 +2,9 @@
 
 from __future__ import annotations
 
+import dataclasses
 import json
+import typing
 
 import jax
 import jax.numpy as jnp
@@ -46,6 +48,23 @@ def test_ppa_flies_pp_faster_far_away_and_slower_near_the_target(params):
             pytest.approx(speed, rel=1e-6)
         assert float(policies.pursuit_speed_m_s(arena, jnp.asarray(range_m), approach=False)) == \
             pytest.approx(arena.heuristic_speed_m_s)
+
+
+def test_ppa_leads_a_crossing_target_by_its_lead_gain_and_never_beyond_its_far_speed(params):
+    arena = dataclasses.replace(params.arena_large, approach_lead_gain=0.5)
+    crossing = jnp.asarray([0.0, 4.0, 0.0])  # the target flies across the line of sight
+
+    def velocity(a: typing.Any, range_m: float, approach: bool = True) -> np.ndarray:
+        return np.asarray(policies.pursuit_velocity_m_s(a, jnp.asarray([range_m, 0.0, 0.0]), crossing, approach))
+
+    near_speed = arena.approach_gain_1_s * 1.0  # below the far speed even with the lead added
+    np.testing.assert_allclose(velocity(arena, 1.0), [near_speed, 0.5 * 4.0, 0.0], rtol=1e-6)
+    far = velocity(arena, 8.0)  # 10 m/s along the line of sight + 2 m/s across: saturated
+    assert far[1] > 0.0
+    assert np.linalg.norm(far) == pytest.approx(arena.approach_speed_far_m_s, rel=1e-6)
+    # No lead gain, or plain PP: straight along the line of sight.
+    for a, approach in ((dataclasses.replace(arena, approach_lead_gain=0.0), True), (arena, False)):
+        assert velocity(a, 8.0, approach)[1] == 0.0
 
 
 @pytest.mark.parametrize("arena", ["small", "large"])

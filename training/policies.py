@@ -17,9 +17,11 @@ down, so it neither overshoots into a wall nor stalls next to a hovering target.
 2,000 episodes (seed 777): APF 83.8 % catches (PP 74.7 %), pursuer crashes 3.6 % (PP 6.3 %),
 Hover 99.1 %. A plain faster PP crashes more (5 m/s: 12.6 %, 7 m/s: 31 %), and a braking limit
 on the commanded velocity towards each wall did not help (the SE(3) loop overshoots the command).
-Large arena (10 m/s far away, as fast as APF there; 3 m/s per metre of range, floor 3 m/s): APF 70.2 %
-(PP 49.6 %), 10,000 episodes, seed 0. It is loadable wherever a pursuer heuristic is (`netcatch eval --pursuer
-ppa`).
+Large arena (10 m/s far away, as fast as APF there; 3 m/s per metre of range, floor 3 m/s), where the evaders
+run away faster, ppa also leads its target: it adds approach_lead_gain (0.4) times the target's velocity to the
+command, saturated at the far speed, so that near the target it matches its motion instead of trailing it.
+10,000 episodes, seed 0: APF 72.5 % (without the lead 70.2 %, PP 49.6 %), the large learned evader 66.5 %
+(PP 52.8 %). It is loadable wherever a pursuer heuristic is (`netcatch eval --pursuer ppa`).
 """
 
 from __future__ import annotations
@@ -107,13 +109,22 @@ def pursuit_speed_m_s(arena: ArenaParams, range_m: Array, approach: bool) -> Arr
     return jnp.clip(arena.approach_gain_1_s * range_m, arena.approach_speed_min_m_s, arena.approach_speed_far_m_s)
 
 
+def pursuit_velocity_m_s(arena: ArenaParams, offset_m: Array, target_velocity_m_s: Array, approach: bool) -> Array:
+    """PP's (or, with `approach`, the teacher ppa's) velocity reference: along the line of sight at
+    pursuit_speed_m_s; ppa adds approach_lead_gain times the target's velocity, saturated at approach_speed_far_m_s."""
+    range_m = jnp.linalg.norm(offset_m, axis=-1, keepdims=True)
+    los = offset_m / jnp.maximum(range_m, _EPS)
+    velocity = pursuit_speed_m_s(arena, range_m, approach) * los
+    if approach and arena.approach_lead_gain:  # a static choice: no lead leaves ppa's command bit for bit as it was
+        velocity = _saturate(velocity + arena.approach_lead_gain * target_velocity_m_s, arena.approach_speed_far_m_s)
+    return velocity
+
+
 def pure_pursuit_command(params: Params, arena: ArenaParams, obs: Array, approach: bool = False) -> Array:
-    """PP (or, with `approach`, the teacher ppa): along the line of sight at pursuit_speed_m_s."""
+    """PP (or, with `approach`, the teacher ppa) through the SE(3) controller's velocity mode."""
     d = decode(arena, obs)
-    range_m = jnp.linalg.norm(d.opponent_offset_m, axis=-1, keepdims=True)
-    los = d.opponent_offset_m / jnp.maximum(range_m, _EPS)
-    speed = pursuit_speed_m_s(arena, range_m, approach)
-    ref = se3.reference(velocity_m_s=speed * los, yaw_rad=_net_yaw(params, d), dtype=obs.dtype)
+    velocity = pursuit_velocity_m_s(arena, d.opponent_offset_m, d.opponent_velocity_m_s + d.velocity_m_s, approach)
+    ref = se3.reference(velocity_m_s=velocity, yaw_rad=_net_yaw(params, d), dtype=obs.dtype)
     return se3.command_from_pose(params, d.position_m, d.velocity_m_s, d.rot, ref, "velocity")
 
 
