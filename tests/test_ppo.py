@@ -4,13 +4,14 @@ from __future__ import annotations
 
 import math
 import shutil
+import typing
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from netcatch.training import checkpoint, envs, ppo, train
+from netcatch.training import checkpoint, envs, ppo, task, train
 from tests.conftest import run_cli
 
 
@@ -146,8 +147,8 @@ def test_checkpoint_round_trip_and_exact_resume(params, tmp_path):
         train.train(cfg, "small", run, resume=False, seed=0, p=params, max_iterations=1, show_progress=False)
 
 
-def test_init_from_carries_the_networks_into_a_new_run(params, tmp_path):
-    cfg = train.TrainConfig(**{**smoke_cfg().__dict__, "imitation": None})  # a warm start would refit them
+def test_init_from_carries_the_networks_into_a_new_run_and_widens_narrower_ones(params, tmp_path):
+    cfg = train.TrainConfig(**{**smoke_cfg().__dict__, "imitation": None})  # 32 x 32; a warm start would refit them
     train.train(cfg, "small", tmp_path / "a", resume=False, seed=0, p=params, max_iterations=1, show_progress=False)
     _, _, source = train.load_run(tmp_path / "a" / train.CHECKPOINT_NAME, params)
     b = train.train(cfg, "small", tmp_path / "b", resume=False, seed=5, p=params, max_iterations=0,
@@ -155,10 +156,35 @@ def test_init_from_carries_the_networks_into_a_new_run(params, tmp_path):
     for x, y in zip(jax.tree_util.tree_leaves(b.params), jax.tree_util.tree_leaves(source.params), strict=True):
         np.testing.assert_array_equal(np.asarray(x), np.asarray(y))
     assert int(b.iteration) == 0
-    other = train.TrainConfig(**{**cfg.__dict__, "ppo": cfg.ppo.replace(hidden=(16, 16))})
-    with pytest.raises(checkpoint.CheckpointError, match="cannot start"):
-        train.train(other, "small", tmp_path / "c", resume=False, seed=0, p=params, max_iterations=0,
-                    show_progress=False, init_from=tmp_path / "a" / train.CHECKPOINT_NAME)
+    for hidden in ((16, 16), (64, 64, 64)):  # narrower, or deeper: refused
+        other = train.TrainConfig(**{**cfg.__dict__, "ppo": cfg.ppo.replace(hidden=hidden)})
+        with pytest.raises(checkpoint.CheckpointError, match="cannot start"):
+            train.train(other, "small", tmp_path / "c", resume=False, seed=0, p=params, max_iterations=0,
+                        show_progress=False, init_from=tmp_path / "a" / train.CHECKPOINT_NAME)
+    # Wider layers of the same depth: the same functions (ppo.widen).
+    wide_cfg = train.TrainConfig(**{**cfg.__dict__, "ppo": cfg.ppo.replace(hidden=(48, 64))})
+    wide = train.train(wide_cfg, "small", tmp_path / "d", resume=False, seed=5, p=params, max_iterations=0,
+                       show_progress=False, init_from=tmp_path / "a" / train.CHECKPOINT_NAME)
+    obs = jax.random.normal(jax.random.PRNGKey(3), (256, task.OBS_SIZE))
+    crit = jax.random.normal(jax.random.PRNGKey(4), (256, source.params["critic"]["params"]["Dense_0"]["kernel"]
+                                                     .shape[-2]))
+    for agent in range(2):
+        def pick(tree: typing.Any, i: int = agent) -> typing.Any:
+            return jax.tree_util.tree_map(lambda x: x[i], tree)
+
+        for net, inputs, narrow_net, wide_net in (
+                ("actor", obs, ppo.Actor(cfg.ppo.hidden), ppo.Actor(wide_cfg.ppo.hidden)),
+                ("critic", crit, ppo.Critic(cfg.ppo.hidden), ppo.Critic(wide_cfg.ppo.hidden))):
+            expected = narrow_net.apply(pick(source.params[net]), inputs)
+            got = wide_net.apply(pick(wide.params[net]), inputs)
+            for e, g in zip(jax.tree_util.tree_leaves(expected), jax.tree_util.tree_leaves(got), strict=True):
+                np.testing.assert_allclose(np.asarray(g), np.asarray(e), rtol=1e-5, atol=1e-6)
+    # The new units have fresh incoming weights (they can learn), and Adam's moments for every new weight are zero.
+    kernel = np.asarray(wide.params["actor"]["params"]["Dense_0"]["kernel"])
+    assert kernel.shape[-1] == 48 and np.abs(kernel[..., 32:]).max() > 0
+    np.testing.assert_array_equal(np.asarray(wide.params["actor"]["params"]["Dense_1"]["kernel"])[:, 32:, :], 0.0)
+    adam = [leaf for leaf in jax.tree_util.tree_leaves(wide.opt_state) if leaf.ndim == 3 and leaf.shape[-1] == 64]
+    assert adam and all(np.all(np.asarray(m)[:, 32:, :] == 0) and np.all(np.asarray(m)[:, :, 32:] == 0) for m in adam)
 
 
 def test_broken_checkpoints_name_the_problem(params, tmp_path):

@@ -18,6 +18,7 @@ from dataclasses import dataclass
 import flax.linen as nn
 import jax
 import jax.numpy as jnp
+import numpy as np
 import optax
 from flax import struct
 
@@ -128,6 +129,29 @@ class Critic(nn.Module):
         for width in self.hidden:
             x = nn.relu(nn.Dense(width, kernel_init=nn.initializers.orthogonal(math.sqrt(2)))(x))
         return nn.Dense(1, kernel_init=nn.initializers.orthogonal(1.0))(x)[..., 0]
+
+
+def widen(narrow: typing.Any, wide: typing.Any, fill_new_inputs_with_zero: bool = True) -> typing.Any:
+    """`narrow`'s networks (or their optimiser state) inside the wider `wide` (same depth, a fresh
+    initialisation), computing the same function (Net2Net-style, Chen et al. 2016): each narrow array fills the
+    leading corner of its wide counterpart, the new units keep their fresh incoming weights and biases, and every
+    weight *from* a new unit is zero, so the new units add nothing until training moves those weights away from
+    zero. With `fill_new_inputs_with_zero` False every new entry is zero (Adam's moments for the new weights).
+    Host (numpy) arrays: a run starts with it, and eager JAX dispatch of many small updates there hung in
+    XLA:CPU's thread pool (docs/training.md, "Known XLA:CPU issue")."""
+    def one(path: tuple, small: typing.Any, big: typing.Any) -> np.ndarray:
+        small, big = np.asarray(small), np.asarray(big)
+        if small.shape == big.shape:
+            return small
+        if small.ndim != big.ndim or any(a > b for a, b in zip(small.shape, big.shape, strict=True)):
+            raise ValueError(f"cannot widen {jax.tree_util.keystr(path)} from {small.shape} to {big.shape}")
+        out = big.copy() if fill_new_inputs_with_zero else np.zeros_like(big)
+        if fill_new_inputs_with_zero and "kernel" in jax.tree_util.keystr(path):
+            out[..., small.shape[-2]:, :] = 0.0  # (..., inputs, outputs): the weights from the new units
+        out[tuple(slice(0, n) for n in small.shape)] = small
+        return out
+
+    return jax.tree_util.tree_map_with_path(one, narrow, wide)
 
 
 class ActorPolicy:
@@ -265,7 +289,8 @@ def make_train(cfg: PPOConfig, env: Env) -> tuple[typing.Callable, typing.Callab
         """critic inputs (N, A, C) -> values (N, A)."""
         return jax.vmap(critic.apply, in_axes=(0, 1), out_axes=1)(params["critic"], critic_in)
 
-    @jax.jit
+    # Eager, not jitted: as one XLA:CPU program (jax 0.10.2) the vmapped orthogonal initialisers deadlock in its
+    # thread pool (reproducible at 2 x 128 units; docs/training.md, "Known XLA:CPU issue"); eagerly they take 3 s.
     def init_agents(k_actor: Array, k_critic: Array) -> tuple[dict, typing.Any]:
         obs0 = jnp.zeros((env.obs_size,), jnp.float32)
         crit0 = jnp.zeros((env.critic_size,), jnp.float32)

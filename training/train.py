@@ -31,8 +31,13 @@ Configurations:
   the pursuer learned against it.
 - `cpu_ppa_response`: continues `cpu_pursuer_response` the same way, but the pursuer is first re-taught by DAgger
   and then anchored to `ppa` (Pure Pursuit with an approach-speed profile, training/policies.py), a teacher that
-  catches APF 84 % of the time where PP catches 75 %. The shipped large-arena pursuer is this config too
-  (`--arena large --init-from` cpu_large_anchor's checkpoint; ppa there: APF 71 % where PP catches 52 %).
+  catches APF 84 % of the time where PP catches 75 %. In the large arena (`--init-from` cpu_large_anchor's
+  checkpoint, then from that run's, with ppa's lead there) it gave the 2 x 64 pursuers the wide one below started
+  from; ppa in the large arena: APF 73 % where PP catches 50 %, the large learned evader 67 % where PP catches 53 %.
+- `cpu_ppa_response_wide`: `cpu_ppa_response` with 2 x 128 units; `--init-from` a 2 x 64 run widens its networks
+  to the same functions (ppo.widen), so the frozen evader stays what it was while the pursuer gets room to imitate
+  the teacher (large arena: DAgger to ppa reaches mse 0.020 where 2 x 64 units stop at 0.035). The shipped
+  large-arena policy (`--arena large --init-from` the 2 x 64 cpu_ppa_response checkpoint, 21M steps).
 - `cpu_large_anchor`: the large arena from a fresh start: DAgger warm start of both sides (PP, APF), the PP
   anchor against Hover and APF from iteration 0 (the pursuer meets them in 40 % of its environments).
 - `smoke`, `smoke_anchor`: a few iterations of a tiny configuration, for tests (well under 2 minutes); the
@@ -127,6 +132,18 @@ CONFIGS = {
                                                                         fit_steps=8000, batch_size=4096,
                                                                         learning_rate=1e-3, dagger_rounds=4),
                                     pp_demonstrations="heuristic_evaders", demonstrator="ppa"),
+    # cpu_ppa_response with 2 x 128 units, --init-from a 2 x 64 run (widened to the same functions, ppo.widen): in
+    # the large arena DAgger to ppa reaches mse 0.020 with 2 x 128 units where 2 x 64 stop at 0.035.
+    "cpu_ppa_response_wide": TrainConfig("cpu_ppa_response_wide",
+                                         CPU_PPO.replace(total_env_steps=60_000_000, imitation_coef=1.0,
+                                                         hidden=(128, 128), snapshot_pool_size=1,
+                                                         snapshot_every_iterations=1 << 30),
+                                         0.4, 0.0, eval_every_iterations=50, eval_episodes=500,
+                                         checkpoint_every_iterations=10, p_snapshot_evader=0.6,
+                                         imitation=imitation.ImitationConfig("ppa", None, episodes_per_pairing=256,
+                                                                             fit_steps=8000, batch_size=4096,
+                                                                             learning_rate=1e-3, dagger_rounds=4),
+                                         pp_demonstrations="heuristic_evaders", demonstrator="ppa"),
     # The large arena in one run: the v1 recipe (cpu) let the pursuer collapse against Hover there (docs/training.md),
     # so this one starts with DAgger for both sides and keeps PP's anchor against Hover and APF from iteration 0.
     "cpu_large_anchor": TrainConfig("cpu_large_anchor",
@@ -291,12 +308,16 @@ def flat_metrics(m: dict[str, typing.Any]) -> dict[str, float]:
 
 def init_from_run(state: ppo.TrainState, cfg: TrainConfig, arena: str, source: Path,
                   p: params_mod.Params) -> ppo.TrainState:
-    """A fresh TrainState carrying another run's networks and optimiser state (same sizes, same arena)."""
+    """A fresh TrainState carrying another run's networks and optimiser state (same arena; the same sizes, or
+    narrower ones of the same depth, widened by ppo.widen to the same functions)."""
     meta, src_cfg, src = load_run(source, p)
-    if src_cfg.ppo.hidden != cfg.ppo.hidden or meta["arena"] != arena:
-        raise checkpoint.CheckpointError(f"{source}: networks {src_cfg.ppo.hidden} in the {meta['arena']} arena "
-                                         f"cannot start '{cfg.name}' ({cfg.ppo.hidden}) in {arena}")
-    return state.replace(params=src.params, opt_state=src.opt_state)
+    narrow, wide = src_cfg.ppo.hidden, cfg.ppo.hidden
+    if meta["arena"] != arena or len(narrow) != len(wide) or any(a > b for a, b in zip(narrow, wide, strict=True)):
+        raise checkpoint.CheckpointError(f"{source}: networks {narrow} in the {meta['arena']} arena cannot start "
+                                         f"'{cfg.name}' ({wide}) in {arena} (only the same arena, and layers as "
+                                         "wide or wider, same depth)")
+    return state.replace(params=ppo.widen(src.params, state.params),
+                         opt_state=ppo.widen(src.opt_state, state.opt_state, fill_new_inputs_with_zero=False))
 
 
 class StallWatchdog:
