@@ -132,18 +132,6 @@ CONFIGS = {
                                                                         fit_steps=8000, batch_size=4096,
                                                                         learning_rate=1e-3, dagger_rounds=4),
                                     pp_demonstrations="heuristic_evaders", demonstrator="ppa"),
-    # cpu_ppa_response with 2 x 128 units, --init-from a 2 x 64 run (widened to the same functions, ppo.widen): in
-    # the large arena DAgger to ppa reaches mse 0.020 with 2 x 128 units where 2 x 64 stop at 0.035.
-    "cpu_ppa_response_wide": TrainConfig("cpu_ppa_response_wide",
-                                         CPU_PPO.replace(total_env_steps=60_000_000, imitation_coef=1.0,
-                                                         hidden=(128, 128), snapshot_pool_size=1,
-                                                         snapshot_every_iterations=1 << 30),
-                                         0.4, 0.0, eval_every_iterations=50, eval_episodes=500,
-                                         checkpoint_every_iterations=10, p_snapshot_evader=0.6,
-                                         imitation=imitation.ImitationConfig("ppa", None, episodes_per_pairing=256,
-                                                                             fit_steps=8000, batch_size=4096,
-                                                                             learning_rate=1e-3, dagger_rounds=4),
-                                         pp_demonstrations="heuristic_evaders", demonstrator="ppa"),
     # The large arena in one run: the v1 recipe (cpu) let the pursuer collapse against Hover there (docs/training.md),
     # so this one starts with DAgger for both sides and keeps PP's anchor against Hover and APF from iteration 0.
     "cpu_large_anchor": TrainConfig("cpu_large_anchor",
@@ -164,6 +152,13 @@ CONFIGS = {
                                                                     learning_rate=1e-3, dagger_rounds=1),
                                 pp_demonstrations="heuristic_evaders"),
 }
+
+
+# cpu_ppa_response with 2 x 128 units, --init-from a 2 x 64 run (widened to the same functions, ppo.widen): in the
+# large arena DAgger to ppa reaches mse 0.020 with 2 x 128 units where 2 x 64 stop at 0.035.
+CONFIGS["cpu_ppa_response_wide"] = dataclasses.replace(
+    CONFIGS["cpu_ppa_response"], name="cpu_ppa_response_wide",
+    ppo=CONFIGS["cpu_ppa_response"].ppo.replace(total_env_steps=60_000_000, hidden=(128, 128)))
 
 
 def make_env(p: params_mod.Params, cfg: TrainConfig, arena: str) -> typing.Any:
