@@ -137,8 +137,7 @@ def widen(narrow: typing.Any, wide: typing.Any, fill_new_inputs_with_zero: bool 
     leading corner of its wide counterpart, the new units keep their fresh incoming weights and biases, and every
     weight *from* a new unit is zero, so the new units add nothing until training moves those weights away from
     zero. With `fill_new_inputs_with_zero` False every new entry is zero (Adam's moments for the new weights).
-    Host (numpy) arrays: a run starts with it, and eager JAX dispatch of many small updates there hung in
-    XLA:CPU's thread pool (docs/training.md, "Known XLA:CPU issue")."""
+    Runs once at the start of a run, on host (numpy) arrays."""
     def one(path: tuple, small: typing.Any, big: typing.Any) -> np.ndarray:
         small, big = np.asarray(small), np.asarray(big)
         if small.shape == big.shape:

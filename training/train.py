@@ -154,8 +154,7 @@ CONFIGS = {
 }
 
 
-# cpu_ppa_response with 2 x 128 units, --init-from a 2 x 64 run (widened to the same functions, ppo.widen): in the
-# large arena DAgger to ppa reaches mse 0.020 with 2 x 128 units where 2 x 64 stop at 0.035.
+# cpu_ppa_response_wide: see the module docstring.
 CONFIGS["cpu_ppa_response_wide"] = dataclasses.replace(
     CONFIGS["cpu_ppa_response"], name="cpu_ppa_response_wide",
     ppo=CONFIGS["cpu_ppa_response"].ppo.replace(total_env_steps=60_000_000, hidden=(128, 128)))
