@@ -4,7 +4,7 @@ VENV := .venv
 NETCATCH := $(VENV)/bin/netcatch
 HEADER := build/include/netcatch_params.h
 
-.PHONY: all bootstrap test lint run demo bench table train header docs clean firmware goldens sim_c lcm can fuzz \
+.PHONY: all bootstrap test lint run demo bench table train header docs clean firmware goldens sim_c lcm can fuzz firmware-large \
 	groundstation stress soak
 
 all: test
@@ -41,6 +41,7 @@ demo: bootstrap
 bench: bootstrap
 	$(NETCATCH) bench sim
 	$(NETCATCH) bench policy
+	$(NETCATCH) bench policy --arena large --skip-onnx
 	$(NETCATCH) bench sil
 	$(NETCATCH) bench train
 	$(NETCATCH) bench gs
@@ -83,10 +84,15 @@ can: bootstrap build/include/netcatch_can.h
 build/include/netcatch_can.h: groundstation/can/netcatch.dbc groundstation/can/frames.py
 	$(VENV)/bin/python -m netcatch.groundstation.can.frames --out $@
 
-firmware: bootstrap header can build/export/float/nc_model.h build/export/int8/nc_model.h
-	@for v in float int8; do \
+# The firmware of each export folder in $(1): build/firmware/<folder>/{host,host-sanitize,m4f}.
+build_firmware = for v in $(1); do \
 	  $(MAKE) --no-print-directory -C firmware MODEL_DIR=../build/export/$$v OUT=../build/firmware/$$v all || exit 1; \
 	done
+firmware: bootstrap header can build/export/float/nc_model.h build/export/int8/nc_model.h
+	@$(call build_firmware,float int8)
+# The large arena's pursuer (2 x 128 units), for `netcatch bench policy --arena large` and flashing it.
+firmware-large: bootstrap header can build/export/large_float/nc_model.h build/export/large_int8/nc_model.h
+	@$(call build_firmware,large_float large_int8)
 
 # The C simulator's shared libraries (double, float32, sanitised) for the bindings and the SIL runs.
 sim_c: header

@@ -2,9 +2,9 @@
 onnxruntime running the same float network single-sample; the multiply-accumulates per second against
 a roof; and the QEMU instruction count per inference of the Cortex-M4F build with a 168 MHz estimate.
 
-Uses the shipped policy's firmware builds (`make firmware`). The QEMU figure is an instruction count
-from SysTick under -icount (calibrated on a loop of known length), not a cycle measurement: the
-168 MHz time assumes one instruction per cycle and is labelled an estimate.
+Uses the shipped policy's firmware builds (`make firmware`; `--arena large`: `make firmware-large`). The
+QEMU figure is an instruction count from SysTick under -icount (calibrated on a loop of known length), not
+a cycle measurement: the 168 MHz time assumes one instruction per cycle and is labelled an estimate.
 """
 
 from __future__ import annotations
@@ -46,8 +46,8 @@ def cpu_mhz() -> float | None:
     return None
 
 
-def host_latency(variant: str) -> dict[str, float]:
-    out = subprocess.run([str(REPO / "build" / "firmware" / variant / "host" / "nc_bench"), "20000", "21"],
+def host_latency(firmware_dir: str) -> dict[str, float]:
+    out = subprocess.run([str(REPO / "build" / "firmware" / firmware_dir / "host" / "nc_bench"), "20000", "21"],
                          check=True, capture_output=True, text=True, timeout=300).stdout
     m = re.search(r"macs (\d+) ns_per_call_median ([\d.]+) ns_per_call_min ([\d.]+)", out)
     if not m:
@@ -96,19 +96,23 @@ def onnx_latency(export_dir: Path, calls: int = 20000, repeats: int = 11) -> flo
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="netcatch bench policy", description=__doc__.split("\n\n")[0])
     parser.add_argument("--skip-onnx", action="store_true", help="do not run the onnxruntime comparison")
+    parser.add_argument("--arena", choices=("small", "large"), default="small",
+                        help="whose shipped pursuer: policies/small.ckpt (default) or policies/large.ckpt")
     args = parser.parse_args(argv)
-    build = subprocess.run(["make", "-s", "firmware"], cwd=REPO, capture_output=True, text=True)
+    make_target, prefix = ("firmware", "") if args.arena == "small" else ("firmware-large", "large_")
+    build = subprocess.run(["make", "-s", make_target], cwd=REPO, capture_output=True, text=True)
     if build.returncode != 0:
-        print(f"netcatch bench policy: error: make firmware failed:\n{build.stderr}", file=sys.stderr)
+        print(f"netcatch bench policy: error: make {make_target} failed:\n{build.stderr}", file=sys.stderr)
         return 2
     print(f"machine: {cpu_name()}, {os.cpu_count()} cores; compiler: gcc -O2 -march=native -ffp-contract=off")
+    print(f"policy: policies/{args.arena}.ckpt's pursuer")
     rows = {}
     for variant in ("float", "int8"):
-        rows[variant] = host_latency(variant)
-        elf = REPO / "build" / "firmware" / variant / "m4f" / "nc_firmware.elf"
+        rows[variant] = host_latency(prefix + variant)
+        elf = REPO / "build" / "firmware" / (prefix + variant) / "m4f" / "nc_firmware.elf"
         inputs = np.zeros((1, 24), np.int32 if variant == "int8" else np.float32)
         rows[variant]["m4f_instructions"] = target.run_qemu(elf, variant, inputs).instructions_per_inference
-    ort_ns = None if args.skip_onnx else onnx_latency(REPO / "build" / "export" / "float")
+    ort_ns = None if args.skip_onnx else onnx_latency(REPO / "build" / "export" / (prefix + "float"))
     macs = rows["float"]["macs"]
     print(f"policy: {macs:,} multiply-accumulates per call (batch 1)")
     print(f"{'':34s}{'float C':>12s}{'int8 C':>12s}{'onnxruntime':>14s}")

@@ -293,7 +293,7 @@ def _assemble(variant: str, actor: FloatActor, weights: list[np.ndarray], blobs:
 
 
 def export(checkpoint_path: Path, variant: str, out: Path, p: params_mod.Params, role: str = "pursuer",
-           calibration_episodes: int = 64, seed: int = 0) -> Export:
+           calibration_episodes: int = 64, seed: int = 0, weight_rounding: str = "gptq") -> Export:
     if variant not in VARIANTS:
         raise ExportError(f"variant {variant!r} is not one of {VARIANTS}")
     actor = load_actor(checkpoint_path, role, p)
@@ -306,8 +306,8 @@ def export(checkpoint_path: Path, variant: str, out: Path, p: params_mod.Params,
         from netcatch.training import quadrotor
 
         low, high = quadrotor.action_low_high(p)
-        model = fixed_point.quantise(list(actor.kernels), list(actor.biases), obs, low, high)
-        result = build_int8(actor, p, model, selftest_obs, provenance)
+        model = fixed_point.quantise(list(actor.kernels), list(actor.biases), obs, low, high, weight_rounding)
+        result = build_int8(actor, p, model, selftest_obs, {**provenance, "weight_rounding": weight_rounding})
     out.mkdir(parents=True, exist_ok=True)
     for name, text in sorted(result.files.items()):
         write_atomic(out / name, text)
@@ -358,11 +358,15 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--role", choices=("pursuer", "evader"), default="pursuer")
     parser.add_argument("--calibration-episodes", type=int, default=64,
                         help="evaluation episodes per heuristic opponent for calibration and self-test vectors")
+    parser.add_argument("--weight-rounding", choices=fixed_point.WEIGHT_ROUNDINGS, default="gptq",
+                        help="int8 weights: gptq (error-compensating, on the calibration set; default) or nearest "
+                             "(each weight on its own, as TFLite's converter)")
     parser.add_argument("--params", type=Path, default=None, help="parameter file (default: params.toml)")
     args = parser.parse_args(argv)
     try:
         p = params_mod.load(args.params)
-        result = export(args.checkpoint, args.variant, args.out, p, args.role, args.calibration_episodes)
+        result = export(args.checkpoint, args.variant, args.out, p, args.role, args.calibration_episodes,
+                        weight_rounding=args.weight_rounding)
     except (params_mod.ParamsError, ExportError) as err:
         print(f"netcatch export: error: {err}", file=sys.stderr)
         return 2

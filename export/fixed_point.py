@@ -101,14 +101,22 @@ def obs_to_q16(obs: np.ndarray) -> np.ndarray:
     return round_half_away(clipped * Q16).astype(np.int32)
 
 
+def integer_matmul(x: np.ndarray, w: np.ndarray) -> np.ndarray:
+    """x @ w of integer arrays as int64, computed by float64 BLAS: exact, because every product and partial
+    sum is an integer below 2^53 in magnitude (|x| <= 255, |w| <= 127, n_in <= 2^30); numpy's int64
+    matmul has no BLAS and is 20-50 times slower (closed-loop int8 evaluation)."""
+    if x.shape[-1] > 1 << 30:
+        raise ValueError(f"{x.shape[-1]} inputs: float64 sums would no longer be exact")
+    return (np.asarray(x, np.float64) @ np.asarray(w, np.float64)).astype(np.int64)
+
+
 def forward(model: Int8Model, obs_q16: np.ndarray) -> np.ndarray:
     """(..., 24) int32 Q16 observations -> (..., 4) int32 Q16 commands: the C kernel's arithmetic."""
     x = requantise(obs_q16, model.input_m0, model.input_shift)
     x = np.clip(x, -INT8_MAX, INT8_MAX)  # symmetric input: zero point 0
     n_layers = len(model.weights)
     for layer in range(n_layers):
-        w = model.weights[layer].astype(np.int64)
-        acc = model.biases[layer].astype(np.int64) + (x - model.input_zero[layer]) @ w.T
+        acc = model.biases[layer].astype(np.int64) + integer_matmul(x - model.input_zero[layer], model.weights[layer].T)
         y = requantise(acc, model.m0[layer], model.shift[layer])
         if layer < n_layers - 1:
             x = np.clip(y + model.output_zero[layer], model.output_zero[layer], INT8_MAX)  # ReLU = clamp at Z
@@ -119,11 +127,44 @@ def forward(model: Int8Model, obs_q16: np.ndarray) -> np.ndarray:
     return np.clip(cmd, model.command_low_q16, model.command_high_q16).astype(np.int32)
 
 
+WEIGHT_ROUNDINGS = ("gptq", "nearest")
+
+
+def round_weights_gptq(w_real: np.ndarray, w_scale: np.ndarray, x_int: np.ndarray,
+                       damping: float = 0.01) -> np.ndarray:
+    """int8 weights (n_in, n_out) for real weights w_real on integer inputs x_int (N, n_in), per-channel w_scale.
+
+    GPTQ (Frantar et al. 2022; Optimal Brain Quantisation): inputs are rounded one at a time, and each
+    one's rounding error is pushed onto the weights of the inputs not yet rounded, in proportion to how
+    those inputs co-vary on the calibration set (the inverse Hessian of the layer's squared output error,
+    H = X^T X). Same grid and range as nearest rounding; smaller error in the layer's output. H is exact
+    (integer inputs, sums below 2^53); an input the calibration set never excites keeps nearest rounding."""
+    x = np.asarray(x_int, np.float64)
+    h = x.T @ x
+    h[np.diag_indices_from(h)] += damping * max(float(np.mean(np.diag(h))), 1.0)
+    upper = np.linalg.cholesky(np.linalg.inv(h)).T  # H^-1 = U^T U
+    w = np.asarray(w_real, np.float64).copy()
+    scale = np.asarray(w_scale, np.float64)
+    q = np.zeros(w.shape, np.int64)
+    for i in range(w.shape[0]):
+        q[i] = np.clip(round_half_away(w[i] / scale), -INT8_MAX, INT8_MAX)
+        error = (w[i] - q[i] * scale) / upper[i, i]
+        w[i + 1:] -= np.outer(upper[i, i + 1:], error)
+    return q
+
+
 def quantise(kernels: list[np.ndarray], biases: list[np.ndarray], calibration_obs: np.ndarray,
-             command_low: tuple[float, ...], command_high: tuple[float, ...]) -> Int8Model:
+             command_low: tuple[float, ...], command_high: tuple[float, ...],
+             weight_rounding: str = "gptq") -> Int8Model:
     """Per-channel int8 weights and calibrated activation scales for an MLP (kernels (n_in, n_out)).
 
-    Only the first 4 outputs of the last layer (the action means) are kept."""
+    Only the first 4 outputs of the last layer (the action means) are kept. weight_rounding "nearest"
+    rounds each weight on its own (TFLite's converter); "gptq" rounds them against the calibration
+    set's inputs of each layer, as the integer twin computes them (round_weights_gptq), and then
+    corrects each bias by the mean error of its channel's pre-activation against the float network
+    (Nagel et al. 2019's bias correction, measured rather than estimated). Both keep the scheme."""
+    if weight_rounding not in WEIGHT_ROUNDINGS:
+        raise ValueError(f"weight rounding {weight_rounding!r} is not one of {WEIGHT_ROUNDINGS}")
     kernels = [np.asarray(k, np.float64) for k in kernels]
     biases = [np.asarray(b, np.float64) for b in biases]
     kernels[-1], biases[-1] = kernels[-1][:, :4], biases[-1][:4]
@@ -131,23 +172,34 @@ def quantise(kernels: list[np.ndarray], biases: list[np.ndarray], calibration_ob
 
     in_scale = (np.maximum(np.abs(obs).max(axis=0), 1e-3) / INT8_MAX).astype(np.float32)
     input_mult = [quantise_multiplier(1.0 / (Q16 * float(s))) for s in in_scale]
+    input_m0 = np.array([m for m, _ in input_mult], np.int32)
+    input_shift = np.array([s for _, s in input_mult], np.int32)
 
-    # Float activations of the calibration set give each hidden layer's range.
-    x = obs
-    act_max = []
-    for k, b in zip(kernels[:-1], biases[:-1], strict=True):
-        x = np.maximum(x @ k + b, 0.0)
-        act_max.append(float(np.max(x)))
+    # Float activations of the calibration set give each hidden layer's range (and the bias targets).
+    x_float = obs
+    act_max, pre_float = [], []
+    for k, b in zip(kernels, biases, strict=True):
+        pre_float.append(x_float @ k + b)
+        x_float = np.maximum(pre_float[-1], 0.0)
+        act_max.append(float(np.max(x_float)))
 
+    # The integer inputs of each layer as the twin computes them (for gptq and the bias correction).
+    x_int = np.clip(requantise(obs_to_q16(obs), input_m0, input_shift), -INT8_MAX, INT8_MAX)
     weights, q_biases, m0s, shifts, in_zero, out_zero = [], [], [], [], [], []
     x_scale, x_zero = np.float32(1.0), 0  # layer 0 input: int8 of obs / S_in[k], S_in folded into W
     scales: dict = {"input": in_scale.tolist(), "weights": [], "activations": []}
     for layer, (k, b) in enumerate(zip(kernels, biases, strict=True)):
         w_real = k * in_scale[:, None].astype(np.float64) if layer == 0 else k
         w_scale = (np.maximum(np.abs(w_real).max(axis=0), 1e-12) / INT8_MAX).astype(np.float32)  # per output
-        q_w = np.clip(round_half_away(w_real / w_scale.astype(np.float64)), -INT8_MAX, INT8_MAX).T.astype(np.int8)
         acc_scale = float(x_scale) * w_scale.astype(np.float64)
-        q_b = round_half_away(b / acc_scale)
+        x_centred = x_int - x_zero
+        if weight_rounding == "gptq":
+            q_w = round_weights_gptq(w_real, w_scale, x_centred).T.astype(np.int8)
+            # Exact integer accumulator without the bias, then the bias that centres its error.
+            q_b = round_half_away(np.mean(pre_float[layer] / acc_scale - integer_matmul(x_centred, q_w.T), axis=0))
+        else:
+            q_w = np.clip(round_half_away(w_real / w_scale.astype(np.float64)), -INT8_MAX, INT8_MAX).T.astype(np.int8)
+            q_b = round_half_away(b / acc_scale)
         last = layer == len(kernels) - 1
         if last:
             y_scale, y_zero = np.float32(2.0 ** -HEAD_FRAC_BITS), 0
@@ -165,6 +217,8 @@ def quantise(kernels: list[np.ndarray], biases: list[np.ndarray], calibration_ob
         in_zero.append(x_zero)
         if not last:
             out_zero.append(y_zero)
+            acc = q_biases[-1].astype(np.int64) + integer_matmul(x_int - x_zero, q_w.T)
+            x_int = np.clip(requantise(acc, m0s[-1], shifts[-1]) + y_zero, y_zero, INT8_MAX)
         scales["weights"].append(w_scale.tolist())
         scales["activations"].append(float(y_scale))
         x_scale, x_zero = y_scale, y_zero
@@ -172,8 +226,7 @@ def quantise(kernels: list[np.ndarray], biases: list[np.ndarray], calibration_ob
     low = round_half_away(np.asarray(command_low) * Q16)
     high = round_half_away(np.asarray(command_high) * Q16)
     return Int8Model(
-        input_m0=np.array([m for m, _ in input_mult], np.int32),
-        input_shift=np.array([s for _, s in input_mult], np.int32),
+        input_m0=input_m0, input_shift=input_shift,
         weights=tuple(weights), biases=tuple(q_biases), m0=tuple(m0s), shift=tuple(shifts),
         input_zero=tuple(in_zero), output_zero=tuple(out_zero), tanh_table=tanh_table(),
         command_low_q16=low.astype(np.int32), command_span_q16=(high - low).astype(np.int64),

@@ -268,3 +268,43 @@ def test_int8_policy_tracks_the_float_policy(built, obs, params):
     err = np.abs(quant - reference) / (high - low)
     recorded = slice(len(goldens.edge_cases(params.task.observation_clip)), 2000)
     assert np.median(err[recorded]) < 0.01 and np.percentile(err[recorded], 99) < 0.1
+
+
+def test_gptq_rounding_stays_on_the_grid_and_lowers_the_layers_output_error():
+    """Correlated integer inputs: gptq's weights are int8 on the same per-channel grid as nearest rounding,
+    give a smaller squared output error on those inputs, and an input never excited keeps nearest rounding."""
+    rng = np.random.default_rng(3)
+    n, n_in, n_out = 4000, 24, 16
+    latent = rng.normal(size=(n, 4))
+    x = np.clip(np.round(latent @ rng.normal(size=(4, n_in)) * 20 + rng.normal(size=(n, n_in)) * 3), -127, 127)
+    x[:, 5] = 0  # never excited on this calibration set
+    w = rng.normal(size=(n_in, n_out)) * 0.05
+    scale = (np.abs(w).max(axis=0) / fixed_point.INT8_MAX).astype(np.float32).astype(np.float64)
+    nearest = np.clip(fixed_point.round_half_away(w / scale), -127, 127)
+    gptq = fixed_point.round_weights_gptq(w, scale, x)
+    assert gptq.dtype == np.int64 and np.abs(gptq).max() <= fixed_point.INT8_MAX
+    assert not np.array_equal(gptq, nearest)
+    np.testing.assert_array_equal(gptq[5], nearest[5])
+    error = {name: float(np.sum((x @ w - x @ (q * scale)) ** 2)) for name, q in (("nearest", nearest), ("gptq", gptq))}
+    assert error["gptq"] < 0.5 * error["nearest"], error
+    with pytest.raises(ValueError, match="weight rounding 'stochastic'"):
+        fixed_point.quantise([w, w[:16, :4]], [np.zeros(n_out), np.zeros(4)], x, (0,) * 4, (1,) * 4, "stochastic")
+
+
+def test_gptq_export_tracks_the_float_policy_closer_than_nearest_rounding(params):
+    """The shipped pursuer, both roundings on the same calibration set: gptq's commands are nearer the float
+    policy's, in every action, on held-out observations (another seed's episodes)."""
+    actor = exporter.load_actor(POLICY, "pursuer", params)
+    calibration, _ = exporter.calibration_observations(POLICY, "pursuer", params, "small", 16, 0)
+    held_out, _ = exporter.calibration_observations(POLICY, "pursuer", params, "small", 16, 100)
+    low, high = (np.asarray(v) for v in quadrotor.action_low_high(params))
+    x = held_out.astype(np.float64)
+    for k, b in zip(actor.kernels[:-1], actor.biases[:-1], strict=True):
+        x = np.maximum(x @ k + b, 0.0)
+    reference = low + (np.tanh(x @ actor.kernels[-1][:, :4] + actor.biases[-1][:4]) + 1) / 2 * (high - low)
+    rms = {}
+    for rounding in fixed_point.WEIGHT_ROUNDINGS:
+        model = fixed_point.quantise(list(actor.kernels), list(actor.biases), calibration, low, high, rounding)
+        command = fixed_point.forward(model, fixed_point.obs_to_q16(held_out)) / fixed_point.Q16
+        rms[rounding] = np.sqrt(np.mean(((command - reference) / (high - low)) ** 2, axis=0))
+    assert np.all(rms["gptq"] < rms["nearest"]), rms
