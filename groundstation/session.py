@@ -207,20 +207,38 @@ def parse_injections(specs: list[str]) -> list[tuple[str, float]]:
 
 
 class SessionWatch:
-    """The launcher's view of the session (NC_SUPERVISOR_STATE), to time fault injections."""
+    """The launcher's view of the session (NC_SUPERVISOR_STATE, NC_SUPERVISOR_EVENT): to time fault injections
+    and to say in the progress line how far the session is and how its episodes ended."""
 
     def __init__(self, url: str) -> None:
         import lcm
 
+        from netcatch.groundstation.analyse import OUTCOMES
+
         self.lc = lcm.LCM(url)
         self.state: typing.Any = None
+        self.outcomes: dict[str, int] = dict.fromkeys(OUTCOMES, 0)
         self.receiver = messages.Receiver()
         self.lc.subscribe("NC_SUPERVISOR_STATE", self._on_state)
+        self.lc.subscribe("NC_SUPERVISOR_EVENT", self._on_event)
 
     def _on_state(self, channel: str, data: bytes) -> None:
         msg = self.receiver.decode(channel, data)
         if msg is not None:
             self.state = msg
+
+    def _on_event(self, channel: str, data: bytes) -> None:
+        msg = self.receiver.decode(channel, data)
+        if msg is not None and msg.kind in self.outcomes:
+            self.outcomes[msg.kind] += 1
+
+    def progress(self) -> str:
+        """E.g. ", episode 12/50 (3.4 s), 8 catch, 2 pursuer_crash, 1 timeout"; empty before the first state."""
+        if self.state is None or self.state.episode < 0:
+            return ", starting" if self.state is not None else ""
+        ended = ", ".join(f"{n} {kind}" for kind, n in self.outcomes.items() if n)
+        return (f", episode {self.state.episode + 1}/{self.state.episodes_total} ({self.state.episode_time_s:.1f} s)"
+                + (f", {ended}" if ended else ""))
 
     def wait(self, timeout_s: float) -> None:
         import select
@@ -314,7 +332,7 @@ def run_processes(args: argparse.Namespace, commands: list[tuple[str, list[str]]
                     memory.setdefault(n, []).append((round(last_memory - started[n], 1), kb))
         if time.monotonic() - last_report > 5.0:
             last_report = time.monotonic()
-            print(f"gs: {time.monotonic() - started['logger']:.0f} s", flush=True)
+            print(f"gs: {time.monotonic() - started['logger']:.0f} s{watch.progress()}", flush=True)
         watch.wait(0.05)
     ended: dict[str, float] = {}
     # Stop in reverse start order; the logger last, after the others' final messages.

@@ -317,6 +317,32 @@ def test_state_frames_decode_to_the_quantised_state():
     np.testing.assert_allclose(state[10:16], [*ev.position_m, *ev.velocity_m_s], atol=0.0005)
 
 
+def test_session_progress_line_counts_episode_outcomes_over_memq():
+    """The launcher's progress line: which episode of how many, and how the ended ones ended (from
+    NC_SUPERVISOR_EVENT; non-outcome events and malformed messages do not count)."""
+    from netcatch.groundstation import session as session_mod
+
+    messages.types()
+    watch = session_mod.SessionWatch("memq://")
+    assert watch.progress() == ""
+    state = messages.message_type("NC_SUPERVISOR_STATE")()
+    state.episode, state.episodes_total, state.episode_time_s = -1, 50, 0.0
+    watch.lc.publish("NC_SUPERVISOR_STATE", state.encode())
+    watch.lc.handle_timeout(100)
+    assert watch.progress() == ", starting"
+    for seq, kind in enumerate(("arm", "catch", "timeout", "catch", "watchdog", "pursuer_crash")):
+        event = messages.message_type("NC_SUPERVISOR_EVENT")()
+        event.seq, event.kind = seq, kind
+        watch.lc.publish("NC_SUPERVISOR_EVENT", event.encode())
+        watch.lc.handle_timeout(100)
+    watch.lc.publish("NC_SUPERVISOR_EVENT", b"\x00garbage")
+    watch.lc.handle_timeout(100)
+    state.episode, state.episode_time_s = 4, 3.45
+    watch.lc.publish("NC_SUPERVISOR_STATE", state.encode())
+    watch.lc.handle_timeout(100)
+    assert watch.progress() == ", episode 5/50 (3.5 s), 2 catch, 1 pursuer_crash, 1 timeout"
+
+
 def test_supervisor_outcomes_are_the_tasks():
     from netcatch.training import task
 
