@@ -25,11 +25,14 @@ POLICY = REPO / "policies" / "small.ckpt"
 EXPORT = REPO / "build" / "export"
 FIRMWARE = REPO / "build" / "firmware"
 VARIANTS = ("float", "int8")
+# The shipped pursuers: the small arena's (pinned by tests/goldens) and the large arena's (make firmware-large).
+ARENAS = ("small", "large")
+FOLDER_PREFIX = {"small": "", "large": "large_"}
 
 
 @pytest.fixture(scope="module")
 def built() -> None:
-    subprocess.run(["make", "-s", "firmware"], cwd=REPO, check=True, capture_output=True, timeout=900)
+    subprocess.run(["make", "-s", "firmware", "firmware-large"], cwd=REPO, check=True, capture_output=True, timeout=900)
 
 
 @pytest.fixture(scope="module")
@@ -51,16 +54,19 @@ def bits(a: np.ndarray) -> np.ndarray:
 # ----------------------------------------------------------------------------------------------
 
 
-def test_int8_exact_host_qemu_twin(built, obs, golden):
+@pytest.mark.parametrize("arena", ARENAS)
+def test_int8_exact_host_qemu_twin(built, obs, golden, arena):
+    folder = FOLDER_PREFIX[arena] + "int8"
     inputs = goldens.int8_inputs(obs)
     assert len(inputs) >= 100_000
-    twin = goldens.int8_outputs(EXPORT / "int8", inputs)
-    host = target.run_host(FIRMWARE / "int8" / "host" / "nc_policy", "int8", inputs)
-    qemu = target.run_qemu(FIRMWARE / "int8" / "m4f" / "nc_firmware.elf", "int8", inputs)
+    twin = goldens.int8_outputs(EXPORT / folder, inputs)
+    host = target.run_host(FIRMWARE / folder / "host" / "nc_policy", "int8", inputs)
+    qemu = target.run_qemu(FIRMWARE / folder / "m4f" / "nc_firmware.elf", "int8", inputs)
     assert qemu.selftest_ok, qemu.stdout
     np.testing.assert_array_equal(host, twin)
     np.testing.assert_array_equal(qemu.outputs, twin)
-    assert goldens.sha256(twin) == golden["int8_outputs_sha256"], "int8 outputs changed: `make goldens` if meant"
+    if arena == "small":
+        assert goldens.sha256(twin) == golden["int8_outputs_sha256"], "int8 outputs changed: `make goldens` if meant"
     # The outputs span the action box (the test would pass vacuously on a constant policy otherwise).
     assert len(np.unique(twin[:, 0])) > 1000
 
@@ -70,13 +76,16 @@ def test_int8_exact_host_qemu_twin(built, obs, golden):
 # ----------------------------------------------------------------------------------------------
 
 
-def test_float_strict_host_equals_jax_batch1(built, obs, golden, params):
+@pytest.mark.parametrize("arena", ARENAS)
+def test_float_strict_host_equals_jax_batch1(built, obs, golden, params, arena):
     assert golden["jax_version"] == jax.__version__, "goldens come from another jax: `make goldens` deliberately"
-    reference = goldens.float_outputs(EXPORT / "float", obs, params)
-    host = target.run_host(FIRMWARE / "float" / "host" / "nc_policy", "float", obs)
+    folder = FOLDER_PREFIX[arena] + "float"
+    reference = goldens.float_outputs(EXPORT / folder, obs, params)
+    host = target.run_host(FIRMWARE / folder / "host" / "nc_policy", "float", obs)
     mismatched = np.flatnonzero(np.any(bits(host) != bits(reference), axis=1))
     assert mismatched.size == 0, f"{mismatched.size} of {len(obs)} inputs differ, first {mismatched[:5]}"
-    assert goldens.sha256(reference) == golden["float_outputs_sha256"], "float outputs changed: `make goldens`"
+    if arena == "small":
+        assert goldens.sha256(reference) == golden["float_outputs_sha256"], "float outputs changed: `make goldens`"
 
 
 # ----------------------------------------------------------------------------------------------
@@ -86,15 +95,18 @@ def test_float_strict_host_equals_jax_batch1(built, obs, golden, params):
 FLOAT_PORTABLE_MAX_ULP = 4
 
 
-def test_float_portable_qemu_ulp_bound(built, obs):
-    host = target.run_host(FIRMWARE / "float" / "host" / "nc_policy", "float", obs)
-    qemu = target.run_qemu(FIRMWARE / "float" / "m4f" / "nc_firmware.elf", "float", obs)
+@pytest.mark.parametrize("arena", ARENAS)
+def test_float_portable_qemu_ulp_bound(built, obs, arena):
+    folder = FOLDER_PREFIX[arena] + "float"
+    host = target.run_host(FIRMWARE / folder / "host" / "nc_policy", "float", obs)
+    qemu = target.run_qemu(FIRMWARE / folder / "m4f" / "nc_firmware.elf", "float", obs)
     assert qemu.selftest_ok, qemu.stdout
     assert qemu.outputs.shape == host.shape
     ordered = [np.where(bits(a).astype(np.int64) >= 2**31, 2**31 - bits(a).astype(np.int64), bits(a).astype(np.int64))
                for a in (host, qemu.outputs)]
     worst = int(np.max(np.abs(ordered[0] - ordered[1])))
-    print(f"float portable tier: worst difference Cortex-M4F (QEMU) vs x86-64 = {worst} ulp over {len(obs)} inputs")
+    print(f"float portable tier, {arena} arena: worst difference Cortex-M4F (QEMU) vs x86-64 = {worst} ulp over "
+          f"{len(obs)} inputs")
     assert worst <= FLOAT_PORTABLE_MAX_ULP
 
 
@@ -192,12 +204,14 @@ def test_host_builds_warning_free_at_each_optimisation(built, opt, tmp_path):
         assert out.returncode == 0, out.stdout
 
 
+@pytest.mark.parametrize("arena", ARENAS)
 @pytest.mark.parametrize("variant", VARIANTS)
-def test_m4f_build_reports_size_and_boots(built, variant):
-    size = (FIRMWARE / variant / "m4f" / "size.txt").read_text()
+def test_m4f_build_reports_size_and_boots(built, variant, arena):
+    folder = FOLDER_PREFIX[arena] + variant
+    size = (FIRMWARE / folder / "m4f" / "size.txt").read_text()
     text, _data, bss = (int(v) for v in size.splitlines()[1].split()[:3])
     assert 0 < text < 1 << 20 and bss < 1 << 20
-    run = target.run_qemu(FIRMWARE / variant / "m4f" / "nc_firmware.elf", variant, np.zeros((1, 24)))
+    run = target.run_qemu(FIRMWARE / folder / "m4f" / "nc_firmware.elf", variant, np.zeros((1, 24)))
     assert run.selftest_ok and f"variant {variant}" in run.stdout
     assert run.instructions_per_inference and 1_000 < run.instructions_per_inference < 1_000_000
 
