@@ -118,10 +118,12 @@ fuzz: firmware
 	  frames.fuzz_seeds(Path('build/fuzz/corpus'))"
 	build/firmware/float/fuzz/nc_link_fuzz -runs=$(FUZZ_RUNS) -max_len=1300 -print_final_stats=1 build/fuzz/corpus
 
-# Deliberately regenerate the regression goldens (tests/goldens/) from the shipped policy.
-goldens: firmware
+# Deliberately regenerate the regression goldens (tests/goldens/) from the shipped policies of both arenas.
+goldens: firmware firmware-large
 	$(VENV)/bin/python -m netcatch.export.goldens --checkpoint $(POLICY) --float-export build/export/float \
 	  --int8-export build/export/int8
+	$(VENV)/bin/python -m netcatch.export.goldens --arena large --checkpoint $(LARGE_POLICY) \
+	  --float-export build/export/large_float --int8-export build/export/large_int8
 
 header: bootstrap
 	@$(MAKE) --no-print-directory $(HEADER)

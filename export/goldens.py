@@ -2,14 +2,16 @@
 
 Inputs (the same for every tier): seeded random observations at several scales, edge cases (zeros,
 signed zeros, denormals, the clip limits, one feature at a time at its extremes) and observations
-recorded from evaluation rollouts of the shipped policy (stored in tests/goldens/recorded_obs.f32,
-so the set does not depend on this machine's simulator). int8 tiers take the same observations in
-Q16 plus raw int32 extremes.
+recorded from evaluation rollouts of the shipped policy in its arena (stored in
+tests/goldens/recorded_obs.f32, or recorded_obs_large.f32 for the large arena's pursuer, so the set does
+not depend on this machine's simulator). int8 tiers take the same observations in Q16 plus raw int32
+extremes.
 
-`make goldens` (python -m netcatch.export.goldens) rewrites tests/goldens/policy.json: the sha256 of the
-float outputs (batch-1 jax.jit, which the host C equals) and of the int8 outputs (the numpy twin,
-which host C and QEMU equal), with the jax version, the checkpoint and the export fingerprints they
-came from. Regenerating is deliberate: a changed hash means the deployed arithmetic changed.
+`make goldens` (python -m netcatch.export.goldens, once per arena) rewrites tests/goldens/policy.json
+(policy_large.json): the sha256 of the float outputs (batch-1 jax.jit, which the host C equals) and of
+the int8 outputs (the numpy twin, which host C and QEMU equal), with the jax version, the checkpoint and
+the export fingerprints they came from. Regenerating is deliberate: a changed hash means the deployed
+arithmetic changed.
 """
 
 from __future__ import annotations
@@ -26,7 +28,17 @@ from netcatch import params as params_mod
 from netcatch.codegen import write_atomic
 
 GOLDEN_DIR = Path(__file__).resolve().parents[1] / "tests" / "goldens"
-RECORDED = "recorded_obs.f32"
+ARENAS = ("small", "large")
+
+
+def recorded_name(arena: str) -> str:
+    return "recorded_obs.f32" if arena == "small" else f"recorded_obs_{arena}.f32"
+
+
+def golden_name(arena: str) -> str:
+    return "policy.json" if arena == "small" else f"policy_{arena}.json"
+
+
 RECORDED_N = 4096
 RANDOM_N = 100_000
 SEED = 20261214
@@ -53,8 +65,9 @@ def random_obs(n: int, clip: float, seed: int = SEED) -> np.ndarray:
     return normal.astype(np.float32)
 
 
-def regression_obs(directory: Path = GOLDEN_DIR, clip: float = 10.0, n_random: int = RANDOM_N) -> np.ndarray:
-    recorded = np.fromfile(directory / RECORDED, np.float32).reshape(-1, OBS_SIZE)
+def regression_obs(directory: Path = GOLDEN_DIR, clip: float = 10.0, n_random: int = RANDOM_N,
+                   arena: str = "small") -> np.ndarray:
+    recorded = np.fromfile(directory / recorded_name(arena), np.float32).reshape(-1, OBS_SIZE)
     return np.concatenate([edge_cases(clip), recorded, random_obs(n_random, clip)])
 
 
@@ -84,10 +97,10 @@ def int8_outputs(export_dir: Path, inputs_q16: np.ndarray) -> np.ndarray:
     return fixed_point.forward(exporter.load_int8(export_dir), inputs_q16)
 
 
-def record(checkpoint_path: Path, p: params_mod.Params, n: int = RECORDED_N) -> np.ndarray:
+def record(checkpoint_path: Path, p: params_mod.Params, arena: str, n: int = RECORDED_N) -> np.ndarray:
     from netcatch.export import exporter
 
-    obs, _ = exporter.calibration_observations(checkpoint_path, "pursuer", p, "small", 32, SEED)
+    obs, _ = exporter.calibration_observations(checkpoint_path, "pursuer", p, arena, 32, SEED)
     return obs[np.linspace(0, len(obs) - 1, n).astype(int)]
 
 
@@ -98,29 +111,32 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--checkpoint", type=Path, required=True)
     parser.add_argument("--float-export", type=Path, required=True)
     parser.add_argument("--int8-export", type=Path, required=True)
+    parser.add_argument("--arena", choices=ARENAS, default="small", help="the arena the checkpoint flies")
     parser.add_argument("--out", type=Path, default=GOLDEN_DIR)
     args = parser.parse_args(argv)
     p = params_mod.load(None)
     args.out.mkdir(parents=True, exist_ok=True)
-    recorded = record(args.checkpoint, p)
-    tmp = args.out / f".{RECORDED}.tmp"
+    recorded = record(args.checkpoint, p, args.arena)
+    tmp = args.out / f".{recorded_name(args.arena)}.tmp"
     recorded.astype("<f4").tofile(tmp)
-    tmp.replace(args.out / RECORDED)
-    obs = regression_obs(args.out, p.task.observation_clip)
+    tmp.replace(args.out / recorded_name(args.arena))
+    obs = regression_obs(args.out, p.task.observation_clip, arena=args.arena)
     f_out = float_outputs(args.float_export, obs, p)
     i_out = int8_outputs(args.int8_export, int8_inputs(obs))
     fingerprints = {v: json.loads((d / "model.json").read_text())["fingerprint"]
                     for v, d in (("float", args.float_export), ("int8", args.int8_export))}
     golden = {
-        "jax_version": jax.__version__, "checkpoint_sha256": hashlib.sha256(args.checkpoint.read_bytes()).hexdigest(),
+        "arena": args.arena, "jax_version": jax.__version__,
+        "checkpoint_sha256": hashlib.sha256(args.checkpoint.read_bytes()).hexdigest(),
         "export_fingerprints": fingerprints, "inputs": len(obs), "random_seed": SEED,
         "recorded_sha256": sha256(recorded), "float_outputs_sha256": sha256(f_out),
         "int8_outputs_sha256": sha256(i_out),
         "float_first_outputs_hex": [[float(v).hex() for v in row] for row in f_out[:4]],
         "int8_first_outputs": i_out[:4].tolist(),
     }
-    write_atomic(args.out / "policy.json", json.dumps(golden, indent=1) + "\n")
-    print(f"wrote {args.out / 'policy.json'} and {args.out / RECORDED} ({len(obs):,} inputs per tier)", file=sys.stderr)
+    write_atomic(args.out / golden_name(args.arena), json.dumps(golden, indent=1) + "\n")
+    print(f"wrote {args.out / golden_name(args.arena)} and {args.out / recorded_name(args.arena)} "
+          f"({len(obs):,} inputs per tier)", file=sys.stderr)
     return 0
 
 

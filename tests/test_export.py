@@ -6,6 +6,7 @@ The shipped policy's exports and firmware builds come from `make firmware` (run 
 
 from __future__ import annotations
 
+import functools
 import json
 import re
 import shutil
@@ -25,7 +26,8 @@ POLICY = REPO / "policies" / "small.ckpt"
 EXPORT = REPO / "build" / "export"
 FIRMWARE = REPO / "build" / "firmware"
 VARIANTS = ("float", "int8")
-# The shipped pursuers: the small arena's (pinned by tests/goldens) and the large arena's (make firmware-large).
+# The shipped pursuers, each pinned by its goldens (tests/goldens): the small arena's and the large arena's
+# (make firmware-large).
 ARENAS = ("small", "large")
 FOLDER_PREFIX = {"small": "", "large": "large_"}
 
@@ -40,9 +42,16 @@ def obs(params) -> np.ndarray:
     return goldens.regression_obs(clip=params.task.observation_clip)
 
 
-@pytest.fixture(scope="module")
-def golden() -> dict:
-    return json.loads((goldens.GOLDEN_DIR / "policy.json").read_text())
+@functools.cache
+def arena_obs(arena: str, clip: float) -> np.ndarray:
+    """The regression inputs with the observations recorded in that arena (for its shipped pursuer)."""
+    return goldens.regression_obs(clip=clip, arena=arena)
+
+
+def arena_golden(arena: str) -> dict:
+    golden = json.loads((goldens.GOLDEN_DIR / goldens.golden_name(arena)).read_text())
+    assert golden["arena"] == arena, f"{goldens.golden_name(arena)} holds the goldens of another arena"
+    return golden
 
 
 def bits(a: np.ndarray) -> np.ndarray:
@@ -55,9 +64,10 @@ def bits(a: np.ndarray) -> np.ndarray:
 
 
 @pytest.mark.parametrize("arena", ARENAS)
-def test_int8_exact_host_qemu_twin(built, obs, golden, arena):
+def test_int8_exact_host_qemu_twin(built, params, arena):
     folder = FOLDER_PREFIX[arena] + "int8"
-    inputs = goldens.int8_inputs(obs)
+    golden = arena_golden(arena)
+    inputs = goldens.int8_inputs(arena_obs(arena, params.task.observation_clip))
     assert len(inputs) >= 100_000
     twin = goldens.int8_outputs(EXPORT / folder, inputs)
     host = target.run_host(FIRMWARE / folder / "host" / "nc_policy", "int8", inputs)
@@ -65,8 +75,7 @@ def test_int8_exact_host_qemu_twin(built, obs, golden, arena):
     assert qemu.selftest_ok, qemu.stdout
     np.testing.assert_array_equal(host, twin)
     np.testing.assert_array_equal(qemu.outputs, twin)
-    if arena == "small":
-        assert goldens.sha256(twin) == golden["int8_outputs_sha256"], "int8 outputs changed: `make goldens` if meant"
+    assert goldens.sha256(twin) == golden["int8_outputs_sha256"], "int8 outputs changed: `make goldens` if meant"
     # The outputs span the action box (the test would pass vacuously on a constant policy otherwise).
     assert len(np.unique(twin[:, 0])) > 1000
 
@@ -77,15 +86,15 @@ def test_int8_exact_host_qemu_twin(built, obs, golden, arena):
 
 
 @pytest.mark.parametrize("arena", ARENAS)
-def test_float_strict_host_equals_jax_batch1(built, obs, golden, params, arena):
+def test_float_strict_host_equals_jax_batch1(built, params, arena):
+    golden, obs = arena_golden(arena), arena_obs(arena, params.task.observation_clip)
     assert golden["jax_version"] == jax.__version__, "goldens come from another jax: `make goldens` deliberately"
     folder = FOLDER_PREFIX[arena] + "float"
     reference = goldens.float_outputs(EXPORT / folder, obs, params)
     host = target.run_host(FIRMWARE / folder / "host" / "nc_policy", "float", obs)
     mismatched = np.flatnonzero(np.any(bits(host) != bits(reference), axis=1))
     assert mismatched.size == 0, f"{mismatched.size} of {len(obs)} inputs differ, first {mismatched[:5]}"
-    if arena == "small":
-        assert goldens.sha256(reference) == golden["float_outputs_sha256"], "float outputs changed: `make goldens`"
+    assert goldens.sha256(reference) == golden["float_outputs_sha256"], "float outputs changed: `make goldens`"
 
 
 # ----------------------------------------------------------------------------------------------
@@ -96,7 +105,8 @@ FLOAT_PORTABLE_MAX_ULP = 4
 
 
 @pytest.mark.parametrize("arena", ARENAS)
-def test_float_portable_qemu_ulp_bound(built, obs, arena):
+def test_float_portable_qemu_ulp_bound(built, params, arena):
+    obs = arena_obs(arena, params.task.observation_clip)
     folder = FOLDER_PREFIX[arena] + "float"
     host = target.run_host(FIRMWARE / folder / "host" / "nc_policy", "float", obs)
     qemu = target.run_qemu(FIRMWARE / folder / "m4f" / "nc_firmware.elf", "float", obs)
