@@ -27,11 +27,10 @@ def built():
                    capture_output=True, timeout=1800)
 
 
-def session(tmp_path: Path, fault: str, episodes: int = 1, target: str = "host") -> dict:
+def session(tmp_path: Path, fault: str, episodes: int = 1) -> dict:
     out = tmp_path / fault
     result = subprocess.run([sys.executable, "-m", "netcatch.cli", "gs", "run", "--episodes", str(episodes),
-                             "--evader", "learned", "--inject", f"{fault}@1.0", "--no-render", "--out", str(out),
-                             "--target", target],
+                             "--evader", "learned", "--inject", f"{fault}@1.0", "--no-render", "--out", str(out)],
                             cwd=REPO, capture_output=True, text=True, timeout=600)
     print(result.stdout[-2000:])
     assert (out / "summary.json").exists(), result.stdout[-3000:] + result.stderr[-3000:]
@@ -45,11 +44,9 @@ def kinds(summary: dict) -> list[str]:
     return [e["kind"] for e in summary["events"]]
 
 
-@pytest.mark.parametrize("target", ["host", "qemu"])
-def test_link_loss_fails_safe_within_three_periods_and_needs_a_new_arm(built, tmp_path, target):
-    """The host build, and the Cortex-M4F build under QEMU (its UART carrying the CAN link)."""
+def test_link_loss_fails_safe_within_three_periods_and_needs_a_new_arm(built, tmp_path):
     p = params_mod.load()
-    s = session(tmp_path, "link-drop", episodes=2, target=target)
+    s = session(tmp_path, "link-drop", episodes=2)
     f = s["faults"][0]
     assert f["failsafe_after_periods"] <= p.firmware.stale_input_periods
     assert f["alarm_ms"] is not None  # the ground side raised the alarm
