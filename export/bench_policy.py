@@ -20,7 +20,7 @@ from pathlib import Path
 
 import numpy as np
 
-from netcatch.export import target
+from netcatch.export import exporter, target
 
 REPO = Path(__file__).resolve().parents[1]
 M4F_HZ = 168e6
@@ -60,8 +60,6 @@ def onnx_latency(export_dir: Path, calls: int = 20000, repeats: int = 11) -> flo
     import onnxruntime as ort
     from onnx import TensorProto, helper, numpy_helper
 
-    from netcatch.export import exporter
-
     actor = exporter.load_float(export_dir)
     kernels, biases = list(actor.kernels), list(actor.biases)
     kernels[-1], biases[-1] = kernels[-1][:, :4], biases[-1][:4]
@@ -99,7 +97,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--arena", choices=("small", "large"), default="small",
                         help="whose shipped pursuer: policies/small.ckpt (default) or policies/large.ckpt")
     args = parser.parse_args(argv)
-    make_target, prefix = ("firmware", "") if args.arena == "small" else ("firmware-large", "large_")
+    make_target = "firmware" if args.arena == "small" else f"firmware-{args.arena}"
     build = subprocess.run(["make", "-s", make_target], cwd=REPO, capture_output=True, text=True)
     if build.returncode != 0:
         print(f"netcatch bench policy: error: make {make_target} failed:\n{build.stderr}", file=sys.stderr)
@@ -108,11 +106,13 @@ def main(argv: list[str] | None = None) -> int:
     print(f"policy: policies/{args.arena}.ckpt's pursuer")
     rows = {}
     for variant in ("float", "int8"):
-        rows[variant] = host_latency(prefix + variant)
-        elf = REPO / "build" / "firmware" / (prefix + variant) / "m4f" / "nc_firmware.elf"
+        folder = exporter.shipped_export_folder(args.arena, variant)
+        rows[variant] = host_latency(folder)
+        elf = REPO / "build" / "firmware" / folder / "m4f" / "nc_firmware.elf"
         inputs = np.zeros((1, 24), np.int32 if variant == "int8" else np.float32)
         rows[variant]["m4f_instructions"] = target.run_qemu(elf, variant, inputs).instructions_per_inference
-    ort_ns = None if args.skip_onnx else onnx_latency(REPO / "build" / "export" / (prefix + "float"))
+    ort_ns = None if args.skip_onnx else onnx_latency(REPO / "build" / "export" /
+                                                      exporter.shipped_export_folder(args.arena, "float"))
     macs = rows["float"]["macs"]
     print(f"policy: {macs:,} multiply-accumulates per call (batch 1)")
     print(f"{'':34s}{'float C':>12s}{'int8 C':>12s}{'onnxruntime':>14s}")

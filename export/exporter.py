@@ -50,6 +50,13 @@ def flush_denormals(x: np.ndarray) -> np.ndarray:
     return np.where(np.abs(x) < FLT_MIN, np.float32(0.0) * x, x).astype(np.float32)
 
 
+def shipped_export_folder(arena: str, name: str) -> str:
+    """The build/export (and build/firmware) folder of a shipped policy's export: `float`, `int8` or `evader_float`
+    for the small arena (policies/small.ckpt), the same with `large_` before it for the large one (the Makefile's
+    names)."""
+    return name if arena == "small" else f"{arena}_{name}"
+
+
 def load_actor(checkpoint_path: Path, role: str, p: params_mod.Params) -> FloatActor:
     from netcatch.training import checkpoint, train
 

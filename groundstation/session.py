@@ -479,10 +479,11 @@ def main(argv: list[str] | None = None) -> int:
 
 def prepare_paths(args: argparse.Namespace) -> dict[str, Path]:
     """The paths `prepare` built (inside the namespace nothing is rebuilt)."""
-    # The shipped exports of each arena: build/export/{float,int8,evader_float}, large_ before them for large.
-    prefix = "" if args.arena == "small" else f"{args.arena}_"
-    pursuer = Path(args.pursuer) if args.pursuer else BUILD / "export" / f"{prefix}{args.variant}"
-    evader = str(BUILD / "export" / f"{prefix}evader_float") if args.evader == "learned" else args.evader
+    from netcatch.export.exporter import shipped_export_folder
+
+    pursuer = Path(args.pursuer) if args.pursuer else BUILD / "export" / shipped_export_folder(args.arena, args.variant)
+    evader = (str(BUILD / "export" / shipped_export_folder(args.arena, "evader_float")) if args.evader == "learned"
+              else args.evader)
     return {"pursuer": pursuer, "firmware": BUILD / "firmware" / pursuer.name / "host" / "nc_fc_link",
             "firmware_m4f": BUILD / "firmware" / pursuer.name / "m4f" / "nc_fc_link.elf",
             "estimator": BUILD / "groundstation" / "nc_estimator", "evader": Path(evader)}

@@ -29,7 +29,6 @@ VARIANTS = ("float", "int8")
 # The shipped pursuers, each pinned by its goldens (tests/goldens): the small arena's and the large arena's
 # (make firmware-large).
 ARENAS = ("small", "large")
-FOLDER_PREFIX = {"small": "", "large": "large_"}
 
 
 @pytest.fixture(scope="module")
@@ -65,7 +64,7 @@ def bits(a: np.ndarray) -> np.ndarray:
 
 @pytest.mark.parametrize("arena", ARENAS)
 def test_int8_exact_host_qemu_twin(built, params, arena):
-    folder = FOLDER_PREFIX[arena] + "int8"
+    folder = exporter.shipped_export_folder(arena, "int8")
     golden = arena_golden(arena)
     inputs = goldens.int8_inputs(arena_obs(arena, params.task.observation_clip))
     assert len(inputs) >= 100_000
@@ -89,7 +88,7 @@ def test_int8_exact_host_qemu_twin(built, params, arena):
 def test_float_strict_host_equals_jax_batch1(built, params, arena):
     golden, obs = arena_golden(arena), arena_obs(arena, params.task.observation_clip)
     assert golden["jax_version"] == jax.__version__, "goldens come from another jax: `make goldens` deliberately"
-    folder = FOLDER_PREFIX[arena] + "float"
+    folder = exporter.shipped_export_folder(arena, "float")
     reference = goldens.float_outputs(EXPORT / folder, obs, params)
     host = target.run_host(FIRMWARE / folder / "host" / "nc_policy", "float", obs)
     mismatched = np.flatnonzero(np.any(bits(host) != bits(reference), axis=1))
@@ -107,7 +106,7 @@ FLOAT_PORTABLE_MAX_ULP = 4
 @pytest.mark.parametrize("arena", ARENAS)
 def test_float_portable_qemu_ulp_bound(built, params, arena):
     obs = arena_obs(arena, params.task.observation_clip)
-    folder = FOLDER_PREFIX[arena] + "float"
+    folder = exporter.shipped_export_folder(arena, "float")
     host = target.run_host(FIRMWARE / folder / "host" / "nc_policy", "float", obs)
     qemu = target.run_qemu(FIRMWARE / folder / "m4f" / "nc_firmware.elf", "float", obs)
     assert qemu.selftest_ok, qemu.stdout
@@ -217,7 +216,7 @@ def test_host_builds_warning_free_at_each_optimisation(built, opt, tmp_path):
 @pytest.mark.parametrize("arena", ARENAS)
 @pytest.mark.parametrize("variant", VARIANTS)
 def test_m4f_build_reports_size_and_boots(built, variant, arena):
-    folder = FOLDER_PREFIX[arena] + variant
+    folder = exporter.shipped_export_folder(arena, variant)
     size = (FIRMWARE / folder / "m4f" / "size.txt").read_text()
     text, _data, bss = (int(v) for v in size.splitlines()[1].split()[:3])
     assert 0 < text < 1 << 20 and bss < 1 << 20
