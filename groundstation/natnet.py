@@ -11,9 +11,11 @@ skeletons, assets, force plates and devices are skipped by their counts.
 
 NatNet versions: 3.0, 3.1, 4.0 and 4.1 (SUPPORTED_VERSIONS), the data layouts of the SDK's PacketClient sample:
 3.x/4.0 without section sizes; 4.1 with a byte count after every section's count, the asset section (Motive 3.1)
-and the precision timestamp. For 4.0 the SDK's own samples disagree on the precision timestamp (the C++ sample:
-4.1 on; the Python sample: 4.0 on), so a 4.0 frame is accepted with or without it, told apart by the length of
-its suffix. Other versions are counted and dropped (unless forced with --natnet-version). Only multicast
+and the precision timestamp. A 4.0 frame is the 3.1 layout: the SDK 4.0 PacketClient.cpp reads no precision
+timestamp (its sFrameOfMocapData has none), the SDK 4.1 one reads it only where
+"((major == 4) && (minor > 0)) || (major > 4) || (major == 0)"; a 4.0 frame carrying one (what PyPI natnetsdk 4.1.1's
+`if major >= 4` expects, against its own "4.1 and later" comment) is not what Motive sends and is counted
+malformed. Other versions are counted and dropped (unless forced with --natnet-version). Only multicast
 streaming is supported (Motive's default), not unicast.
 
 Coordinates: Motive streams Y-up by default (right-handed: x, y up, z); our world is ENU z-up. --up-axis y (the
@@ -59,7 +61,6 @@ Vec3 = tuple[float, float, float]
 
 RIGID_BODY_BYTES = 38  # id i32, position 3 f32, quaternion 4 f32, mean error f32, params i16
 MARKER_BYTES = 26  # id i32, position 3 f32, size f32, params i16, residual f32 (labelled and asset markers)
-SUFFIX_BYTES = 42  # timecode u32, subframe u32, timestamp f64, 3 stamps u64, params i16
 PRECISION_BYTES = 8  # precision timestamp seconds u32, fractional u32
 EOD_BYTES = 4  # the terminating 0 after the params
 
@@ -93,6 +94,12 @@ def parse_version(text: str) -> Version:
 
 
 def has_section_sizes(version: Version) -> bool:
+    return version >= (4, 1)
+
+
+def has_precision_timestamp(version: Version) -> bool:
+    """NatNet 4.1 on: the SDK 4.1 PacketClient.cpp's UnpackFrameSuffixData reads it where
+    "((major == 4) && (minor > 0)) || (major > 4) || (major == 0)"; the SDK 4.0 one never does."""
     return version >= (4, 1)
 
 
@@ -217,9 +224,9 @@ def _analog(a: Analog) -> bytes:
     return bytes(out)
 
 
-def encode_frame(frame: Frame, version: Version, precision_timestamp: bool | None = None) -> bytes:
-    """NAT_FRAMEOFDATA for NatNet `version`, header included. precision_timestamp: None = as the version has it
-    (4.1 on); True/False forces it (4.0 is seen both ways)."""
+def encode_frame(frame: Frame, version: Version) -> bytes:
+    """NAT_FRAMEOFDATA for NatNet `version`, header included, as Motive lays it out (the precision timestamp
+    from 4.1 on only)."""
     if version not in SUPPORTED_VERSIONS:
         raise ValueError(f"cannot encode NatNet {version}")
     sized = has_section_sizes(version)
@@ -250,18 +257,16 @@ def encode_frame(frame: Frame, version: Version, precision_timestamp: bool | Non
     section(len(frame.devices), b"".join(_analog(a) for a in frame.devices))
     out += _SUFFIX.pack(frame.timecode, frame.timecode_sub, frame.timestamp, frame.stamp_camera_mid_exposure,
                         frame.stamp_data_received, frame.stamp_transmit)
-    if precision_timestamp if precision_timestamp is not None else version >= (4, 1):
-        out += struct.pack("<II", *(frame.precision_timestamp or (0, 0)))
+    if has_precision_timestamp(version):
+        out += _PRECISION.pack(*(frame.precision_timestamp or (0, 0)))
     out += struct.pack("<h", frame.params) + _I32.pack(0)  # params, end-of-data tag
     return message(NAT_FRAMEOFDATA, bytes(out))
 
 
-def restamp(packet: bytes, version: Version, mid_exposure: int, data_received: int, transmit: int,
-            precision_timestamp: bool | None = None) -> bytes:
-    """An encode_frame packet (same version and precision_timestamp) with its three high-resolution stamps
-    rewritten: a server stamps the transmit time last, just before the packet goes."""
-    precision = precision_timestamp if precision_timestamp is not None else version >= (4, 1)
-    at = len(packet) - EOD_BYTES - _PARAMS.size - (PRECISION_BYTES if precision else 0) - 24
+def restamp(packet: bytes, version: Version, mid_exposure: int, data_received: int, transmit: int) -> bytes:
+    """An encode_frame packet (of the same version) with its three high-resolution stamps rewritten: a server
+    stamps the transmit time last, just before the packet goes."""
+    at = len(packet) - EOD_BYTES - _PARAMS.size - (PRECISION_BYTES if has_precision_timestamp(version) else 0) - 24
     out = bytearray(packet)
     struct.pack_into("<QQQ", out, at, mid_exposure, data_received, transmit)
     return bytes(out)
@@ -288,8 +293,65 @@ def encode_connect(version: Version | None = None) -> bytes:
 
 
 def encode_empty_modeldef() -> bytes:
-    """NAT_MODELDEF with no data descriptions (the simulator describes nothing; bodies are known by id)."""
+    """NAT_MODELDEF with no data descriptions."""
     return message(NAT_MODELDEF, _I32.pack(0))
+
+
+@dataclass
+class MarkerSetDescription:
+    """A marker set's data description (type 0): its name and its markers' names."""
+
+    name: str
+    marker_names: list[str]
+
+
+@dataclass
+class RigidBodyDescription:
+    """A rigid body's data description (type 1): name, id, parent id (-1: none), the offset from its parent and,
+    per marker, its position in the body's frame, its required active label (0: passive) and its name."""
+
+    name: str
+    body_id: int
+    markers: list[tuple[Vec3, int, str]] = field(default_factory=list)
+    parent_id: int = -1
+    offset: Vec3 = (0.0, 0.0, 0.0)
+
+
+def _cstring(text: str) -> bytes:
+    data = text.encode()
+    if b"\0" in data:
+        raise ValueError(f"a NatNet name cannot hold a NUL: {text!r}")
+    return data + b"\0"
+
+
+def encode_modeldef(descriptions: typing.Sequence[MarkerSetDescription | RigidBodyDescription],
+                    version: Version) -> bytes:
+    """NAT_MODELDEF for NatNet `version`, as the SDK's PacketClient reads it: the dataset count, then per dataset
+    its type, (4.1 on) its own byte count, and the description; a rigid body lists its markers (3.0 on) and
+    their names (4.0 on: "(major >= 4)" in UnpackRigidBodyDescription)."""
+    if version not in SUPPORTED_VERSIONS:
+        raise ValueError(f"cannot encode NatNet {version}")
+    out = bytearray(_I32.pack(len(descriptions)))
+    for d in descriptions:
+        if isinstance(d, MarkerSetDescription):
+            kind = 0
+            data = _cstring(d.name) + _I32.pack(len(d.marker_names)) + b"".join(map(_cstring, d.marker_names))
+        else:
+            kind = 1
+            data = _cstring(d.name) + struct.pack("<ii3f", d.body_id, d.parent_id, *d.offset)
+            data += _I32.pack(len(d.markers)) + b"".join(struct.pack("<3f", *m[0]) for m in d.markers)
+            data += b"".join(_I32.pack(m[1]) for m in d.markers)
+            if version >= (4, 0):
+                data += b"".join(_cstring(m[2]) for m in d.markers)
+        out += _I32.pack(kind) + (_I32.pack(len(data)) if has_section_sizes(version) else b"") + data
+    return message(NAT_MODELDEF, bytes(out))
+
+
+def encode_response(text: str) -> bytes:
+    """NAT_RESPONSE carrying a string, e.g. "Bitstream,4.1.0.0", the answer to "Bitstream". No NUL after it: the
+    SDK's Python client, which asks "Bitstream" on start (print_configuration), takes int() of every part up to
+    the end of the datagram, so the answer it works with carries none (the C++ sample reads either)."""
+    return message(NAT_RESPONSE, _cstring(text)[:-1])
 
 
 # ---- decoding ----
@@ -353,6 +415,19 @@ def decode_header(packet: bytes) -> tuple[int, int]:
     return message_id, size
 
 
+def decode_request(packet: bytes) -> tuple[int, bytes]:
+    """A request to a server -> (message id, payload). Like decode_header, except that one NUL beyond the header's
+    byte count is accepted: the SDK's Python client (NatNetClient.send_request) appends one to every request and
+    counts it for NAT_CONNECT and NAT_REQUEST but not for NAT_REQUEST_MODELDEF, NAT_REQUEST_FRAMEOFDATA and
+    NAT_KEEPALIVE (size 0, 5 bytes sent), and Motive answers them."""
+    if len(packet) >= _HEADER.size:
+        message_id, size = _HEADER.unpack_from(packet, 0)
+        if len(packet) == _HEADER.size + size + 1 and packet[-1] == 0:
+            return message_id, packet[_HEADER.size:-1]
+    message_id, size = decode_header(packet)
+    return message_id, packet[_HEADER.size:]
+
+
 def decode_frame(packet: bytes, version: Version) -> Frame:
     """NAT_FRAMEOFDATA (header included) of NatNet `version` -> Frame; NatNetError (with its reason) otherwise.
     The whole payload must be accounted for (the params, then nothing or the 4-byte end-of-data tag), so a
@@ -412,12 +487,9 @@ def decode_frame(packet: bytes, version: Version) -> Frame:
             _skip_analog(r, what)
         end(declared, start)
         frame.skipped[what] = n
-    left = r.remaining
-    precision = version >= (4, 1) or (version == (4, 0) and left - SUFFIX_BYTES in (PRECISION_BYTES,
-                                                                                  PRECISION_BYTES + EOD_BYTES))
     (frame.timecode, frame.timecode_sub, frame.timestamp, frame.stamp_camera_mid_exposure,
      frame.stamp_data_received, frame.stamp_transmit) = r.unpack(_SUFFIX)
-    if precision:
+    if has_precision_timestamp(version):
         frame.precision_timestamp = typing.cast(tuple[int, int], r.unpack(_PRECISION))
     frame.params = r.unpack(_PARAMS)[0]
     if r.remaining not in (0, EOD_BYTES):

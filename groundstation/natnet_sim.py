@@ -1,9 +1,13 @@
 """A NatNet server standing in for OptiTrack Motive (tests and lab dry runs of the NatNet mocap source).
 
-It answers the command port (NAT_CONNECT -> NAT_SERVERINFO with its NatNet version and high-resolution clock
-frequency; NAT_REQUEST_MODELDEF -> an empty NAT_MODELDEF; NAT_REQUEST_FRAMEOFDATA -> the latest frame; anything
-else -> NAT_UNRECOGNIZED_REQUEST) and multicasts NAT_FRAMEOFDATA on 239.255.42.99:1511 (Y-up like Motive unless
---up-axis z), packed by natnet.encode_frame, in one of two modes:
+It answers the command port as Motive does (NAT_CONNECT -> NAT_SERVERINFO with its NatNet version and
+high-resolution clock frequency; NAT_REQUEST_MODELDEF -> NAT_MODELDEF describing the marker sets and rigid
+bodies it streams; NAT_REQUEST_FRAMEOFDATA -> the latest frame; NAT_REQUEST "Bitstream" -> NAT_RESPONSE
+"Bitstream,X.Y.0.0"; NAT_KEEPALIVE and NAT_DISCONNECT: no answer; any other request -> NAT_UNRECOGNIZED_REQUEST).
+Requests are read as Motive reads the SDK's own clients' (natnet.decode_request: the Python client's NUL beyond
+the header's byte count is accepted); other malformed ones are counted and dropped. It multicasts
+NAT_FRAMEOFDATA on 239.255.42.99:1511 (Y-up like Motive unless --up-axis z), packed by natnet.encode_frame, in
+one of two modes:
 
 - --from-truth: one frame per NC_VEHICLE_TRUTH message, rigid body 1 = the pursuer at its true pose, captured at
   the truth's utime and transmitted --latency-s later (the transmit - mid-exposure stamps say so), with optional
@@ -38,6 +42,38 @@ STATIC_BODY_ENU = (1.0, 2.0, 0.5)
 MARKER_OFFSETS_M = ((0.06, 0.0, 0.0), (-0.06, 0.0, 0.0), (0.0, 0.08, 0.0), (0.0, -0.04, 0.03))
 # The Motive release of each NatNet version (server info's application version).
 MOTIVE_VERSIONS = {(3, 0): (2, 0, 0, 0), (3, 1): (2, 1, 0, 0), (4, 0): (3, 0, 0, 0), (4, 1): (3, 1, 0, 0)}
+# natnet_sim's command counters, by request.
+REQUEST_NAMES = {natnet.NAT_CONNECT: "connect", natnet.NAT_REQUEST: "request",
+                 natnet.NAT_REQUEST_MODELDEF: "modeldef", natnet.NAT_REQUEST_FRAMEOFDATA: "frame",
+                 natnet.NAT_KEEPALIVE: "keepalive", natnet.NAT_DISCONNECT: "disconnect"}
+
+
+def body_name(body_id: int) -> str:
+    return f"body_{body_id}"
+
+
+def marker_name(index: int) -> str:
+    return f"Marker{index + 1}"
+
+
+def descriptions(body_ids: typing.Sequence[int]) -> list[natnet.MarkerSetDescription | natnet.RigidBodyDescription]:
+    """What Motive describes for the frames natnet_sim sends: a marker set per body and 'all' (in the frames'
+    order), then the rigid bodies with their markers (positions in the body's frame, passive)."""
+    names = [marker_name(i) for i in range(len(MARKER_OFFSETS_M))]
+    out: list[natnet.MarkerSetDescription | natnet.RigidBodyDescription] = [
+        natnet.MarkerSetDescription(body_name(b), list(names)) for b in body_ids]
+    out.append(natnet.MarkerSetDescription("all", [f"{body_name(b)}_{n}" for b in body_ids for n in names]))
+    out += [natnet.RigidBodyDescription(body_name(b), b, [(typing.cast(natnet.Vec3, off), 0, n)
+                                                         for off, n in zip(MARKER_OFFSETS_M, names, strict=True)])
+            for b in body_ids]
+    return out
+
+
+def rotate(q_xyzw: typing.Sequence[float], v: typing.Sequence[float]) -> natnet.Vec3:
+    """v turned by the unit quaternion (x, y, z, w): a marker's offset in its body's frame -> in the world's."""
+    x, y, z, w = (float(c) for c in q_xyzw)
+    tx, ty, tz = 2.0 * (y * v[2] - z * v[1]), 2.0 * (z * v[0] - x * v[2]), 2.0 * (x * v[1] - y * v[0])
+    return (v[0] + w * tx + y * tz - z * ty, v[1] + w * ty + z * tx - x * tz, v[2] + w * tz + x * ty - y * tx)
 
 
 def circle_pose(frame_number: int, rate_hz: float, centre: typing.Sequence[float], radius_m: float,
@@ -89,6 +125,7 @@ class NatNetSim(process.Process):
             round(self.clock_frequency), self.data_port, True, self.group)
         self.rng = np.random.default_rng(args.seed)
         self.synthetic = args.synthetic
+        self.descriptions = descriptions([PURSUER_BODY_ID, STATIC_BODY_ID] if self.synthetic else [PURSUER_BODY_ID])
         self.frame_number = 0
         self.start_utime = process.utime_now()
         self.last_packet = b""
@@ -119,9 +156,10 @@ class NatNetSim(process.Process):
         frame = natnet.Frame(self.frame_number, bodies)
         every: list[natnet.Vec3] = []
         for rb in bodies:
+            offsets = [rotate(rb.quaternion_xyzw, off) for off in MARKER_OFFSETS_M]  # the description's, turned
             markers = [typing.cast(natnet.Vec3, tuple(p + o for p, o in zip(rb.position, off, strict=True)))
-                       for off in MARKER_OFFSETS_M]
-            frame.marker_sets.append((f"body_{rb.body_id}", markers))
+                       for off in offsets]
+            frame.marker_sets.append((body_name(rb.body_id), markers))
             frame.labeled_markers += [natnet.Marker((rb.body_id << 16) | (i + 1), m, 0.014, 0x08, 0.0002)
                                       for i, m in enumerate(markers)]
             every += markers
@@ -168,18 +206,32 @@ class NatNetSim(process.Process):
         self.poll(0.0)
 
     # ---- commands ----
+    def reply(self, message_id: int, payload: bytes) -> bytes | None:
+        """Motive's answer to one request (None: none is sent; b"": unrecognized)."""
+        if message_id == natnet.NAT_CONNECT:
+            return natnet.encode_server_info(self.server_info)
+        if message_id == natnet.NAT_REQUEST_MODELDEF:
+            return natnet.encode_modeldef(self.descriptions, self.version)
+        if message_id == natnet.NAT_REQUEST_FRAMEOFDATA:  # the latest frame; before the first, an empty one
+            return self.last_packet or natnet.encode_frame(natnet.Frame(self.frame_number), self.version)
+        if message_id in (natnet.NAT_KEEPALIVE, natnet.NAT_DISCONNECT):
+            return None
+        if message_id == natnet.NAT_REQUEST and payload.split(b"\0", 1)[0].strip().lower() == b"bitstream":
+            return natnet.encode_response(f"Bitstream,{self.version[0]}.{self.version[1]}.0.0")
+        return b""
+
     def answer(self, packet: bytes, address: tuple[str, int]) -> None:
         try:
-            message_id, _ = natnet.decode_header(packet)
+            message_id, payload = natnet.decode_request(packet)
         except natnet.NatNetError:
             self.commands["malformed"] += 1
             return
-        reply = {natnet.NAT_CONNECT: lambda: natnet.encode_server_info(self.server_info),
-                 natnet.NAT_REQUEST_MODELDEF: natnet.encode_empty_modeldef,
-                 natnet.NAT_REQUEST_FRAMEOFDATA: lambda: self.last_packet,
-                 natnet.NAT_KEEPALIVE: lambda: b""}.get(message_id)
-        self.commands[str(message_id) if reply else "unrecognized"] += 1
-        out = reply() if reply else natnet.message(natnet.NAT_UNRECOGNIZED_REQUEST)
+        out = self.reply(message_id, payload)
+        if out == b"":
+            self.commands["unrecognized"] += 1
+            out = natnet.message(natnet.NAT_UNRECOGNIZED_REQUEST)
+        else:
+            self.commands[REQUEST_NAMES[message_id]] += 1
         if out:
             try:
                 self.command_socket.sendto(out, address)
@@ -208,7 +260,7 @@ class NatNetSim(process.Process):
                 "clock_frequency": self.clock_frequency}
 
 
-def main(argv: list[str] | None = None) -> int:
+def build_parser() -> argparse.ArgumentParser:
     parser = process.base_parser(__doc__.splitlines()[0])
     natnet.add_network_options(parser, "127.0.0.1")
     mode = parser.add_mutually_exclusive_group(required=True)
@@ -231,7 +283,11 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--multicast-ttl", type=int, default=0,
                         help="0 keeps the stream on this machine (default); 1 for a client on the LAN")
     parser.add_argument("--seed", type=int, default=0)
-    return process.main_of(NatNetSim, parser, argv)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    return process.main_of(NatNetSim, build_parser(), argv)
 
 
 if __name__ == "__main__":

@@ -3,10 +3,12 @@
 
 Unit parts: the frame encoder/decoder round trip for every supported NatNet version with every section present;
 the packets checked with an independent parser, OptiTrack's own Python NatNet client (PyPI `natnetsdk`, the
-SDK's NatNetClient.py; the check is skipped where it is not installed); malformed, truncated and random packets
-counted and never raised; the Y-up -> ENU mapping against rotation matrices. Live part: natnet_sim --synthetic
-and natnet.py inside a private network namespace (multicast on lo), NC_MOCAP checked at the subscriber, then
-mocap_replay republishing a log recorded from it."""
+SDK's NatNetClient.py; the check is skipped where it is not installed), natnet_sim's answers to that client's own
+request datagrams included; NatNet 4.0 as Motive sends it (no precision timestamp, per the SDK's PacketClient.cpp);
+malformed, truncated and random packets counted and never raised; the Y-up -> ENU mapping against rotation
+matrices. Live parts: natnet_sim --synthetic and natnet.py inside a private network namespace (multicast on lo),
+NC_MOCAP checked at the subscriber, then mocap_replay republishing a log recorded from it; natnetsdk's
+NatNetClient connected to natnet_sim in every version it offers."""
 
 from __future__ import annotations
 
@@ -14,7 +16,9 @@ import json
 import math
 import os
 import random
+import select
 import shutil
+import socket
 import struct
 import subprocess
 import sys
@@ -90,16 +94,55 @@ def test_frame_round_trip(version):
                 nn.decode_frame(packet, other)
 
 
-def test_natnet_40_precision_timestamp_either_way():
+def with_precision_timestamp(packet: bytes, precision: tuple[int, int]) -> bytes:
+    """A 3.x/4.0 frame with a precision timestamp put in before its params (what PyPI natnetsdk 4.1.1 reads from
+    NatNet 4.0 on, and Motive sends from 4.1 on only)."""
+    payload = packet[4:]
+    at = len(payload) - nn.EOD_BYTES - 2
+    return nn.message(nn.NAT_FRAMEOFDATA, payload[:at] + struct.pack("<II", *precision) + payload[at:])
+
+
+def test_natnet_40_frames_have_no_precision_timestamp():
+    """Motive's NatNet 4.0 frame is the 3.1 layout: the SDK 4.0 PacketClient.cpp reads no precision timestamp
+    (and its NatNetTypes.h sFrameOfMocapData has none); the SDK 4.1 one reads it only where
+    ((major == 4) && (minor > 0)) || (major > 4). A 4.0 frame carrying one is not Motive's: counted malformed."""
     frame = full_frame((4, 0))
     frame.precision_timestamp = (5, 6)
-    assert nn.decode_frame(nn.encode_frame(frame, (4, 0), precision_timestamp=True), (4, 0)).precision_timestamp \
-        == (5, 6)
-    assert nn.decode_frame(nn.encode_frame(frame, (4, 0)), (4, 0)).precision_timestamp is None
-    # without the end-of-data tag too
-    packet = nn.encode_frame(frame, (4, 0), precision_timestamp=True)
-    short = nn.message(nn.NAT_FRAMEOFDATA, packet[4:-4])
-    assert nn.decode_frame(short, (4, 0)).precision_timestamp == (5, 6)
+    packet = nn.encode_frame(frame, (4, 0))
+    assert packet == nn.encode_frame(frame, (3, 1))  # byte for byte
+    assert nn.decode_frame(packet, (4, 0)).precision_timestamp is None
+    decoder = nn.FrameDecoder((4, 0))
+    for bad in (with_precision_timestamp(packet, (5, 6)),
+                nn.message(nn.NAT_FRAMEOFDATA, with_precision_timestamp(packet, (5, 6))[4:-4])):  # no EOD tag
+        with pytest.raises(nn.NatNetError) as info:
+            nn.decode_frame(bad, (4, 0))
+        assert info.value.reason == "malformed"
+        assert decoder.decode(bad) is None
+    assert decoder.dropped == {"malformed": 2} and decoder.frames == 0
+    # 4.1 has it, in the same place
+    frame41 = full_frame((4, 1))
+    assert nn.decode_frame(nn.encode_frame(frame41, (4, 1)), (4, 1)).precision_timestamp == (1_700_000_000, 123_456)
+
+
+def test_requests_with_the_python_sdks_trailing_nul():
+    """natnetsdk's send_request appends a NUL to every request; for NAT_REQUEST_MODELDEF, NAT_REQUEST_FRAMEOFDATA
+    and NAT_KEEPALIVE the header's byte count (0) leaves it out. decode_request takes it; anything else that does
+    not match its header is still refused."""
+    for message_id in (nn.NAT_REQUEST_MODELDEF, nn.NAT_REQUEST_FRAMEOFDATA, nn.NAT_KEEPALIVE):
+        assert nn.decode_request(struct.pack("<HH", message_id, 0) + b"\0") == (message_id, b"")
+        assert nn.decode_request(struct.pack("<HH", message_id, 0)) == (message_id, b"")  # the C++ sample's 4 bytes
+    assert nn.decode_request(nn.message(nn.NAT_REQUEST, b"Bitstream\0")) == (nn.NAT_REQUEST, b"Bitstream\0")
+    assert nn.decode_request(nn.message(nn.NAT_REQUEST, b"Bitstream") + b"\0") == (nn.NAT_REQUEST, b"Bitstream")
+    header = struct.pack("<HH", nn.NAT_REQUEST_MODELDEF, 0)
+    for bad, reason in ((header + b"\0\0", "malformed"), (header + b"x", "malformed"),
+                        (struct.pack("<HH", 4, 3) + b"\0", "truncated"), (b"\x04\x00\x00", "truncated")):
+        with pytest.raises(nn.NatNetError) as info:
+            nn.decode_request(bad)
+        assert info.value.reason == reason
+        with pytest.raises(nn.NatNetError):  # frames and server info stay exact
+            nn.decode_header(bad)
+    with pytest.raises(nn.NatNetError):
+        nn.decode_header(struct.pack("<HH", 4, 0) + b"\0")
 
 
 def test_server_info_and_requests_round_trip():
@@ -121,6 +164,14 @@ def sdk_client():
     return sdk.NatNetClient()
 
 
+def sdk_layout(version: nn.Version) -> nn.Version:
+    """The version to hand natnetsdk 4.1.1's parser for a frame of `version`. Its suffix reads the precision
+    timestamp from NatNet 4.0 on (`if major >= 4`, under a comment saying "4.1 and later"); Motive sends it from
+    4.1 on (the SDK's PacketClient.cpp), and the SDK 4.0 PacketClient.cpp has no 4.0-only condition in the frame
+    data: a 4.0 frame is the 3.1 layout and is checked as such."""
+    return (3, 1) if version == (4, 0) else version
+
+
 def sdk_unpack(packet: bytes, version: nn.Version):
     message_id, size = struct.unpack_from("<HH", packet)
     assert message_id == 7
@@ -128,17 +179,8 @@ def sdk_unpack(packet: bytes, version: nn.Version):
     return offset, size, data
 
 
-@pytest.mark.parametrize("version, sdk_version, precision", [
-    ((3, 0), (3, 0), None), ((3, 1), (3, 1), None), ((4, 0), (4, 0), True), ((4, 0), (3, 1), False),
-    ((4, 1), (4, 1), None)])
-def test_packets_parse_with_the_sdk(version, sdk_version, precision):
-    """natnetsdk 4.1.1 is NatNetClient.py of OptiTrack's SDK. It reads the precision timestamp from NatNet 4.0 on,
-    the SDK's C++ PacketClient from 4.1 on: a 4.0 packet without it is the 3.1 layout, checked as such."""
-    frame = full_frame(version)
-    frame.precision_timestamp = (1_700_000_000, 123_456)
-    packet = nn.encode_frame(frame, version, precision_timestamp=precision)
-    offset, size, data = sdk_unpack(packet, sdk_version)
-    assert offset == size - 4  # all but the end-of-data tag, which the SDK's Python sample does not read
+def assert_sdk_frame(data, frame: nn.Frame, precision: bool) -> None:
+    """natnetsdk's decoding of a frame against the frame it was packed from."""
     assert data.prefix_data.frame_number == frame.frame_number
     bodies = data.rigid_body_data.rigid_body_list
     assert [b.id_num for b in bodies] == [b.body_id for b in frame.rigid_bodies]
@@ -147,21 +189,50 @@ def test_packets_parse_with_the_sdk(version, sdk_version, precision):
         np.testing.assert_allclose(got.rot, want.quaternion_xyzw, atol=1e-7)
         assert got.tracking_valid == want.tracking_valid
         assert got.error == pytest.approx(want.mean_error, rel=1e-6)
-    assert [len(m.marker_pos_list) for m in data.marker_set_data.marker_data_list] == [2, 5, 0]
-    assert len(data.legacy_other_markers.marker_pos_list) == 3
-    assert [len(s.rigid_body_list) for s in data.skeleton_data.skeleton_list] == [4, 0]
-    assert len(data.labeled_marker_data.labeled_marker_list) == 6
-    assert [len(f.channel_data_list) for f in data.force_plate_data.force_plate_list] == [3, 0]
-    assert [len(d.channel_data_list) for d in data.device_data.device_list] == [2]
-    if sdk_version >= (4, 1):
-        assert [len(a.rigid_body_list) for a in data.asset_data.asset_list] == [1, 0]
+    assert [len(m.marker_pos_list) for m in data.marker_set_data.marker_data_list] == \
+        [len(markers) for _, markers in frame.marker_sets]
+    assert [bytes(m.model_name).decode() for m in data.marker_set_data.marker_data_list] == \
+        [name for name, _ in frame.marker_sets]
+    assert len(data.labeled_marker_data.labeled_marker_list) == len(frame.labeled_markers)
     s = data.suffix_data
     assert (s.timecode, s.timecode_sub, s.timestamp, s.param) == \
         (frame.timecode, frame.timecode_sub, frame.timestamp, frame.params)
     assert (s.stamp_camera_mid_exposure, s.stamp_data_received, s.stamp_transmit) == \
         (frame.stamp_camera_mid_exposure, frame.stamp_data_received, frame.stamp_transmit)
-    if precision or version >= (4, 1):
-        assert (s.prec_timestamp_secs, s.prec_timestamp_frac_secs) == frame.precision_timestamp
+    if precision:
+        assert (s.prec_timestamp_secs, s.prec_timestamp_frac_secs) == (frame.precision_timestamp or (0, 0))
+
+
+@pytest.mark.parametrize("version", nn.SUPPORTED_VERSIONS)
+def test_packets_parse_with_the_sdk(version):
+    """natnetsdk 4.1.1 is NatNetClient.py of OptiTrack's SDK; every section present, all of it consumed."""
+    frame = full_frame(version)
+    packet = nn.encode_frame(frame, version)
+    offset, size, data = sdk_unpack(packet, sdk_layout(version))
+    assert offset == size - 4  # all but the end-of-data tag, which the SDK's Python sample does not read
+    assert_sdk_frame(data, frame, nn.has_precision_timestamp(version))
+    assert [len(m.marker_pos_list) for m in data.marker_set_data.marker_data_list] == [2, 5, 0]
+    assert len(data.legacy_other_markers.marker_pos_list) == 3
+    assert [len(s.rigid_body_list) for s in data.skeleton_data.skeleton_list] == [4, 0]
+    assert [len(f.channel_data_list) for f in data.force_plate_data.force_plate_list] == [3, 0]
+    assert [len(d.channel_data_list) for d in data.device_data.device_list] == [2]
+    if version >= (4, 1):
+        assert [len(a.rigid_body_list) for a in data.asset_data.asset_list] == [1, 0]
+
+
+def test_sdk_411_reads_a_precision_timestamp_natnet_40_does_not_have():
+    """The one disagreement with natnetsdk 4.1.1, pinned: told NatNet 4.0, it reads 8 bytes past Motive's 4.0
+    frame (so its client fails on every frame of a Motive 3.0 server); it reads a 4.0 frame only where one
+    carries the precision timestamp, which natnet.py counts malformed (test_natnet_40_frames_have_no_...)."""
+    frame = full_frame((4, 0))
+    packet = nn.encode_frame(frame, (4, 0))
+    with pytest.raises(struct.error):
+        sdk_unpack(packet, (4, 0))
+    padded = with_precision_timestamp(packet, (5, 6))
+    offset, size, data = sdk_unpack(padded, (4, 0))
+    assert offset == size - 4 and (data.suffix_data.prec_timestamp_secs, data.suffix_data.prec_timestamp_frac_secs) \
+        == (5, 6)
+    assert nn.FrameDecoder((4, 0)).decode(padded) is None
 
 
 def test_server_info_parses_with_the_sdk():
@@ -173,24 +244,128 @@ def test_server_info_parses_with_the_sdk():
     assert list(client.get_nat_net_version_server()) == [4, 1, 0, 0]
 
 
-def test_simulator_frames_parse_with_the_sdk():
-    """natnet_sim's own frames (marker sets and labelled markers alongside the bodies), Y-up on the wire."""
+@pytest.mark.parametrize("version", nn.SUPPORTED_VERSIONS)
+def test_simulator_frames_parse_with_the_sdk(version):
+    """natnet_sim's own frames (marker sets and labelled markers alongside the bodies), Y-up on the wire, in every
+    version it offers."""
     from netcatch.groundstation import natnet_sim
 
     sim = natnet_sim.NatNetSim.__new__(natnet_sim.NatNetSim)  # the frame building only, no sockets
     sim.up_axis, sim.start_utime, sim.frame_number, sim.clock_frequency = "y", 0, 9, 1e7
     position, q = natnet_sim.circle_pose(9, 200.0, (0.0, 0.0, 1.5), 1.0, 4.0)
-    frame = sim.frame([sim.body(1, position, q)], 2_000_000)
+    frame = sim.frame([sim.body(1, position, q), sim.body(2, (1.0, 2.0, 0.5), (1.0, 0.0, 0.0, 0.0))], 2_000_000)
     frame.stamp_transmit = frame.stamp_camera_mid_exposure + 30_000
-    _, _, data = sdk_unpack(nn.encode_frame(frame, (4, 1)), (4, 1))
+    offset, size, data = sdk_unpack(nn.encode_frame(frame, version), sdk_layout(version))
+    assert offset == size - 4
+    assert_sdk_frame(data, frame, nn.has_precision_timestamp(version))
     assert data.suffix_data.stamp_camera_mid_exposure == 20_000_000  # 2 s at 10 MHz
-    (body,) = data.rigid_body_data.rigid_body_list
+    body = data.rigid_body_data.rigid_body_list[0]
     np.testing.assert_allclose(body.pos, (position[0], 1.5, -position[1]), atol=1e-6)  # Motive: y up, z = -north
-    assert len(data.labeled_marker_data.labeled_marker_list) == 4
-    assert [m.model_name for m in data.marker_set_data.marker_data_list] == [b"body_1", b"all"]
+    assert len(data.labeled_marker_data.labeled_marker_list) == 8
+    assert [bytes(m.model_name).decode() for m in data.marker_set_data.marker_data_list] == ["body_1", "body_2", "all"]
+    # each body's markers where its model definition's markers are, turned and moved by its pose
+    for body, marker_set in zip(data.rigid_body_data.rigid_body_list, data.marker_set_data.marker_data_list,
+                                strict=False):  # (the last marker set is 'all')
+        qx, qy, qz, qw = body.rot
+        want = np.asarray(body.pos) + np.asarray(natnet_sim.MARKER_OFFSETS_M) @ matrix((qw, qx, qy, qz)).T
+        np.testing.assert_allclose(marker_set.marker_pos_list, want, atol=1e-6)
 
 
-# ---- (c) malformed, truncated, random ----
+def sdk_request(command: int, text: str = "") -> bytes:
+    """The datagram natnetsdk's NatNetClient.send_request puts on the wire for a request."""
+    client = sdk_client()
+
+    class Capture:
+        data = b""
+
+        def sendto(self, data, address) -> int:
+            self.data = bytes(data)
+            return len(data)
+
+    capture = Capture()
+    client.send_request(capture, command, text, ("127.0.0.1", nn.COMMAND_PORT))
+    return capture.data
+
+
+def free_udp_port() -> int:
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+@pytest.mark.parametrize("version", nn.SUPPORTED_VERSIONS)
+def test_simulator_answers_the_sdk_requests(version):
+    """natnetsdk's own requests, as it sends them (the trailing NUL included), to natnet_sim's command port on
+    127.0.0.1: each answered as Motive answers it and the answers read by natnetsdk; none counted malformed."""
+    from netcatch.groundstation import natnet_sim
+
+    sdk = sdk_client()
+    port = free_udp_port()
+    args = natnet_sim.build_parser().parse_args(["--lcm-url", "memq://", "--synthetic", "--natnet-version",
+                                                 f"{version[0]}.{version[1]}", "--command-port", str(port)])
+    sim = natnet_sim.NatNetSim(args)
+    peer = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    peer.bind(("127.0.0.1", 0))
+
+    def ask(packet: bytes, answered: bool = True) -> bytes | None:
+        peer.sendto(packet, ("127.0.0.1", port))
+        time.sleep(0.01)
+        sim.poll(0.0)
+        ready, _, _ = select.select([peer], [], [], 1.0 if answered else 0.1)
+        return peer.recv(nn.MAX_PACKET_BYTES + 1) if ready else None
+
+    try:
+        requests = {name: sdk_request(getattr(sdk, name)) for name in
+                    ("NAT_CONNECT", "NAT_REQUEST_MODELDEF", "NAT_REQUEST_FRAMEOFDATA", "NAT_KEEPALIVE")}
+        assert [len(requests[n]) for n in requests] == [4 + 271, 5, 5, 5]  # header count 271, 0, 0, 0 (+ the NUL)
+        info = ask(requests["NAT_CONNECT"])
+        sdk._NatNetClient__process_message(info)
+        assert sdk.get_application_name().startswith("Motive")
+        assert list(sdk.get_nat_net_version_server()) == [*version, 0, 0]
+        assert (sdk.get_major(), sdk.get_minor()) == version
+
+        modeldef = ask(requests["NAT_REQUEST_MODELDEF"])
+        message_id, size = struct.unpack_from("<HH", modeldef)
+        assert message_id == nn.NAT_MODELDEF
+        offset, descs = sdk._NatNetClient__unpack_data_descriptions(modeldef[4:], size, *version)
+        assert offset == size  # every byte of it described
+        assert [bytes(m.marker_set_name).decode() for m in descs.marker_set_list] == ["body_1", "body_2", "all"]
+        assert [len(m.marker_names_list) for m in descs.marker_set_list] == [4, 4, 8]
+        assert [bytes(n).decode() for n in descs.marker_set_list[0].marker_names_list] == \
+            ["Marker1", "Marker2", "Marker3", "Marker4"]
+        assert [(bytes(r.sz_name).decode(), r.id_num, r.parent_id) for r in descs.rigid_body_list] == \
+            [("body_1", 1, -1), ("body_2", 2, -1)]
+        for r in descs.rigid_body_list:
+            assert [m.active_label for m in r.rb_marker_list] == [0, 0, 0, 0]
+            np.testing.assert_allclose([m.pos for m in r.rb_marker_list], natnet_sim.MARKER_OFFSETS_M, atol=1e-7)
+            assert [m.marker_name for m in r.rb_marker_list] == \
+                (["Marker1", "Marker2", "Marker3", "Marker4"] if version >= (4, 0) else [""] * 4)
+
+        empty = ask(requests["NAT_REQUEST_FRAMEOFDATA"])  # before the first frame: an empty one
+        offset, size, data = sdk_unpack(empty, sdk_layout(version))
+        assert offset == size - 4 and data.rigid_body_data.rigid_body_list == []
+        sim.tick(0.0)  # one synthetic frame (multicast with TTL 0; where no route lets it out, counted)
+        latest = ask(requests["NAT_REQUEST_FRAMEOFDATA"])
+        assert latest == sim.last_packet
+        offset, size, data = sdk_unpack(latest, sdk_layout(version))
+        assert offset == size - 4 and data.prefix_data.frame_number == 1
+        assert [b.id_num for b in data.rigid_body_data.rigid_body_list] == [1, 2]
+
+        assert ask(requests["NAT_KEEPALIVE"], answered=False) is None  # Motive does not answer a keep-alive
+        bitstream = ask(sdk_request(sdk.NAT_REQUEST, "Bitstream"))  # what the SDK sample's print_configuration asks
+        assert struct.unpack_from("<HH", bitstream)[0] == nn.NAT_RESPONSE
+        sdk._NatNetClient__process_message(bitstream)
+        assert list(sdk.get_nat_net_version_server()) == [*version, 0, 0]
+        unknown = ask(sdk_request(sdk.NAT_REQUEST, "SetPlaybackLooping,0"))
+        assert unknown == nn.message(nn.NAT_UNRECOGNIZED_REQUEST)
+        assert ask(nn.message(nn.NAT_DISCONNECT), answered=False) is None
+        assert ask(struct.pack("<HH", nn.NAT_REQUEST_MODELDEF, 9) + b"\0", answered=False) is None  # malformed
+        assert dict(sim.commands) == {"connect": 1, "modeldef": 1, "frame": 2, "keepalive": 1, "request": 1,
+                                      "unrecognized": 1, "disconnect": 1, "malformed": 1}
+    finally:
+        peer.close()
+        sim.command_socket.close()
+        sim.data_socket.close()
 @pytest.mark.parametrize("version", [(3, 0), (4, 0), (4, 1)])
 def test_every_truncation_is_refused(version):
     packet = nn.encode_frame(full_frame(version), version)
@@ -578,3 +753,234 @@ def test_replay_reads_damaged_logs_and_loops(tmp_path):
     utimes = np.array([m.utime for m in out[:45]])
     assert set(np.diff(utimes)) == {5000}  # the loop goes on one recorded period after the last frame
     assert [m.seq for m in out[:45]] == list(range(45)) and proc.loops == 2
+
+
+# ---- (f) live: OptiTrack's own Python client (natnetsdk) against natnet_sim, inside a private namespace ----
+SDK_LIVE_PY = textwrap.dedent("""
+    import json, os, signal, subprocess, sys, threading, time, traceback
+    sys.path.insert(0, sys.argv[1])
+    from natnetsdk.NatNetClient import NatNetClient
+    from netcatch.groundstation import messages, natnet as nn
+    out, versions = sys.argv[2], sys.argv[3].split(",")
+    report = open(out + "/sdk_live.json", "w")
+    sys.stdout = open(os.devnull, "w")  # the SDK's client prints every frame it decodes
+
+    def summary(mocap, offset, size, version):
+        s = mocap.suffix_data
+        return {"offset": offset, "size": size, "version": version, "frame_number": mocap.prefix_data.frame_number,
+                "bodies": [[b.id_num, list(b.pos), list(b.rot), b.tracking_valid, b.error]
+                           for b in mocap.rigid_body_data.rigid_body_list],
+                "marker_sets": [[bytes(m.model_name).decode(), len(m.marker_pos_list)]
+                                for m in mocap.marker_set_data.marker_data_list],
+                "labeled_markers": len(mocap.labeled_marker_data.labeled_marker_list),
+                "suffix": [s.timecode, s.timecode_sub, s.timestamp, s.stamp_camera_mid_exposure,
+                           s.stamp_data_received, s.stamp_transmit, s.param]}
+
+    results = {}
+    waker = nn.multicast_sender("", 0)
+    for version in versions:
+        raw = nn.multicast_receiver(nn.MULTICAST_GROUP, nn.DATA_PORT)
+        sim = subprocess.Popen([sys.executable, "-m", "netcatch.groundstation.natnet_sim", "--lcm-url",
+                                messages.SESSION_URL, "--synthetic", "--rate-hz", "200", "--natnet-version", version],
+                               stdout=subprocess.PIPE, text=True)
+        client = NatNetClient()
+        client.set_client_address("0.0.0.0")  # any interface: the group's datagrams reach a socket bound to it
+        client.set_server_address("127.0.0.1")
+        client.set_print_level(0)
+        got = {"messages": {"data": [], "command": []}, "frames": {"data": [], "command": []}, "failures": [],
+               "modeldef": [], "responses": []}
+        process_message = client._NatNetClient__process_message
+        unpack_mocap = client._NatNetClient__unpack_mocap_data
+        unpack_descriptions = client._NatNetClient__unpack_data_descriptions
+
+        def channel():
+            return "data" if threading.current_thread() is client.data_thread else "command"
+
+        def on_mocap(data, size, major, minor):
+            offset, mocap = unpack_mocap(data, size, major, minor)
+            got["frames"][channel()].append(summary(mocap, offset, size, [major, minor]))
+            return offset, mocap
+
+        def on_descriptions(data, size, major, minor):
+            offset, descs = unpack_descriptions(data, size, major, minor)
+            got["modeldef"].append({
+                "offset": offset, "size": size,
+                "marker_sets": [[bytes(m.marker_set_name).decode(), [bytes(n).decode() for n in m.marker_names_list]]
+                                for m in descs.marker_set_list],
+                "rigid_bodies": [[bytes(r.sz_name).decode(), r.id_num, r.parent_id, list(r.pos),
+                                  [[m.marker_name, m.active_label, list(m.pos)] for m in r.rb_marker_list]]
+                                 for r in descs.rigid_body_list]})
+            return offset, descs
+
+        def on_message(data, print_level=0):  # the SDK's own handler, failures recorded instead of ending its thread
+            ch = channel()
+            message_id = int.from_bytes(data[:2], "little")
+            # the version it parses with: 0.0 until the server info has come (frames before it are misread)
+            got["messages"][ch].append([message_id, client.get_major(), client.get_minor()])
+            if message_id == nn.NAT_RESPONSE:
+                got["responses"].append(bytes(data[4:]).hex())
+            try:
+                return process_message(data, print_level)
+            except Exception:
+                got["failures"].append([ch, message_id, traceback.format_exc(limit=1)[-300:],
+                                        [client.get_major(), client.get_minor()]])
+                return message_id
+
+        client._NatNetClient__process_message = on_message
+        client._NatNetClient__unpack_mocap_data = on_mocap
+        client._NatNetClient__unpack_data_descriptions = on_descriptions
+        deadline = time.monotonic() + 10.0  # natnet_sim is up (its command port too) once its frames come
+        while nn.receive(raw) is None and time.monotonic() < deadline:
+            time.sleep(0.01)
+        assert client.run()
+        deadline = time.monotonic() + 5.0
+        while not client.connected() and time.monotonic() < deadline:
+            time.sleep(0.02)
+        got["connected"] = client.connected()
+        got["server"] = [client.get_application_name(), list(client.get_server_version()),
+                         list(client.get_nat_net_version_server())]
+        time.sleep(1.5)
+        # what the SDK's sample asks on connect and on its keys: model definitions, a frame, a keep-alive, and
+        # (print_configuration -> refresh_configuration) the "Bitstream" command
+        server = (client.server_ip_address, client.command_port)
+        for request in (client.NAT_REQUEST_MODELDEF, client.NAT_REQUEST_FRAMEOFDATA, client.NAT_KEEPALIVE):
+            client.send_request(client.command_socket, request, "", server)
+        client.refresh_configuration()
+        time.sleep(0.5)
+        got["bitstream"] = list(client.get_nat_net_version_server())
+        # its command thread waits up to 2 s for a datagram before it sees the stop: wake it
+        client.stop_threads = True
+        waker.sendto(nn.message(nn.NAT_MESSAGESTRING, b"bye\\0"), client.command_socket.getsockname())
+        client.shutdown()  # before the simulator stops: the SDK's data thread only ends on a datagram
+        sim.send_signal(signal.SIGINT)
+        text = sim.communicate(timeout=10)[0]
+        got["sim"] = json.loads(text.strip().splitlines()[-1])
+        got["sim_code"] = sim.returncode
+        wire = []
+        while (packet := nn.receive(raw)) is not None:
+            wire.append(packet[0].hex())
+        raw.close()
+        got["wire"] = wire
+        results[version] = got
+    json.dump(results, report)
+""")
+
+SDK_VERSIONS = ("3.0", "3.1", "4.0", "4.1")
+
+
+@pytest.fixture(scope="module")
+def sdk_live(tmp_path_factory):
+    if not NAMESPACE:
+        pytest.skip("needs root and unshare for the private network namespace")
+    pytest.importorskip("natnetsdk.NatNetClient", reason="OptiTrack's client is PyPI natnetsdk==4.1.1")
+    from netcatch.groundstation import messages
+
+    messages.types()
+    out = tmp_path_factory.mktemp("natnetsdk")
+    script = out / "sdk_live.py"
+    script.write_text(SDK_LIVE_PY)
+    result = subprocess.run(["unshare", "-n", "sh", "-c", "ip link set lo up && ip route add 224.0.0.0/4 dev lo && "
+                             f"{sys.executable} {script} {REPO} {out} {','.join(SDK_VERSIONS)}"], cwd=REPO,
+                            capture_output=True, text=True, timeout=180)
+    assert result.returncode == 0, result.stdout[-3000:] + result.stderr[-3000:]
+    return json.loads((out / "sdk_live.json").read_text())
+
+
+def wire_frames(got: dict, version: nn.Version) -> dict[int, nn.Frame]:
+    """natnet.py's decoding of the frames seen on the data group, by frame number."""
+    frames = {}
+    for p in got["wire"]:
+        packet = bytes.fromhex(p)
+        if packet[:2] == b"\x07\x00":
+            frame = nn.decode_frame(packet, version)
+            frames[frame.frame_number] = frame
+    return frames
+
+
+def assert_same_frame(sdk: dict, frame: nn.Frame) -> None:
+    assert sdk["frame_number"] == frame.frame_number
+    assert [b[0] for b in sdk["bodies"]] == [b.body_id for b in frame.rigid_bodies]
+    for (_, pos, rot, valid, err), want in zip(sdk["bodies"], frame.rigid_bodies, strict=True):
+        assert tuple(pos) == want.position and tuple(rot) == want.quaternion_xyzw  # the same float32s
+        assert valid == want.tracking_valid and err == want.mean_error
+    assert len(sdk["marker_sets"]) == frame.skipped["marker_sets"]
+    assert sdk["labeled_markers"] == frame.skipped["labeled_markers"]
+    assert sdk["suffix"] == [frame.timecode, frame.timecode_sub, frame.timestamp, frame.stamp_camera_mid_exposure,
+                             frame.stamp_data_received, frame.stamp_transmit, frame.params]
+
+
+@pytest.mark.parametrize("text", SDK_VERSIONS)
+def test_sdk_client_connects_and_its_requests_are_answered(sdk_live, text):
+    """natnetsdk's NatNetClient.run() against natnet_sim --synthetic over loopback multicast: connected, and its
+    model-definition, frame, keep-alive and "Bitstream" requests answered; none counted malformed."""
+    version = nn.parse_version(text)
+    got = sdk_live[text]
+    assert got["connected"], got["server"]
+    name, _, natnet_version = got["server"]
+    assert name.startswith("Motive") and natnet_version == [*version, 0, 0]
+    assert got["sim_code"] == 0
+    commands = got["sim"]["commands"]
+    answers = [m[0] for m in got["messages"]["command"] if m[0] != nn.NAT_MESSAGESTRING]  # (the test's waker)
+    print(f"natnet_sim {text}: commands {commands}, answers to the SDK's client {answers}")
+    assert commands.get("malformed", 0) == 0 and commands.get("unrecognized", 0) == 0
+    assert commands["connect"] >= 1 and commands["modeldef"] == 1 and commands["frame"] == 1
+    assert commands["keepalive"] == 1 and commands["request"] == 1
+    assert {nn.NAT_SERVERINFO, nn.NAT_MODELDEF, nn.NAT_FRAMEOFDATA, nn.NAT_RESPONSE} <= set(answers)
+    assert nn.NAT_UNRECOGNIZED_REQUEST not in answers
+    (modeldef,) = got["modeldef"]
+    assert modeldef["offset"] == modeldef["size"]
+    assert [m[0] for m in modeldef["marker_sets"]] == ["body_1", "body_2", "all"]
+    assert [(r[0], r[1]) for r in modeldef["rigid_bodies"]] == [("body_1", 1), ("body_2", 2)]
+    assert [bytes.fromhex(r) for r in got["responses"]] == [f"Bitstream,{text}.0.0".encode()]
+    assert got["bitstream"] == [*version, 0, 0]
+    # the SDK's own failures on the command channel: only the 4.0 frame it asked for (see below)
+    failed = [f for f in got["failures"] if f[0] == "command"]
+    assert all(f[3] == list(version) for f in failed)
+    assert failed == [] if version != (4, 0) else [f[1] for f in failed] == [nn.NAT_FRAMEOFDATA]
+
+
+@pytest.mark.parametrize("text", SDK_VERSIONS)
+def test_sdk_client_decodes_the_stream(sdk_live, text):
+    """Every frame natnetsdk's client takes from the group, with natnet_sim in each version it offers: decoded to
+    its end with the values natnet.py reads from the same datagrams. NatNet 4.0 is the exception, and the
+    decision: natnet_sim sends Motive's 4.0 layout (no precision timestamp, the SDK's PacketClient.cpp), which
+    natnetsdk 4.1.1 (precision timestamp from 4.0 on) fails on, every frame; its parser given the layout of the
+    SDK 4.0 PacketClient (= 3.1) reads every one of them with natnet.py's values."""
+    version = nn.parse_version(text)
+    got = sdk_live[text]
+    wire = wire_frames(got, version)
+    # from the server info on (before it, the SDK's client parses with version 0.0: not the stream's doing)
+    data_messages = [m for m in got["messages"]["data"] if m == [nn.NAT_FRAMEOFDATA, *version]]
+    assert len(data_messages) > 200 and len(wire) > 200, (len(data_messages), len(wire))
+    failures = [f for f in got["failures"] if f[0] == "data" and f[3] == list(version)]
+    print(f"natnetsdk {text}: {len(data_messages)} frames on the group, {len(failures)} failed"
+          + (f" ({failures[0][2].strip().splitlines()[-1]})" if failures else ""))
+    if version == (4, 0):
+        assert len(failures) == len(data_messages) and all("struct.error" in f[2] for f in failures)
+        for p in got["wire"]:
+            packet = bytes.fromhex(p)
+            if packet[:2] == b"\x07\x00":
+                offset, size, data = sdk_unpack(packet, sdk_layout(version))
+                assert offset == size - 4
+                frame = nn.decode_frame(packet, version)
+                assert_same_frame({"frame_number": data.prefix_data.frame_number,
+                                   "bodies": [[b.id_num, b.pos, b.rot, b.tracking_valid, b.error]
+                                              for b in data.rigid_body_data.rigid_body_list],
+                                   "marker_sets": data.marker_set_data.marker_data_list,
+                                   "labeled_markers": len(data.labeled_marker_data.labeled_marker_list),
+                                   "suffix": [data.suffix_data.timecode, data.suffix_data.timecode_sub,
+                                              data.suffix_data.timestamp,
+                                              data.suffix_data.stamp_camera_mid_exposure,
+                                              data.suffix_data.stamp_data_received,
+                                              data.suffix_data.stamp_transmit, data.suffix_data.param]}, frame)
+        return
+    assert failures == []
+    frames = [f for f in got["frames"]["data"] if f["version"] == list(version)]
+    assert len(frames) == len(data_messages)
+    assert all(f["offset"] == f["size"] - 4 for f in frames)  # every byte but the end-of-data tag
+    common = [f for f in frames if f["frame_number"] in wire]
+    assert len(common) > 0.9 * len(frames)
+    for f in common:
+        assert_same_frame(f, wire[f["frame_number"]])
+    (asked,) = got["frames"]["command"]  # the NAT_REQUEST_FRAMEOFDATA answer, a frame of the stream
+    assert asked["offset"] == asked["size"] - 4 and asked["bodies"][0][0] == 1
