@@ -5,7 +5,7 @@ NETCATCH := $(VENV)/bin/netcatch
 HEADER := build/include/netcatch_params.h
 
 .PHONY: all bootstrap test lint run demo bench table train header docs clean firmware goldens sim_c lcm can fuzz firmware-large \
-	groundstation stress soak
+	groundstation stress soak failsafe
 
 all: test
 
@@ -33,6 +33,12 @@ stress: bootstrap firmware
 # A 10-minute session (100 episodes) at full rates (not in CI): losses, memory growth, latency and jitter percentiles.
 soak: bootstrap header firmware sim_c lcm groundstation
 	$(NETCATCH) gs run --episodes 100 --no-render --out runs/gs/soak
+
+# 200 failsafes at random moments of real episodes (50 each: link loss, mocap loss, evader and estimator death),
+# judged from the vehicle's true state (not in CI: about 35 minutes); docs/reliability.md has the table.
+FAILSAFE_ARGS ?=
+failsafe: bootstrap header firmware sim_c lcm groundstation
+	$(VENV)/bin/python -m netcatch.groundstation.failsafe_campaign $(FAILSAFE_ARGS)
 
 # The SE(3) controller flying the model through waypoints.
 demo: bootstrap

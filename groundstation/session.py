@@ -5,12 +5,24 @@ multicast route (`--host-network` uses the machine's network instead), waits for
 episodes, stops everything (SIGTERM; the logger last, so it flushes), and analyses the log into the session
 folder: session.lcmlog, summary.json, report.md, episode CSVs and the OSMesa trajectory PNGs.
 
-Ctrl-C is the kill switch: the supervisor kills the flight computer, then everything stops.
+The session folder (--out) is written as a hidden sibling and renamed into place at the end; an existing --out
+is replaced only when it is an earlier session folder (nothing in it but what a session writes), anything else
+non-empty only with --force, and never the repository, a folder holding it, the home folder, / or the temporary
+folder itself.
 
-Fault injection (`--inject FAULT@T`, repeatable; T seconds into the first episode, or into every episode with
---inject-every-episode): mocap-dropout (the mocap source goes silent for --mocap-dropout-s), link-drop (fc_link
-sends nothing for --link-drop-s), kill-evader (SIGKILL), kill-switch. Each injection's time is recorded in
-processes/processes.json; the reactions are in the log.
+Ctrl-C is the kill switch (a person asking: the supervisor kills the flight computer, motors off at once, then
+everything stops). SIGTERM and SIGHUP (a closed terminal) stop the session safely instead: a running episode is
+aborted and landed, then everything stops and the summary is written. A process that dies is a fault, never a
+kill: the supervisor aborts and lands the episode; the launcher restarts a dead mocap, estimator or evader so that
+the next episode flies; any other death (flight computer, link, vehicle, logger) ends the session after the
+landing. Every process dies with the launcher (a parent-death signal), none outlives the session.
+
+Fault injection (`--inject FAULT@T`, repeatable; T seconds into the first episode, several each into an episode of
+its own in the order given, or all into every episode with --inject-every-episode; `FAULT@LO-HI` draws T uniformly
+in [LO, HI] s for each episode, from --seed):
+mocap-dropout (the mocap source goes silent for --mocap-dropout-s), link-drop (fc_link sends nothing for
+--link-drop-s), kill-evader, kill-estimator, kill-firmware, kill-fc-link (SIGKILL), kill-switch. Each injection's
+time is recorded in processes/processes.json; the reactions are in the log.
 """
 
 from __future__ import annotations
@@ -37,6 +49,7 @@ REPO = Path(__file__).resolve().parents[1]
 BUILD = REPO / "build"
 NAMESPACE_SETUP = "ip link set lo up && ip route add 224.0.0.0/4 dev lo"
 FIRMWARE_PORT = 29536
+DEFAULT_OUT = "runs/gs/latest"
 CLOCK_TICKS = os.sysconf("SC_CLK_TCK")
 
 
@@ -103,7 +116,7 @@ def process_commands(args: argparse.Namespace, paths: dict[str, Path], out: Path
     g = p.groundstation
     url = args.lcm_url or messages.SESSION_URL
     common = ["--lcm-url", url] + (["--params", args.params] if args.params else [])
-    logger = REPO / ".venv" / "bin" / "lcm-logger"
+    logger = lcm_logger()
     vehicle = python_module("vehicle") + common
     if args.randomise_airframe is not None:
         vehicle += ["--randomise-airframe", str(args.randomise_airframe)]
@@ -124,6 +137,15 @@ def process_commands(args: argparse.Namespace, paths: dict[str, Path], out: Path
         ("supervisor", python_module("supervisor") + common + ["--episodes", str(args.episodes), "--arena",
                                                                args.arena, "--spawns", str(out / "spawns.json")]),
     ]
+
+
+def lcm_logger() -> Path:
+    """The lcm wheel's lcm-logger binary itself, not the .venv/bin wrapper script that runs it as its child: the
+    launcher's signals and the parent-death signal must reach the process that writes the log."""
+    import lcm
+
+    binary = Path(lcm.__file__).resolve().parents[1] / "bin" / "lcm-logger"
+    return binary if binary.exists() else REPO / ".venv" / "bin" / "lcm-logger"
 
 
 def realtime_prefix(priority: int) -> list[str]:
@@ -189,21 +211,86 @@ def cpu_seconds(pid: int) -> float | None:
 
 
 FAULTS = {"mocap-dropout": ("mocap", signal.SIGUSR2), "link-drop": ("fc_link", signal.SIGUSR2),
-          "kill-evader": ("evader", signal.SIGKILL), "kill-switch": ("supervisor", signal.SIGUSR1)}
+          "kill-evader": ("evader", signal.SIGKILL), "kill-estimator": ("estimator", signal.SIGKILL),
+          "kill-firmware": ("firmware", signal.SIGKILL), "kill-fc-link": ("fc_link", signal.SIGKILL),
+          "kill-switch": ("supervisor", signal.SIGUSR1)}
+# Restarted by the launcher when they die (they hold no link state); any other death ends the session after the
+# supervisor has landed the episode.
+RESTARTABLE = ("mocap", "estimator", "evader", "natnet_sim")
+MAX_RESTARTS = 100
+# What a session writes into its folder: a folder holding nothing else is an earlier session's (replaceable).
+SESSION_MARKER = ".netcatch-session"
+SESSION_ENTRIES = (SESSION_MARKER, "session.lcmlog", "summary.json", "report.md", "spawns.json", "processes",
+                   "render")
 
 
-def parse_injections(specs: list[str]) -> list[tuple[str, float]]:
+def parse_injections(specs: list[str]) -> list[tuple[str, float, float]]:
+    """(fault, lo, hi) per --inject: FAULT@T (lo = hi = T) or FAULT@LO-HI (T drawn in [LO, HI] per episode)."""
     out = []
     for spec in specs:
         fault, _, at = spec.partition("@")
+        lo_text, dash, hi_text = at.partition("-")
         try:
-            t = float(at)
+            lo = float(lo_text)
+            hi = float(hi_text) if dash else lo
         except ValueError:
-            t = -1.0
-        if fault not in FAULTS or t < 0:
-            raise ValueError(f"--inject {spec!r}: expected FAULT@SECONDS with FAULT one of {', '.join(FAULTS)}")
-        out.append((fault, t))
+            lo = hi = -1.0
+        if fault not in FAULTS or not (0.0 <= lo <= hi < float("inf")):
+            raise ValueError(f"--inject {spec!r}: expected FAULT@SECONDS or FAULT@LO-HI (seconds, 0 <= LO <= HI) "
+                             f"with FAULT one of {', '.join(FAULTS)}")
+        out.append((fault, lo, hi))
     return out
+
+
+def resolve_out(text: str) -> Path:
+    """--out as an absolute path: relative to the current directory (the default, runs/gs/latest, to the
+    repository). Refuses an empty path."""
+    if not text.strip():
+        raise SessionError("--out is empty: name the session folder")
+    path = Path(text).expanduser()
+    base = REPO if text == DEFAULT_OUT else Path.cwd()
+    return (path if path.is_absolute() else base / path).resolve()
+
+
+def is_session_folder(path: Path) -> bool:
+    entries = {e.name for e in path.iterdir()}
+    return bool(entries) and entries <= set(SESSION_ENTRIES) | {
+        e for e in entries if e.startswith("episode_") and e.endswith(".csv")} and (
+        SESSION_MARKER in entries or "spawns.json" in entries)
+
+
+def check_out(out: Path, force: bool) -> None:
+    """Refuse an --out whose replacement would delete what the user did not ask to delete."""
+    import tempfile
+
+    protected = {Path("/"), Path.home().resolve(), REPO, Path(tempfile.gettempdir()).resolve(), *REPO.parents}
+    if out in protected:
+        raise SessionError(f"--out {out}: refusing to use the repository, a folder holding it, the home folder, / or "
+                           "the temporary folder as a session folder (it would be replaced whole)")
+    if out.exists() and not out.is_dir():
+        raise SessionError(f"--out {out} is a file, not a folder; nothing was changed")
+    if out.exists() and any(out.iterdir()) and not is_session_folder(out) and not force:
+        raise SessionError(f"--out {out} is not empty and not an earlier session folder; nothing was changed (pass "
+                           "--force to replace it whole, or name another folder)")
+
+
+def publish_folder(partial: Path, out: Path) -> None:
+    """Rename the finished session folder into place; a folder already at --out (checked by check_out) is moved
+    aside first and deleted only once the new one is in place."""
+    old = out.parent / f".{out.name}.old-{os.getpid()}"
+    if out.exists():
+        out.rename(old)
+    partial.rename(out)
+    if old.exists():
+        shutil.rmtree(old)
+
+
+def parent_death_signal() -> None:
+    """preexec_fn: the child gets SIGTERM when the launcher dies (PR_SET_PDEATHSIG, kept across exec), so no
+    process outlives a session whose launcher was killed."""
+    import ctypes
+
+    ctypes.CDLL(None, use_errno=True).prctl(1, signal.SIGTERM)  # PR_SET_PDEATHSIG = 1
 
 
 class SessionWatch:
@@ -255,72 +342,109 @@ def run_processes(args: argparse.Namespace, commands: list[tuple[str, list[str]]
     logs.mkdir(parents=True, exist_ok=True)
     procs: dict[str, subprocess.Popen[bytes]] = {}
     started: dict[str, float] = {}
-    interrupted = []
-    signal.signal(signal.SIGINT, lambda *_: interrupted.append(True))
-    signal.signal(signal.SIGTERM, lambda *_: interrupted.append(True))
+    signals: list[int] = []
+
+    def on_signal(signum: int, _frame: typing.Any) -> None:
+        if signum == signal.SIGHUP:
+            detach_terminal()
+        signals.append(signum)
+
+    for sig in (signal.SIGINT, signal.SIGTERM, signal.SIGHUP):
+        signal.signal(sig, on_signal)
     env = {**os.environ, "PYTHONUNBUFFERED": "1", "JAX_PLATFORMS": "cpu"}
     p = params_mod.load(args.params)
+    fc = p.flight_controller
+    land_s = (p.groundstation.hold_s + p.arena(args.arena).height_m / (fc.descent_speed_m_s
+              - abs(fc.climb_rate_estimate_error_m_s)) + p.firmware.failsafe_touchdown_margin_s + 2.0)
     deadline = time.monotonic() + 90.0 + args.episodes * (p.task.episode_s + p.groundstation.settle_s + 3.0)
+    deadline += args.episodes * land_s if args.inject else land_s  # every episode may end in a landing
     failure = ""
     prefix = realtime_prefix(args.realtime_priority)
     print(f"gs: {'SCHED_FIFO priority ' + str(args.realtime_priority) if prefix else 'no real-time priority'}",
           flush=True)
     if prefix:  # the Python processes raise themselves once imported (process.Process.run): imports at
         env["NETCATCH_RT_PRIORITY"] = str(args.realtime_priority)  # FIFO priority would starve each other
-    for name, argv in commands:
-        argv = argv if argv[0] == sys.executable else prefix + argv
-        with open(logs / f"{name}.log", "wb") as log:
+    argvs = {name: argv if argv[0] == sys.executable else prefix + argv for name, argv in commands}
+
+    def start(name: str) -> None:
+        with open(logs / f"{name}.log", "ab") as log:
             # Own session: a terminal's Ctrl-C reaches only the launcher, which turns it into the kill switch
-            # and an orderly stop instead of every process dying at once.
-            procs[name] = subprocess.Popen(argv, stdout=log, stderr=subprocess.STDOUT, cwd=REPO, env=env,
-                                           start_new_session=True)
-        started[name] = time.monotonic()
+            # and an orderly stop instead of every process dying at once; the parent-death signal ends the
+            # process if the launcher itself is killed.
+            procs[name] = subprocess.Popen(argvs[name], stdout=log, stderr=subprocess.STDOUT, cwd=REPO, env=env,
+                                           start_new_session=True, preexec_fn=parent_death_signal)
+        started.setdefault(name, time.monotonic())
         print(f"gs: started {name} (pid {procs[name].pid})", flush=True)
+
+    for name, _ in commands:
+        start(name)
         time.sleep(0.05)
     supervisor = procs["supervisor"]
     cpu: dict[str, float | None] = {}
     last_report = 0.0
     watch = SessionWatch(args.lcm_url or messages.SESSION_URL)
     pending = parse_injections(args.inject)
+    rng = np.random.default_rng(args.seed)
     injected: list[dict[str, typing.Any]] = []
-    expected_dead: set[str] = set()
+    deaths: list[dict[str, typing.Any]] = []
+    restarts: dict[str, int] = {}
     from netcatch.groundstation import process as process_mod
     from netcatch.groundstation.supervisor_states import RUNNING
 
-    done_episodes: dict[tuple[str, float], int] = {}
+    draws: dict[tuple[int, int], float] = {}  # (injection, episode) -> its time in that episode
+    done_injections: set[tuple[int, int]] = set()
     memory: dict[str, list[tuple[float, int]]] = {}
     last_memory = 0.0
+    stop_sent_s = 0.0
     while supervisor.poll() is None:
         st = watch.state
-        for fault, at in pending:
-            if st is None or st.state != RUNNING or st.episode_time_s < at:
+        for k, (fault, lo, hi) in enumerate(pending):
+            if st is None or st.state != RUNNING:
                 continue
-            if done_episodes.get((fault, at)) == st.episode or (not args.inject_every_episode
-                                                                  and (fault, at) in done_episodes):
+            at = draws.setdefault((k, st.episode), float(rng.uniform(lo, hi)))
+            if st.episode_time_s < at or (k, st.episode) in done_injections:
                 continue
-            done_episodes[(fault, at)] = st.episode
+            if not args.inject_every_episode and (  # once each, in their own episodes, in the order given
+                    any(i == k for i, _ in done_injections)
+                    or (k > 0 and not any(i == k - 1 and e < st.episode for i, e in done_injections))):
+                continue
+            done_injections.add((k, st.episode))
             name, sig = FAULTS[fault]
             if procs[name].poll() is None:
                 procs[name].send_signal(sig)
-                expected_dead |= {name} if sig == signal.SIGKILL else set()
                 injected.append({"fault": fault, "episode": st.episode, "episode_time_s": st.episode_time_s,
                                  "utime": process_mod.utime_now()})
                 print(f"gs: injected {fault} at {st.episode_time_s:.2f} s of episode {st.episode}", flush=True)
-        if interrupted:
-            failure = "interrupted: kill switch"
-            supervisor.send_signal(signal.SIGUSR1)
-            time.sleep(0.3)
-            break
-        dead = [n for n, pr in procs.items() if n != "supervisor" and pr.poll() is not None and n not in expected_dead]
-        if dead:
-            failure = f"process {dead[0]} exited with {procs[dead[0]].returncode} (see processes/{dead[0]}.log)"
-            supervisor.send_signal(signal.SIGUSR1)
-            time.sleep(0.3)
-            break
-        if time.monotonic() > deadline:
-            failure = "the session overran its time limit"
-            supervisor.send_signal(signal.SIGUSR1)
-            time.sleep(0.3)
+        while signals:
+            signum = signals.pop(0)
+            if signum == signal.SIGINT:  # a person at the terminal: the kill switch
+                failure = failure or "interrupted: kill switch"
+                supervisor.send_signal(signal.SIGUSR1)
+            elif not stop_sent_s:  # SIGTERM, SIGHUP: land and stop
+                failure = failure or f"stopped by {signal.Signals(signum).name}: the episode was landed"
+                supervisor.send_signal(signal.SIGUSR2)
+                stop_sent_s = time.monotonic()
+        for name, pr in list(procs.items()):
+            if name == "supervisor" or pr.poll() is None or name in {d["name"] for d in deaths if not d["restarted"]}:
+                continue
+            restart = name in RESTARTABLE and restarts.get(name, 0) < MAX_RESTARTS
+            deaths.append({"name": name, "exit_code": pr.returncode, "utime": process_mod.utime_now(),
+                           "episode": st.episode if st is not None else -1, "restarted": restart})
+            print(f"gs: {name} exited with {pr.returncode} (see processes/{name}.log); "
+                  + ("restarting it" if restart else "the supervisor lands the episode and ends the session"),
+                  flush=True)
+            if restart:
+                restarts[name] = restarts.get(name, 0) + 1
+                start(name)
+            elif not stop_sent_s:  # it will not come back: land this episode, then end the session
+                supervisor.send_signal(signal.SIGUSR2)
+                stop_sent_s = time.monotonic()
+        if time.monotonic() > deadline and not stop_sent_s:
+            failure = failure or "the session overran its time limit: the episode was landed"
+            supervisor.send_signal(signal.SIGUSR2)
+            stop_sent_s = time.monotonic()
+        if stop_sent_s and time.monotonic() - stop_sent_s > land_s + 5.0:
+            failure += "; the supervisor did not finish after the stop request"
             break
         for n, pr in procs.items():
             cpu[n] = cpu_seconds(pr.pid) or cpu.get(n)
@@ -335,20 +459,19 @@ def run_processes(args: argparse.Namespace, commands: list[tuple[str, list[str]]
             print(f"gs: {time.monotonic() - started['logger']:.0f} s{watch.progress()}", flush=True)
         watch.wait(0.05)
     ended: dict[str, float] = {}
-    # Stop in reverse start order; the logger last, after the others' final messages.
+    # Stop in reverse start order; the logger last, after the others' final messages. Signals go to each
+    # process group, so that nothing a process started outlives it.
     for name in reversed([n for n, _ in commands]):
         pr = procs[name]
         cpu[name] = cpu_seconds(pr.pid) or cpu.get(name)
         if pr.poll() is None:
             if name == "logger":  # after the others' last messages; SIGINT: lcm-logger flushes and exits 0
                 time.sleep(0.3)
-                pr.send_signal(signal.SIGINT)
-            else:
-                pr.terminate()
+            signal_group(pr, signal.SIGINT if name == "logger" else signal.SIGTERM)
         try:
             pr.wait(timeout=10)
         except subprocess.TimeoutExpired:
-            pr.kill()
+            signal_group(pr, signal.SIGKILL)
             pr.wait()
             failure = failure or f"{name} ignored SIGTERM and was killed"
         ended[name] = time.monotonic()
@@ -370,12 +493,22 @@ def run_processes(args: argparse.Namespace, commands: list[tuple[str, list[str]]
         states[name] = {"pid": pr.pid, "exit_code": pr.returncode, "wall_s": round(wall, 3),
                         "cpu_s": cpu.get(name), "cpu_percent": None if cpu.get(name) is None else
                         round(100.0 * typing.cast(float, cpu[name]) / max(wall, 1e-9), 2), "final_stats": last_json,
-                        "rss_kb": memory_summary(memory.get(name, []))}
-    write_atomic(logs / "processes.json", json.dumps({"failure": failure, "injected": injected, "processes": states},
-                                                    indent=1))
+                        "rss_kb": memory_summary(memory.get(name, [])), "restarts": restarts.get(name, 0)}
+    lost = [d for d in deaths if not d["restarted"]]
+    if lost and not failure:
+        failure = "process " + ", ".join(f"{d['name']} died (exit {d['exit_code']})" for d in lost)
+    write_atomic(logs / "processes.json", json.dumps({"failure": failure, "injected": injected, "deaths": deaths,
+                                                     "processes": states}, indent=1))
     if failure:
         print(f"gs: {failure}", file=sys.stderr)
     return 1 if failure or supervisor.returncode != 0 else 0
+
+
+def signal_group(pr: subprocess.Popen[bytes], sig: int) -> None:
+    try:
+        os.killpg(pr.pid, sig)
+    except (ProcessLookupError, PermissionError):
+        pass
 
 
 def memory_summary(samples: list[tuple[float, int]]) -> dict[str, typing.Any] | None:
@@ -390,21 +523,41 @@ def memory_summary(samples: list[tuple[float, int]]) -> dict[str, typing.Any] | 
 
 
 def in_namespace(argv: list[str]) -> int:
-    """Re-run this module's inner command inside a private network namespace with the multicast route."""
+    """Re-run this module's inner command inside a private network namespace with the multicast route. SIGINT,
+    SIGTERM and SIGHUP are passed on to the inner launcher, which decides (kill switch, or land and stop); the
+    inner launcher gets SIGTERM if this process dies (unshare and sh exec it: it is our child)."""
     unshare = shutil.which("unshare")
     if unshare is None or shutil.which("ip") is None:
         raise SessionError("unshare (util-linux) and ip (iproute2) are needed for the private network namespace; "
                            "install them (scripts/bootstrap.sh) or pass --host-network")
     flags = "-n" if os.geteuid() == 0 else "-rn"
     inner = " ".join(shlex.quote(a) for a in [sys.executable, "-m", "netcatch.groundstation.session", *argv])
-    child = subprocess.Popen([unshare, flags, "sh", "-c", f"{NAMESPACE_SETUP} && exec {inner}"])
-    forward = lambda signum, _frame: child.send_signal(signum)  # noqa: E731 - the inner launcher decides
-    previous = {sig: signal.signal(sig, forward) for sig in (signal.SIGINT, signal.SIGTERM)}
+    child = subprocess.Popen([unshare, flags, "sh", "-c", f"{NAMESPACE_SETUP} && exec {inner}"],
+                             preexec_fn=parent_death_signal)
+
+    def forward(signum: int, _frame: typing.Any) -> None:
+        if signum == signal.SIGHUP:
+            detach_terminal()
+        child.send_signal(signum)
+
+    previous = {sig: signal.signal(sig, forward) for sig in (signal.SIGINT, signal.SIGTERM, signal.SIGHUP)}
     try:
-        return child.wait()
+        while True:
+            try:
+                return child.wait()
+            except InterruptedError:
+                continue
     finally:
         for sig, handler in previous.items():
             signal.signal(sig, handler)
+
+
+def detach_terminal() -> None:
+    """After SIGHUP the terminal is gone: writing to it would fail, so output goes to /dev/null from here on."""
+    devnull = os.open(os.devnull, os.O_WRONLY)
+    for fd in (1, 2):
+        os.dup2(devnull, fd)
+    os.close(devnull)
 
 
 def parser() -> argparse.ArgumentParser:
@@ -417,7 +570,9 @@ def parser() -> argparse.ArgumentParser:
                     help="the shipped pursuer's export variant (default: float)")
     ap.add_argument("--pursuer", default=None, help="a pursuer export folder instead of the shipped policy")
     ap.add_argument("--evader", default="learned", help="learned (the shipped evader), hover, apf or an export folder")
-    ap.add_argument("--out", default="runs/gs/latest", help="session folder (default: %(default)s)")
+    ap.add_argument("--out", default=DEFAULT_OUT, help="session folder (default: %(default)s in the repository); an "
+                                                       "earlier session folder there is replaced")
+    ap.add_argument("--force", action="store_true", help="replace a non-empty --out that is not a session folder")
     ap.add_argument("--seed", type=int, default=0, help="spawn and mocap-noise seed (default: 0)")
     ap.add_argument("--randomise-airframe", type=int, default=None, metavar="SEED",
                     help="fly a randomised airframe (model mismatch for the RMSE analysis)")
@@ -432,7 +587,8 @@ def parser() -> argparse.ArgumentParser:
     ap.add_argument("--realtime-priority", type=int, default=20,
                     help="SCHED_FIFO priority of the processes when permitted; 0: ordinary scheduling (default 20)")
     ap.add_argument("--inject", action="append", default=[], metavar="FAULT@T",
-                    help="inject a fault T s into the first episode: " + ", ".join(FAULTS))
+                    help="inject a fault T s (or LO-HI: at random) into the first episode (several: one episode each, "
+                         "in order): " + ", ".join(FAULTS))
     ap.add_argument("--inject-every-episode", action="store_true", help="inject into every episode")
     ap.add_argument("--mocap-dropout-s", type=float, default=0.2, help="injected mocap outage (default 0.2 s)")
     ap.add_argument("--link-drop-s", type=float, default=0.1, help="injected CAN link loss (default 0.1 s)")
@@ -446,32 +602,47 @@ def main(argv: list[str] | None = None) -> int:
     if args.episodes < 1:
         print("netcatch gs run: --episodes must be at least 1", file=sys.stderr)
         return 2
-    out = (REPO / args.out) if not Path(args.out).is_absolute() else Path(args.out)
+    partial: Path | None = None
     try:
         params = params_mod.load(args.params)
         parse_injections(args.inject)
         mocap_commands(args, [], [], params.groundstation)  # a bad --mocap fails here, before anything starts
         if args.inside:
+            out = Path(args.out)
             return run_processes(args, process_commands(args, prepare_paths(args), out), out)
+        signal.signal(signal.SIGHUP, lambda *_: detach_terminal())  # a closed terminal does not end the session
+        out = resolve_out(args.out)
+        check_out(out, args.force)
         print("gs: building what the session needs", flush=True)
         paths = prepare(args)
-        if out.exists():
-            shutil.rmtree(out)
-        (out / "processes").mkdir(parents=True)
-        write_spawns(params, args.arena, args.episodes, args.seed, out / "spawns.json")
-        inner = [*argv, "--inside"]
+        # The session is written into a hidden sibling and renamed into place once it is complete.
+        out.parent.mkdir(parents=True, exist_ok=True)
+        partial = out.parent / f".{out.name}.partial-{os.getpid()}"
+        (partial / "processes").mkdir(parents=True)
+        write_atomic(partial / SESSION_MARKER, json.dumps({"argv": argv, "utime": time.time_ns() // 1000}))
+        write_spawns(params, args.arena, args.episodes, args.seed, partial / "spawns.json")
         t0 = time.monotonic()
         if args.host_network:
-            code = run_processes(args, process_commands(args, paths, out), out)
+            code = run_processes(args, process_commands(args, paths, partial), partial)
         else:
-            code = in_namespace(inner)
+            code = in_namespace([*argv, "--out", str(partial), "--inside"])
         print(f"gs: processes stopped after {time.monotonic() - t0:.1f} s; analysing", flush=True)
         from netcatch.groundstation import analyse
 
-        summary = analyse.analyse_session(out, params, args.arena, render=not args.no_render)
+        summary = analyse.analyse_session(partial, params, args.arena, render=not args.no_render)
+        publish_folder(partial, out)
+        partial = None
     except (SessionError, params_mod.ParamsError, ValueError, OSError) as exc:
         print(f"netcatch gs run: {exc}", file=sys.stderr)
         return 1
+    finally:
+        if partial is not None and partial.exists():  # a session that did not finish: keep what it logged
+            kept = partial.parent / f"{partial.name.split('.partial-')[0].lstrip('.')}.incomplete-{os.getpid()}"
+            if (partial / "session.lcmlog").exists():
+                partial.rename(kept)
+                print(f"netcatch gs run: the incomplete session is in {kept}", file=sys.stderr)
+            else:
+                shutil.rmtree(partial)
     print(analyse.console_summary(summary))
     print(f"gs: session folder {out}")
     return code
@@ -500,10 +671,10 @@ def bench_main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="netcatch bench gs", description="ground-station latency, jitter and CPU "
                                  "per process, measured on a headless session over loopback multicast")
     ap.add_argument("--episodes", type=int, default=5)
-    ap.add_argument("--out", default="runs/gs/bench")
+    ap.add_argument("--out", default=str(REPO / "runs" / "gs" / "bench"))
     args, rest = ap.parse_known_args(argv)
     code = main(["--episodes", str(args.episodes), "--out", args.out, "--no-render", *rest])
-    out = (REPO / args.out) if not Path(args.out).is_absolute() else Path(args.out)
+    out = resolve_out(args.out)
     if not (out / "summary.json").exists():
         return code or 1
     s = json.loads((out / "summary.json").read_text())

@@ -1,12 +1,19 @@
 """The supervisor process: it alone decides the session state. It waits for every process's heartbeat, then
 runs the episodes: reset (vehicle and evader to their spawns, held there settle_s while the estimator
-converges), arm (an explicit request, retried until the firmware reports ACTIVE), run (catch, crash and timeout
-judged at 100 Hz from the true states with the task's own rules, sim_c nc_task_judge), end (disarm), next.
-Watchdogs while running: stale mocap (the estimate's last frame older than groundstation.mocap_stale_s), a
-lost process (heartbeat older than heartbeat_timeout_s), the firmware leaving ACTIVE (an alarm): the episode is
-aborted and recorded, then HOLD (no states go to the firmware, whose stale-input failsafe hovers) for hold_s,
-then LAND (the firmware's failsafe turns the motors off; then an explicit disarm), then the next episode, which
-re-arms explicitly. SIGUSR1 is the kill switch: kill request, latched; the session ends.
+converges; arming needs a valid, settled estimate), arm (an explicit request, retried until the firmware reports
+ACTIVE), run (catch, crash and timeout judged at 100 Hz from the true states with the task's own rules, sim_c
+nc_task_judge), end (disarm), next.
+Every fault is an abort with one reaction, never a motor cut: stale mocap (the estimate's last frame older than
+groundstation.mocap_stale_s, or the estimate invalid), a lost process (heartbeat older than heartbeat_timeout_s:
+a process that died or hangs), the firmware leaving ACTIVE (an alarm). The episode is recorded as aborted with
+the reason, then HOLD (no states go to the firmware, whose stale-input failsafe asks the airframe's board to land:
+level, sink, motors off on the ground; a dead flight computer or link gives the board's own RX-loss land mode) for
+hold_s, then LAND until the firmware reports its motors off (or the landing's time bound), then the next episode,
+which re-arms explicitly once every process beats again (the launcher restarts a dead mocap, estimator or evader;
+a process that stays lost for restart_wait_s ends the session, saying which).
+SIGUSR1 is the kill switch, for a person only: kill request (motors off at once), latched; the session ends.
+SIGUSR2 stops the session safely (the launcher's answer to SIGTERM/SIGHUP): a running episode is aborted and
+landed as above, then the session ends without another episode.
 Every decision is an NC_SUPERVISOR_EVENT; the state goes out on NC_SUPERVISOR_STATE at 10 Hz and on change.
 """
 
@@ -32,6 +39,8 @@ REQUIRED = ("vehicle", "mocap", "estimator", "evader", "fc_link", "firmware")
 DONE_REASONS = ("running", "catch", "pursuer_crash", "evader_crash", "double_crash", "timeout")
 ARM_RETRY_S = 0.3
 ARM_ATTEMPTS = 10
+LANDED_HOLD_S = 0.5  # on the ground and still this long: landed (when the flight computer cannot say so)
+RESTART_WAIT_S = 15.0  # a lost process has this long to beat again (the launcher restarts some) before arming
 END_PAUSE_S = 0.3
 STATE_HZ = 10.0
 
@@ -74,10 +83,16 @@ class SupervisorProcess(process.Process):
         self.truth: typing.Any = None
         self.evader: typing.Any = None
         self.before: np.ndarray | None = None
-        self.fc_mode, self.fc_faults = -1, 0
+        self.fc_mode, self.fc_faults, self.fc_seen_s = -1, 0, 0.0
         self.hold_s = g.hold_s
-        self.land_timeout_s = p.firmware.failsafe_hover_s + 1.0
+        # LAND's bound when the firmware is silent: the board's land mode from the ceiling at its slowest sink
+        fc = p.flight_controller
+        slowest_sink = fc.descent_speed_m_s - abs(fc.climb_rate_estimate_error_m_s)
+        self.land_timeout_s = p.arena(args.arena).height_m / slowest_sink + p.firmware.failsafe_touchdown_margin_s + 1.0
+        self.stop_requested = ""
         self.last_mocap_utime, self.estimate_valid = 0, False
+        self.landed_height_m, self.landed_speed_m_s = p.firmware.landed_height_m, p.firmware.landed_speed_m_s
+        self.down_since_s: float | None = None
         self.results: list[dict[str, typing.Any]] = []
         self.last_state_publish = 0.0
         self.detail = "waiting for " + ", ".join(REQUIRED)
@@ -87,16 +102,29 @@ class SupervisorProcess(process.Process):
         self.on("NC_POLICY_IO", self.on_policy_io)
         self.on("NC_ESTIMATE", self.on_estimate)
         signal.signal(signal.SIGUSR1, lambda *_: self.kill("kill switch"))
+        signal.signal(signal.SIGUSR2, lambda *_: self.request_stop("stop requested"))
 
     # ---- inputs ----
     def on_heartbeat(self, msg: typing.Any) -> None:
         self.heartbeats[msg.process] = (time.monotonic(), msg)
 
     def on_policy_io(self, msg: typing.Any) -> None:
-        self.fc_mode, self.fc_faults = msg.mode, msg.faults
+        self.fc_mode, self.fc_faults, self.fc_seen_s = msg.mode, msg.faults, time.monotonic()
+
+    def fc_fresh(self, now_s: float) -> bool:
+        """The firmware's mode was reported within the heartbeat timeout (a dead firmware's last word is not)."""
+        return now_s - self.fc_seen_s <= self.heartbeat_timeout_s
 
     def on_estimate(self, msg: typing.Any) -> None:
         self.last_mocap_utime, self.estimate_valid = msg.last_mocap_utime, bool(msg.valid)
+        down = (msg.valid and msg.position_m[2] < self.landed_height_m
+                and float(np.linalg.norm(msg.velocity_m_s)) < self.landed_speed_m_s)
+        self.down_since_s = (self.down_since_s or time.monotonic()) if down else None
+
+    def landed_by_estimate(self, now_s: float) -> bool:
+        """Mocap shows the pursuer on the ground and still for LANDED_HOLD_S (a dead flight computer reports no
+        motors off; the board's own land detection has stopped its motors)."""
+        return self.down_since_s is not None and now_s - self.down_since_s >= LANDED_HOLD_S
 
     # ---- outputs ----
     def event(self, kind: str, detail: str = "", value: float = 0.0) -> None:
@@ -134,6 +162,22 @@ class SupervisorProcess(process.Process):
         self.event("kill", why)
         self.make_request(ss.REQUEST_KILL, now)
         self.set_state(ss.KILLED, now)
+
+    def request_stop(self, why: str) -> None:
+        """End the session safely: a running episode is aborted and landed first; no further episode."""
+        if self.stop_requested or self.state in (ss.KILLED, ss.DONE):
+            return
+        self.stop_requested = why
+        self.event("stop", why)
+        if self.state == ss.RUNNING:
+            self.end_episode("aborted", time.monotonic(), why)
+        elif self.state in (ss.IDLE, ss.ARMING, ss.EPISODE_END):
+            self.finish(time.monotonic())
+
+    def finish(self, now_s: float) -> None:
+        self.make_request(ss.REQUEST_DISARM, now_s)
+        self.event("session_done", json.dumps(self.results))
+        self.set_state(ss.DONE, now_s)
 
     # ---- the session ----
     def start_episode(self, index: int, now_s: float) -> None:
@@ -186,10 +230,11 @@ class SupervisorProcess(process.Process):
             else:
                 self.detail = "waiting for " + ", ".join(lost)
         elif self.state == ss.ARMING and self.lost_processes(now_s):
-            self.event("watchdog", "lost " + ", ".join(self.lost_processes(now_s)) + ": the session ends")
-            self.make_request(ss.REQUEST_DISARM, now_s)
-            self.event("session_done", json.dumps(self.results))
-            self.set_state(ss.DONE, now_s)
+            lost = self.lost_processes(now_s)
+            self.detail = "waiting for " + ", ".join(lost) + " to beat again"
+            if now_s - self.state_since > RESTART_WAIT_S:
+                self.event("watchdog", "lost " + ", ".join(lost) + f" for {RESTART_WAIT_S:.0f} s: the session ends")
+                self.finish(now_s)
         elif self.state == ss.ARMING:
             ready = self.truth is not None and self.truth.episode == self.episode and self.estimate_valid
             if now_s - self.state_since >= self.settle_s and ready:
@@ -230,18 +275,19 @@ class SupervisorProcess(process.Process):
             self.event("land", f"after holding {self.hold_s} s")
             self.set_state(ss.LAND, now_s)
         elif self.state == ss.LAND:
-            motors_off = self.fc_mode in (ss.FC_MOTORS_OFF, ss.FC_DISARMED, ss.FC_KILLED)
-            if motors_off or now_s - self.state_since > self.land_timeout_s:
-                self.event("landed", "flight computer " + (ss.FC_MODE_NAMES[self.fc_mode] if motors_off else
-                                                           f"silent for {self.land_timeout_s} s"))
+            motors_off = self.fc_mode in (ss.FC_MOTORS_OFF, ss.FC_DISARMED, ss.FC_KILLED) and self.fc_fresh(now_s)
+            if motors_off or self.landed_by_estimate(now_s) or now_s - self.state_since > self.land_timeout_s:
+                how = (f"flight computer {ss.FC_MODE_NAMES[self.fc_mode]}" if motors_off else
+                       "on the ground by mocap" if self.landed_by_estimate(now_s) else
+                       f"not confirmed within {self.land_timeout_s:.1f} s")
+                self.event("landed", how)
                 self.make_request(ss.REQUEST_DISARM, now_s)
                 self.set_state(ss.EPISODE_END, now_s)
         elif self.state == ss.EPISODE_END and now_s - self.state_since >= END_PAUSE_S:
-            if self.episode + 1 < self.episodes_total:
+            if self.episode + 1 < self.episodes_total and not self.stop_requested:
                 self.start_episode(self.episode + 1, now_s)
             else:
-                self.event("session_done", json.dumps(self.results))
-                self.set_state(ss.DONE, now_s)
+                self.finish(now_s)
         elif self.state == ss.KILLED and now_s - self.state_since >= END_PAUSE_S:
             # Latched: the session is over. The kill request went out with every control frame meanwhile.
             self.event("session_done", json.dumps(self.results))

@@ -6,5 +6,5 @@ NAMES = ("idle", "arming", "running", "episode_end", "hold", "land", "killed", "
 REQUEST_NONE, REQUEST_ARM, REQUEST_DISARM, REQUEST_KILL = range(4)
 
 # nc_fc_mode (firmware/core/nc_fc.h)
-FC_DISARMED, FC_ACTIVE, FC_FAILSAFE_HOVER, FC_MOTORS_OFF, FC_KILLED = range(5)
-FC_MODE_NAMES = ("disarmed", "active", "failsafe_hover", "motors_off", "killed")
+FC_DISARMED, FC_ACTIVE, FC_FAILSAFE_LAND, FC_MOTORS_OFF, FC_KILLED = range(5)
+FC_MODE_NAMES = ("disarmed", "active", "failsafe_land", "motors_off", "killed")

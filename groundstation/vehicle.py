@@ -1,24 +1,31 @@
 """The vehicle process: the C simulator (sim_c, the 1 kHz model with motors, drag, autopilot and command delay)
-standing in for the pursuer airframe. Commands in (NC_POLICY_IO, as the flight computer sent them over the
-link), true state out (NC_VEHICLE_TRUTH at the mocap rate). Held at its spawn until the supervisor runs the
-episode. `--randomise-airframe SEED` flies a plant drawn from the training randomisation ranges (widened by
+standing in for the pursuer airframe and its board. Commands in (NC_POLICY_IO, as the flight computer sent them
+over the link), true state out (NC_VEHICLE_TRUTH at the mocap rate). Held at its spawn until the supervisor runs
+the episode. The board (the flight controller under the rate loop, Betaflight on the paper's quad) flies the
+commands in rate mode; it enters its failsafe land mode (sim_c/nc_land.h: level, sink at
+flight_controller.descent_speed_m_s on its own estimates) when the flight computer reports FAILSAFE_LAND or when
+no command has come for flight_controller.rx_loss_timeout_s (RX loss: the flight computer or its link died),
+and it stops the motors when the flight computer says so (motors off, kill) and on touchdown.
+`--randomise-airframe SEED` flies a plant drawn from the training randomisation ranges (widened by
 groundstation.airframe_mismatch_scale) to stand in for a real airframe's mismatch with the model.
 """
 
 from __future__ import annotations
 
 import argparse
+import time
 import typing
 
 import numpy as np
 
 from netcatch import params as params_mod
 from netcatch.groundstation import process
-from netcatch.groundstation.supervisor_states import HOLD, KILLED, LAND, RUNNING
+from netcatch.groundstation.supervisor_states import FC_FAILSAFE_LAND, HOLD, KILLED, LAND, RUNNING
 from netcatch.sim_c import bindings
 
 # After a hold, land or kill the airframe keeps flying (or falling) on whatever the flight computer commands.
 FLYING_STATES = (RUNNING, HOLD, LAND, KILLED)
+BOARD_RATE, BOARD_LAND, BOARD_MOTORS_OFF = 0, 1, 2
 
 
 def randomised_plant(p: params_mod.Params, seed: int) -> dict[str, typing.Any]:
@@ -53,6 +60,10 @@ class VehicleProcess(process.Process):
         self.hover = p.sim.gravity_m_s2
         self.command = np.array([self.hover, 0.0, 0.0, 0.0])
         self.command_input_utime = self.command_received_utime = 0
+        self.rx_loss_timeout_s = p.flight_controller.rx_loss_timeout_s
+        self.last_command_s: float | None = None
+        self.board_mode, self.board_reason = BOARD_RATE, ""
+        self.land_entries = 0
         self.episode, self.pinned, self.failed = -1, True, False
         self.commands_applied = 0
         self.detail = "waiting for an episode" + ("" if self.plant is None else f" (randomised plant {self.plant})")
@@ -69,13 +80,15 @@ class VehicleProcess(process.Process):
         self.vehicle.reset(spawn)
         self.episode, self.pinned, self.failed = msg.episode, True, False
         self.command = np.array([self.hover, 0.0, 0.0, 0.0])
+        self.board_mode, self.board_reason, self.last_command_s = BOARD_RATE, "", None
         self.detail = f"episode {msg.episode}: at the spawn"
 
     def on_supervisor(self, msg: typing.Any) -> None:
         if msg.episode != self.episode:
             return
-        if msg.state == RUNNING and self.pinned:
+        if msg.state == RUNNING and self.pinned and self.board_mode == BOARD_RATE:
             self.pinned = False
+            self.last_command_s = time.monotonic()  # RX loss counts from the start of the flight
             self.detail = f"episode {self.episode}: flying"
         elif not self.pinned and msg.state not in FLYING_STATES:
             self.pinned = True
@@ -88,14 +101,37 @@ class VehicleProcess(process.Process):
         self.command = command
         self.command_input_utime, self.command_received_utime = msg.input_utime, process.utime_now()
         self.commands_applied += 1
+        self.last_command_s = time.monotonic()
+        if not msg.motors_enabled and not self.pinned:
+            self.set_board(BOARD_MOTORS_OFF, f"flight computer mode {msg.mode}: motors off")
+        elif msg.mode == FC_FAILSAFE_LAND:
+            self.set_board(BOARD_LAND, "flight computer FAILSAFE_LAND")
+
+    def set_board(self, mode: int, reason: str) -> None:
+        """Land mode and motors off are latched until the next episode: the board never returns to rate mode in
+        the air, and stopped motors stay stopped."""
+        if mode <= self.board_mode:
+            return
+        self.board_mode, self.board_reason = mode, reason
+        self.land_entries += mode == BOARD_LAND
+        self.detail = f"episode {self.episode}: board {('rate', 'land', 'motors off')[mode]} ({reason})"
 
     def tick(self, now_s: float) -> None:
         if not self.pinned and not self.failed:
-            if self.vehicle.step(self.command, self.inner_steps) != 0:
+            if self.last_command_s is not None and time.monotonic() - self.last_command_s > self.rx_loss_timeout_s:
+                self.set_board(BOARD_LAND, "RX loss")
+            if self.board_mode == BOARD_LAND:
+                status = self.vehicle.step_land(self.inner_steps)
+            else:
+                status = self.vehicle.step(self.command if self.board_mode == BOARD_RATE else np.zeros(4),
+                                           self.inner_steps)
+            if status != 0:
                 self.failed, self.health = True, process.HEALTH_FAILED
                 self.detail = f"episode {self.episode}: the model state became non-finite"
             elif self.vehicle.state[2] < 0.0:  # on the floor: it stays there until the next episode
                 self.pinned = True
+                if self.board_mode == BOARD_LAND:  # the board's land detection stops the motors
+                    self.board_mode, self.board_reason = BOARD_MOTORS_OFF, "landed"
                 self.detail = f"episode {self.episode}: on the ground"
         if self.failed:
             return
@@ -108,10 +144,11 @@ class VehicleProcess(process.Process):
         truth.applied_command = list(self.command)
         truth.command_input_utime, truth.command_received_utime = self.command_input_utime, \
             self.command_received_utime
+        truth.board_mode, truth.board_reason = self.board_mode, self.board_reason
         self.publish("NC_VEHICLE_TRUTH", truth)
 
     def stats(self) -> dict[str, typing.Any]:
-        return {"commands_applied": self.commands_applied, "plant": self.plant}
+        return {"commands_applied": self.commands_applied, "land_mode_entries": self.land_entries, "plant": self.plant}
 
 
 def main(argv: list[str] | None = None) -> int:

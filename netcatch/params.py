@@ -162,10 +162,32 @@ class BaselineParams:
 class FirmwareParams:
     control_period_s: float = _doc("flight-computer control step (the policy runs once per period)", positive=True)
     stale_input_periods: int = _doc("no fresh state for this many periods: failsafe", positive=True)
-    failsafe_hover_s: float = _doc("failsafe holds a level hover command this long, then motors off", positive=True)
+    failsafe_touchdown_margin_s: float = _doc(
+        "failsafe: motors off this long after the touchdown expected from the last known height and the board's "
+        "land-mode descent speed (or at once when a fresh state shows the vehicle down)", positive=True)
+    landed_height_m: float = _doc("a fresh state this low (and slower than landed_speed_m_s) is on the ground",
+                                  positive=True)
+    landed_speed_m_s: float = _doc("a fresh state slower than this (and below landed_height_m) is on the ground",
+                                   positive=True)
     position_limit_m: float = _doc("a state farther than this from the origin is out of range", positive=True)
     velocity_limit_m_s: float = _doc("a speed above this is out of range", positive=True)
     quaternion_norm_tolerance: float = _doc("| |q| - 1 | above this is out of range", positive=True)
+
+
+@dataclass(frozen=True)
+class FlightControllerParams:
+    level_gain_1_s: float = _doc("land mode (angle mode): body-rate setpoint per radian of tilt", positive=True)
+    level_rate_max_rad_s: float = _doc("land mode: the levelling rate setpoint's limit", positive=True)
+    descent_speed_m_s: float = _doc("land mode: sink rate held from the board's climb-rate estimate", positive=True)
+    climb_rate_gain_1_s: float = _doc("land mode: vertical acceleration per m/s of climb-rate error", positive=True)
+    land_brake_accel_max_m_s2: float = _doc("land mode: limit of the commanded upward acceleration (braking a fall)",
+                                            positive=True)
+    land_sink_accel_max_m_s2: float = _doc("land mode: limit of the commanded downward acceleration", positive=True)
+    attitude_estimate_error_rad: float = _doc("the board's attitude estimate is tilted by this from the truth "
+                                              "(its accelerometer levelling error)")
+    climb_rate_estimate_error_m_s: float = _doc("the board's climb-rate estimate reads this much slower a sink "
+                                                "than the truth (its barometer/accelerometer error)")
+    rx_loss_timeout_s: float = _doc("no command from the flight computer for this long: land mode", positive=True)
 
 
 @dataclass(frozen=True)
@@ -180,7 +202,8 @@ class GroundstationParams:
     mocap_stale_s: float = _doc("the supervisor's mocap watchdog: estimate older than this is stale", positive=True)
     heartbeat_timeout_s: float = _doc("a process whose heartbeat is older than this is declared lost",
                                       positive=True)
-    hold_s: float = _doc("after an abort the supervisor holds (the firmware's failsafe hover) this long, then lands",
+    hold_s: float = _doc("after an abort the supervisor holds (the firmware's failsafe lands) this long, then waits "
+                         "for motors off",
                          positive=True)
     settle_s: float = _doc("vehicle and evader held at their spawns this long before each episode is armed",
                            positive=True)
@@ -204,6 +227,7 @@ class Params:
     reward: RewardParams
     baselines: BaselineParams
     firmware: FirmwareParams
+    flight_controller: FlightControllerParams
     groundstation: GroundstationParams
 
     def arena(self, name: str) -> ArenaParams:
@@ -368,6 +392,69 @@ def _check_consistency(p: Params) -> None:
         raise ParamsError("'delay.command_delay_s' exceeds 'delay.max_command_delay_s'")
     if p.randomisation.command_delay_range_s[1] > p.delay.max_command_delay_s:
         raise ParamsError("'randomisation.command_delay_range_s' exceeds 'delay.max_command_delay_s'")
+    # Physical sanity: values no quadrotor (or no lab) has are refused, with the bound and why. The bounds are wide
+    # (a 10 g micro drone to a 100 kg heavy lifter); params.toml's values sit well inside them.
+    plausible: list[tuple[str, float, float, str]] = [
+        ("sim.gravity_m_s2", 1.0, 30.0, "m/s^2"), ("sim.dt_inner_s", 1e-5, 0.01, "s"),
+        ("vehicle.mass_kg", 0.01, 100.0, "kg"), ("vehicle.arm_length_m", 0.01, 2.0, "m"),
+        ("vehicle.thrust_coeff_n_per_rad_s2", 1e-10, 1e-3, "N/(rad/s)^2"),
+        ("vehicle.yaw_moment_coeff_m", 1e-5, 0.5, "m"), ("vehicle.rotor_inertia_kg_m2", 1e-10, 1e-2, "kg m^2"),
+        ("vehicle.air_density_kg_m3", 0.01, 2.0, "kg/m^3"), ("vehicle.drag_coeff", 1e-3, 5.0, ""),
+        ("motor.time_constant_s", 1e-4, 1.0, "s"), ("motor.speed_max_rad_s", 10.0, 1e5, "rad/s"),
+        ("action.thrust_mass_normalised_max_m_s2", 1.0, 500.0, "m/s^2"),
+        ("firmware.quaternion_norm_tolerance", 1e-9, 0.5, ""),
+        ("groundstation.mocap_rate_hz", 1.0, 10_000.0, "Hz"),
+    ]
+    plausible += [(f"vehicle.inertia_diag_kg_m2[{i}]", 1e-8, 100.0, "kg m^2") for i in range(3)]
+    plausible += [(f"vehicle.drag_ref_area_m2[{i}]", 1e-7, 10.0, "m^2") for i in range(3)]
+    plausible += [(f"action.body_rate_max_rad_s[{i}]", 1e-3, 50.0, "rad/s") for i in range(3)]
+    for path, lo, hi, unit in plausible:
+        section, _, key = path.partition(".")
+        name, _, index = key.partition("[")
+        value = getattr(getattr(p, section), name)
+        value = value[int(index[:-1])] if index else value
+        if not lo <= value <= hi:
+            u = f" {unit}" if unit else ""
+            raise ParamsError(f"'{path}' = {value:g}{u} is outside the physically plausible range [{lo:g}, {hi:g}]{u}")
+    jxx, jyy, jzz = p.vehicle.inertia_diag_kg_m2
+    if jxx + jyy < jzz or jxx + jzz < jyy or jyy + jzz < jxx:
+        raise ParamsError(f"'vehicle.inertia_diag_kg_m2' = {list(p.vehicle.inertia_diag_kg_m2)} breaks the triangle "
+                          "inequality of principal moments (each must be at most the sum of the other two): no rigid "
+                          "body has it")
+    # The thrust a rotor can make is its commanded ceiling, or k_f * speed_max^2 where that is lower.
+    rotor_max_n = min(p.motor.thrust_max_per_rotor_n, p.vehicle.thrust_coeff_n_per_rad_s2 * p.motor.speed_max_rad_s**2)
+    weight_n = p.vehicle.mass_kg * p.sim.gravity_m_s2
+    if 4.0 * rotor_max_n < 1.2 * weight_n:
+        raise ParamsError(f"thrust-to-weight {4.0 * rotor_max_n / weight_n:.3g} is below 1.2: four rotors of at most "
+                          f"{rotor_max_n:.3g} N (min of 'motor.thrust_max_per_rotor_n' and k_f * speed_max^2) against "
+                          f"a weight of {weight_n:.3g} N ('vehicle.mass_kg' x g) cannot climb and still steer")
+    fc = p.flight_controller
+    if abs(fc.climb_rate_estimate_error_m_s) >= fc.descent_speed_m_s:
+        raise ParamsError(f"'flight_controller.climb_rate_estimate_error_m_s' = {fc.climb_rate_estimate_error_m_s:g} "
+                          f"is not below 'flight_controller.descent_speed_m_s' = {fc.descent_speed_m_s:g}: the board "
+                          "could hover instead of sinking, and the failsafe could not bound its landing time")
+    if not 0.0 <= p.groundstation.mocap_dropout_probability <= 1.0:
+        raise ParamsError(f"'groundstation.mocap_dropout_probability' = {p.groundstation.mocap_dropout_probability:g}"
+                          " is not a probability (0 to 1)")
+    for key in ("command_delay_s", "max_command_delay_s"):
+        value = getattr(p.delay, key)
+        if abs(value / p.sim.dt_inner_s - round(value / p.sim.dt_inner_s)) > 1e-6:
+            raise ParamsError(f"'delay.{key}' = {value:g} s is not a whole number of 'sim.dt_inner_s' = "
+                              f"{p.sim.dt_inner_s:g} s inner steps (the delay line holds whole steps)")
+    for arena_name in ARENAS:
+        ar = p.arena(arena_name)
+        if ar.evader_zone_xy_m > ar.size_xy_m or ar.evader_zone_height_m > ar.height_m:
+            raise ParamsError(f"'arena_{arena_name}': the evader zone ({ar.evader_zone_xy_m:g} x "
+                              f"{ar.evader_zone_height_m:g} m) does not fit in the arena ({ar.size_xy_m:g} x "
+                              f"{ar.height_m:g} m)")
+        if 2.0 * p.task.pursuer_spawn_margin_m >= min(ar.size_xy_m, ar.height_m):
+            raise ParamsError(f"'task.pursuer_spawn_margin_m' = {p.task.pursuer_spawn_margin_m:g} m leaves no room to "
+                              f"spawn in the {arena_name} arena ({ar.size_xy_m:g} x {ar.height_m:g} m)")
+        corner_m = math.sqrt(2.0 * (0.5 * ar.size_xy_m) ** 2 + ar.height_m**2)
+        if corner_m > p.firmware.position_limit_m:
+            raise ParamsError(f"'firmware.position_limit_m' = {p.firmware.position_limit_m:g} m is inside the "
+                              f"{arena_name} arena (its far corners are {corner_m:.3g} m from the origin): the "
+                              "firmware would fail safe in flight")
 
 
 def load(path: str | os.PathLike[str] | None = None) -> Params:

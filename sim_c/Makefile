@@ -3,7 +3,7 @@
 OUT ?= ../build/sim_c
 PARAMS_INCLUDE ?= ../build/include
 CFLAGS_COMMON := -std=c11 -Wall -Wextra -Werror -pedantic -Wshadow -ffp-contract=off -fPIC -I. -I$(PARAMS_INCLUDE)
-SRC := nc_quad.c nc_sim_api.c nc_control.c nc_task.c nc_sil.c
+SRC := nc_quad.c nc_land.c nc_sim_api.c nc_control.c nc_task.c nc_sil.c
 DEPS := $(SRC) $(wildcard *.h) $(PARAMS_INCLUDE)/netcatch_params.h
 
 .PHONY: all

@@ -57,6 +57,10 @@ def load(float32: bool = False) -> ctypes.CDLL:
     lib.nc_sim_vehicle_reset.restype = ctypes.c_int
     lib.nc_sim_vehicle_step.argtypes = [ctypes.c_void_p, double_p, ctypes.c_int, double_p]
     lib.nc_sim_vehicle_step.restype = ctypes.c_int
+    lib.nc_sim_vehicle_load.argtypes = [ctypes.c_void_p, double_p]
+    lib.nc_sim_vehicle_load.restype = ctypes.c_int
+    lib.nc_sim_vehicle_step_land.argtypes = [ctypes.c_void_p, ctypes.c_int, double_p]
+    lib.nc_sim_vehicle_step_land.restype = ctypes.c_int
     lib.nc_sim_judge.argtypes = [ctypes.c_int, double_p, double_p, ctypes.c_int, double_p]
     lib.nc_sim_judge.restype = ctypes.c_int
     return lib
@@ -104,6 +108,20 @@ class Vehicle:
         cmd = np.ascontiguousarray(command, np.float64).reshape(4)
         return self._lib.nc_sim_vehicle_step(self._memory, cmd.ctypes.data_as(ptr), int(inner_steps),
                                              self.state.ctypes.data_as(ptr))
+
+    def load(self, state: typing.Sequence[float]) -> None:
+        """Set p, v, q, w and the motor speeds (17 values); the plant and the delay line are kept."""
+        ptr = ctypes.POINTER(ctypes.c_double)
+        values = np.ascontiguousarray(state, np.float64).reshape(STATE_SIZE)
+        if self._lib.nc_sim_vehicle_load(self._memory, values.ctypes.data_as(ptr)) != 0:
+            raise SimError(f"vehicle state {values} is not finite")
+        self.state[:] = values
+
+    def step_land(self, inner_steps: int) -> int:
+        """Advance inner_steps 1 ms steps in the board's failsafe land mode (sim_c/nc_land.h: level, then sink at
+        flight_controller.descent_speed_m_s on its own estimates); returns as `step`."""
+        ptr = ctypes.POINTER(ctypes.c_double)
+        return self._lib.nc_sim_vehicle_step_land(self._memory, int(inner_steps), self.state.ctypes.data_as(ptr))
 
 
 def judge(large_arena: bool, before: np.ndarray, after: np.ndarray, step_count: int = 0) -> tuple[int, float]:

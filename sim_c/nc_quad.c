@@ -190,6 +190,14 @@ void nc_quad_step_inner(nc_quad_state *s, const nc_real command[4])
     nc_quad_physics(s, applied);
 }
 
+void nc_quad_step_inner_onboard(nc_quad_state *s, const nc_real command[4])
+{
+    nc_real clipped[4], delayed[4];
+    nc_quad_clip_command(command, clipped);
+    nc_quad_delay(s, clipped, delayed);
+    nc_quad_physics(s, clipped);
+}
+
 void nc_quad_step(nc_quad_state *s, const nc_real command[4])
 {
     for (int k = 0; k < NC_SIM_INNER_STEPS_PER_ENV_STEP; k++) nc_quad_step_inner(s, command);

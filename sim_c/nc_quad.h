@@ -45,6 +45,9 @@ void nc_quad_clip_command(const nc_real command[4], nc_real clipped[4]);
 void nc_quad_autopilot(const nc_real body_rate_rad_s[3], const nc_real command[4], nc_real motor_des[4]);
 /* One 1 ms inner step with a command issued at this step (clipped, through the delay line). */
 void nc_quad_step_inner(nc_quad_state *state, const nc_real command[4]);
+/* One 1 ms inner step with a command computed on board (the land mode of nc_land.h): applied at once, not
+ * through the delay line, which it still enters so that the line stays what the rate loop was given. */
+void nc_quad_step_inner_onboard(nc_quad_state *state, const nc_real command[4]);
 /* One 10 ms environment step: the command issued at each of the inner steps. */
 void nc_quad_step(nc_quad_state *state, const nc_real command[4]);
 /* R(q) row-major. */

@@ -3,6 +3,7 @@
 #include <math.h>
 #include <stddef.h>
 
+#include "nc_land.h"
 #include "nc_quad.h"
 #include "nc_task.h"
 
@@ -84,6 +85,22 @@ int nc_sim_vehicle_step(void *vehicle, const double command[4], int inner_steps,
     nc_real c[4];
     for (int i = 0; i < 4; i++) c[i] = (nc_real)command[i];
     for (int step = 0; step < inner_steps; step++) nc_quad_step_inner(s, c);
+    nc_quad_store(s, out);
+    return nc_quad_finite(s) ? 0 : -2;
+}
+
+int nc_sim_vehicle_load(void *vehicle, const double state[NC_SIM_STATE_SIZE])
+{
+    for (int i = 0; i < NC_SIM_STATE_SIZE; i++)
+        if (!isfinite(state[i])) return -1;
+    nc_quad_load(vehicle, state);
+    return 0;
+}
+
+int nc_sim_vehicle_step_land(void *vehicle, int inner_steps, double out[NC_SIM_STATE_SIZE])
+{
+    nc_quad_state *s = vehicle;
+    for (int step = 0; step < inner_steps; step++) nc_land_step_inner(s);
     nc_quad_store(s, out);
     return nc_quad_finite(s) ? 0 : -2;
 }

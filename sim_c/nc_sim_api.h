@@ -24,6 +24,11 @@ int nc_sim_rollout_plant(const double *init, int delay_steps, const double *plan
 int nc_sim_vehicle_bytes(void);
 int nc_sim_vehicle_reset(void *vehicle, const double spawn[4], int delay_steps, const double *plant);
 int nc_sim_vehicle_step(void *vehicle, const double command[4], int inner_steps, double out[NC_SIM_STATE_SIZE]);
+/* Set the 17 values (p, v, q, w, motors) of a vehicle; plant and delay line unchanged; -1 when one is not finite. */
+int nc_sim_vehicle_load(void *vehicle, const double state[NC_SIM_STATE_SIZE]);
+/* inner_steps 1 ms steps in the board's failsafe land mode (nc_land.h: level, sink at the land-mode rate); out and
+ * the return value as for nc_sim_vehicle_step. */
+int nc_sim_vehicle_step_land(void *vehicle, int inner_steps, double out[NC_SIM_STATE_SIZE]);
 /* The task's outcome (nc_task.h reasons) of a move from before (pursuer 17 then evader 17 values) to after, with
  * step_count steps taken (timeout at the episode length); the swept net distance in *net_distance_m. */
 int nc_sim_judge(int large_arena, const double *before, const double *after, int step_count, double *net_distance_m);

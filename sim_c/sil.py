@@ -40,15 +40,24 @@ class SilError(ValueError):
 
 
 def check_export(directory: Path, role: str, arena: str) -> None:
-    from netcatch.export import deployed
+    """Refuse a folder that is not one whole export (every file as its manifest lists it: the C build uses
+    nc_model.h, the Python side model.json) of `role` in `arena`."""
+    from netcatch.export import deployed, exporter
 
     if not directory.is_dir():
         raise SilError(f"{role} {str(directory)!r} is neither a heuristic nor an export folder")
     if not deployed.is_export_dir(directory):
         raise SilError(f"{directory}: not an export folder (model.json, nc_model.h; run netcatch export)")
-    source = json.loads((directory / "model.json").read_text())["source"]
-    if source["arena"] != arena or source["role"] != role:
-        raise SilError(f"{directory}: exports the {source['role']} of the {source['arena']} arena, "
+    try:
+        exporter.verify_export(directory)
+        source = json.loads((directory / "model.json").read_text())["source"]
+        exported_arena, exported_role = source["arena"], source["role"]
+    except exporter.ExportError as exc:
+        raise SilError(str(exc)) from None
+    except (OSError, ValueError, KeyError, TypeError) as exc:
+        raise SilError(f"{directory / 'model.json'}: not an export's model.json ({exc!r})") from None
+    if exported_arena != arena or exported_role != role:
+        raise SilError(f"{directory}: exports the {exported_role} of the {exported_arena} arena, "
                        f"not the {role} of {arena}")
 
 

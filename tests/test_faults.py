@@ -1,7 +1,8 @@
-"""Fault injection end to end (the reliability issue): one short session per fault, run by `netcatch gs run
---inject FAULT@1.0` inside its private network namespace; the reaction and its timing are read back from the
-session's log (analyse.fault_reactions) and asserted as behaviour: which state the firmware and the supervisor
-reached, in how many control periods, and that nothing re-armed on its own."""
+"""Fault injection end to end (the reliability issue): short sessions run by `netcatch gs run --inject FAULT@1.0`
+inside their private network namespace; the reaction and its timing are read back from the session's log
+(analyse.fault_reactions) and, above all, its physical outcome from the vehicle's true state (landing.landings):
+level (tilt < 10 deg) within 0.5 s, touchdown at <= 1 m/s, motors off only on the ground; which state the
+firmware and the supervisor reached, and that nothing re-armed on its own or cut the motors unasked."""
 
 from __future__ import annotations
 
@@ -27,17 +28,31 @@ def built():
                    capture_output=True, timeout=1800)
 
 
-def session(tmp_path: Path, fault: str, episodes: int = 1) -> dict:
-    out = tmp_path / fault
+def session(tmp_path: Path, fault: str, episodes: int = 1, faults: int = 1, name: str | None = None,
+            evader: str = "learned") -> dict:
+    out = tmp_path / (name or fault.split("@")[0])
+    injections = [a for f in fault.split(",") for a in ("--inject", f if "@" in f else f"{f}@1.0")]
     result = subprocess.run([sys.executable, "-m", "netcatch.cli", "gs", "run", "--episodes", str(episodes),
-                             "--evader", "learned", "--inject", f"{fault}@1.0", "--no-render", "--out", str(out)],
+                             "--evader", evader, *injections, "--no-render", "--out", str(out)],
                             cwd=REPO, capture_output=True, text=True, timeout=600)
     print(result.stdout[-2000:])
     assert (out / "summary.json").exists(), result.stdout[-3000:] + result.stderr[-3000:]
     summary = json.loads((out / "summary.json").read_text())
-    assert len(summary["faults"]) == 1, summary["faults"]
-    print(fault, summary["faults"][0])
+    assert len(summary["faults"]) == faults, summary["faults"]
+    print(fault, summary["faults"], summary["landings"])
     return summary
+
+
+def assert_landed_safely(summary: dict, fault: str) -> dict:
+    """The fault's failsafe landing, judged from the vehicle's true state."""
+    rows = [r for r in summary["landings"] if r["fault"] == fault]
+    assert len(rows) == 1, summary["landings"]
+    row = rows[0]
+    assert row["level_after_s"] is not None and row["level_after_s"] <= 0.5, row
+    assert row["max_tilt_after_0_5_s_deg"] is None or row["max_tilt_after_0_5_s_deg"] < 10.0, row
+    assert "touchdown_vertical_m_s" in row and row["touchdown_vertical_m_s"] <= 1.0, row
+    assert not row["motors_off_in_air"] and row["ok"], row
+    return row
 
 
 def kinds(summary: dict) -> list[str]:
@@ -56,29 +71,54 @@ def test_link_loss_fails_safe_within_three_periods_and_needs_a_new_arm(built, tm
     assert second["outcome"] != "aborted"  # the explicit re-arm of the next episode flew again
     order = kinds(s)
     assert order.index("alarm") < order.index("land") < order.index("landed")
+    row = assert_landed_safely(s, "link-drop")
+    assert row["reason"] == "flight computer FAILSAFE_LAND"
 
 
-def test_mocap_dropout_coasts_then_invalid_then_hold_and_land(built, tmp_path):
+def test_mocap_loss_evader_and_estimator_deaths_each_land_safely_and_the_session_goes_on(built, tmp_path):
+    """One episode each: a 200 ms mocap outage, the evader SIGKILLed, the estimator SIGKILLed; the dead processes
+    are restarted, so the episodes after them fly. No death fires the kill switch. (Against the hovering evader,
+    injected 0.5 s in, so that no catch comes first; an episode that ends before passes its injection on to the
+    next one: five episodes for three faults.)"""
     p = params_mod.load()
-    s = session(tmp_path, "mocap-dropout")
-    f = s["faults"][0]
+    s = session(tmp_path, "mocap-dropout@0.5,kill-evader@0.5,kill-estimator@0.5", episodes=5, faults=3, name="three",
+                evader="hover")
+    by_fault = {f["fault"]: f for f in s["faults"]}
+    f = by_fault["mocap-dropout"]
     assert f["coasted_estimates"] >= 1  # the estimator coasted before giving up
     # declared invalid (and the supervisor's watchdog fired) before the 200 ms outage ended
     assert f["estimate_invalid_ms"] is not None and f["estimate_invalid_ms"] < 200.0
     assert f["watchdog_ms"] is not None and f["watchdog_ms"] < 200.0
     assert f["land_ms"] >= p.groundstation.hold_s * 1000.0 - 50.0  # held first, then landed
-    assert s["episodes"][0]["outcome"] == "aborted" and "mocap" in s["episodes"][0]["detail"]
-    assert "landed" in kinds(s)
-
-
-def test_evader_killed_mid_episode_ends_it_safely(built, tmp_path):
-    s = session(tmp_path, "kill-evader")
-    f = s["faults"][0]
-    assert f["watchdog_ms"] is not None and f["aborted_ms"] is not None
-    assert "lost evader" in s["episodes"][0]["detail"]
-    assert "landed" in kinds(s) and "session_done" in kinds(s)
+    assert by_fault["kill-evader"]["aborted_ms"] is not None
+    for fault in ("mocap-dropout", "kill-evader", "kill-estimator"):
+        assert_landed_safely(s, fault)
+    faulted = {f["episode"] for f in s["faults"]}
+    outcomes = {e["episode"]: e["outcome"] for e in s["episodes"]}
+    assert len(outcomes) == 5 and all(outcomes[k] == "aborted" for k in faulted), s["episodes"]
+    evader_death = by_fault["kill-evader"]["episode"]
+    assert any(o != "aborted" for k, o in outcomes.items() if k > evader_death), s["episodes"]  # flew again
+    assert "kill" not in kinds(s)
+    assert {d["name"] for d in s["deaths"]} == {"evader", "estimator"} and all(d["restarted"] for d in s["deaths"])
     exits = {name: pr["exit_code"] for name, pr in s["processes"]["processes"].items()}
-    assert exits.pop("evader") == -9 and set(exits.values()) == {0}
+    assert set(exits.values()) == {0}, exits  # the restarted ones too, at the end
+    assert s["processes"]["failure"] == ""
+
+
+def test_a_dead_flight_computer_lands_on_the_boards_rx_loss_failsafe(built, tmp_path):
+    """The firmware SIGKILLed in flight: no kill switch, no frozen last command; the airframe's board sees its
+    commands stop and lands by itself; the session ends after the landing and says why. The session folder given
+    is an earlier session's: it is replaced."""
+    out = tmp_path / "kill-firmware"
+    (out / "processes").mkdir(parents=True)
+    (out / "spawns.json").write_text("[]")
+    s = session(tmp_path, "kill-firmware", episodes=2)
+    row = assert_landed_safely(s, "kill-firmware")
+    assert row["reason"] == "RX loss"
+    assert "kill" not in kinds(s) and "landed" in kinds(s)
+    assert [e["outcome"] for e in s["episodes"]] == ["aborted"]  # the second is not flown: nothing to fly it
+    assert [d["name"] for d in s["deaths"]] == ["firmware"] and not s["deaths"][0]["restarted"]
+    assert "firmware died" in s["processes"]["failure"] and "kill switch" not in s["processes"]["failure"]
 
 
 def test_kill_switch_cuts_the_motors_and_stays_killed(built, tmp_path):
@@ -99,3 +139,32 @@ def test_repeated_link_losses_all_fail_safe_and_wait_for_a_rearm(built):
     assert result["violation_count"] == 0, result["violations"]
     assert result["failsafe_periods_max"] <= result["stale_input_periods"]
     assert result["stayed_failsafe_until_rearm"] == 20
+
+
+def test_sighup_lands_the_episode_writes_the_summary_and_leaves_no_process(built, tmp_path):
+    """A closed terminal (SIGHUP to the launcher's process group) mid-episode: the episode is aborted and landed
+    (not killed), the session folder with its summary is written, and no process of the session is left."""
+    import signal
+    import time
+
+    out = tmp_path / "hup"
+    launcher = subprocess.Popen([sys.executable, "-m", "netcatch.cli", "gs", "run", "--episodes", "3", "--no-render",
+                                 "--out", str(out)], cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
+                                text=True, start_new_session=True)
+    assert launcher.stdout is not None
+    for line in launcher.stdout:  # the first episode is running
+        if "episode 1/3 (" in line and "(0.0 s)" not in line:
+            break
+    os.killpg(launcher.pid, signal.SIGHUP)
+    rest = launcher.stdout.read()
+    assert launcher.wait(timeout=120) != 0
+    s = json.loads((out / "summary.json").read_text())
+    assert s["episodes"][0]["outcome"] == "aborted" and "SIGHUP" not in kinds(s)
+    assert "kill" not in kinds(s) and "stop" in kinds(s)
+    assert len(s["episodes"]) == 1, s["episodes"]
+    row = next(r for r in s["landings"] if r["episode"] == 0)
+    assert row["ok"], row
+    time.sleep(0.5)
+    survivors = [pid for pid in os.listdir("/proc") if pid.isdigit() and str(out.parent) in
+                 Path(f"/proc/{pid}/cmdline").read_bytes().decode(errors="replace")]
+    assert survivors == [], (survivors, rest[-2000:])

@@ -18,7 +18,6 @@ static const float nc_kv = (float)NC_FC_ARENA(VELOCITY_SCALE_M_S);
 static const float nc_half_xy = (float)(0.5 * NC_FC_ARENA(SIZE_XY_M));
 static const float nc_height = (float)NC_FC_ARENA(HEIGHT_M);
 static const float nc_clip = (float)NC_TASK_OBSERVATION_CLIP;
-#define NC_FC_FAILSAFE_PERIODS ((uint32_t)(NC_FIRMWARE_FAILSAFE_HOVER_S / NC_FIRMWARE_CONTROL_PERIOD_S + 0.5))
 
 static int nc_finite(float x) { return x == x && x - x == 0.0f; } /* false for NaN and +-Inf */
 
@@ -80,12 +79,33 @@ static nc_fc_output nc_fc_hover(void)
     return out;
 }
 
+/* Control periods from now until the motors may go off, from the last known state: the height the vehicle still
+ * climbs while the board brakes an ascent, sunk at the slowest true rate the board can have, plus the margin. */
+static uint32_t nc_fc_landing_periods(const nc_fc_state *s)
+{
+    const double sink = NC_FLIGHT_CONTROLLER_DESCENT_SPEED_M_S - fabs(NC_FLIGHT_CONTROLLER_CLIMB_RATE_ESTIMATE_ERROR_M_S);
+    double z = s->position_m[2] > 0.0f ? s->position_m[2] : 0.0;
+    double vz = s->velocity_m_s[2] > 0.0f ? s->velocity_m_s[2] : 0.0;
+    z += vz * vz / (2.0 * NC_FLIGHT_CONTROLLER_LAND_BRAKE_ACCEL_MAX_M_S2);
+    double seconds = z / sink + NC_FIRMWARE_FAILSAFE_TOUCHDOWN_MARGIN_S;
+    return (uint32_t)(seconds / NC_FIRMWARE_CONTROL_PERIOD_S) + 1u;
+}
+
+static int nc_fc_landed(const nc_fc_state *s)
+{
+    float v2 = 0.0f;
+    for (int i = 0; i < 3; i++) v2 += s->velocity_m_s[i] * s->velocity_m_s[i];
+    const float speed = (float)NC_FIRMWARE_LANDED_SPEED_M_S;
+    return s->position_m[2] < (float)NC_FIRMWARE_LANDED_HEIGHT_M && v2 < speed * speed;
+}
+
 static void nc_fc_fault(nc_fc *fc, uint32_t fault)
 {
     fc->faults |= fault;
     if (fc->mode == NC_FC_ACTIVE) {
-        fc->mode = NC_FC_FAILSAFE_HOVER;
+        fc->mode = NC_FC_FAILSAFE_LAND;
         fc->failsafe_periods = 0;
+        fc->failsafe_limit_periods = nc_fc_landing_periods(&fc->state);
     }
 }
 
@@ -112,6 +132,10 @@ int nc_fc_input(nc_fc *fc, const nc_fc_state *state)
     fc->state = *state;
     fc->have_input = 1;
     fc->periods_since_input = 0;
+    if (fc->mode == NC_FC_FAILSAFE_LAND) { /* a fresh view of the landing: down already, or a new estimate */
+        if (nc_fc_landed(state)) fc->mode = NC_FC_MOTORS_OFF;
+        else fc->failsafe_limit_periods = fc->failsafe_periods + nc_fc_landing_periods(state);
+    }
     return 1;
 }
 
@@ -161,9 +185,9 @@ nc_fc_output nc_fc_step(nc_fc *fc)
         }
         break;
     }
-    case NC_FC_FAILSAFE_HOVER:
-        out = nc_fc_hover();
-        if (++fc->failsafe_periods >= NC_FC_FAILSAFE_PERIODS) fc->mode = NC_FC_MOTORS_OFF;
+    case NC_FC_FAILSAFE_LAND:
+        out = nc_fc_hover(); /* the board's land mode flies; this is for a board that ignores the request */
+        if (++fc->failsafe_periods >= fc->failsafe_limit_periods) fc->mode = NC_FC_MOTORS_OFF;
         break;
     default: /* DISARMED, MOTORS_OFF, KILLED */
         out = nc_fc_motors_off();

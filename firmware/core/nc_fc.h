@@ -2,10 +2,16 @@
  * observe), the 100 Hz control step, and the failsafe state machine. No I/O: the ports feed it states and
  * commands (arm, disarm, kill) and send its outputs on. No heap; one nc_fc object holds everything.
  *
- * Modes: DISARMED (motors off) -> arm -> ACTIVE (policy flies) -> on a fault FAILSAFE_HOVER (level hover
- * command for failsafe_hover_s) -> MOTORS_OFF. Leaving a failsafe needs an explicit arm with a fresh, valid
- * state. KILLED (motors off) is latched until the runtime is initialised again (a reboot). A self-test
- * failure at init keeps the runtime disarmed and refuses to arm. No output is ever NaN or outside the box.
+ * Modes: DISARMED (motors off) -> arm -> ACTIVE (policy flies) -> on a fault FAILSAFE_LAND -> MOTORS_OFF. In
+ * FAILSAFE_LAND the runtime asks the airframe's board for its land mode (the mode is what the ground relays to
+ * the vehicle; on a real quad an AUX channel into the flight controller): the board levels itself on its own
+ * attitude estimate and sinks at its land-mode rate (sim_c/nc_land.h). The runtime keeps thrust g and zero rates
+ * in its command, for a board that ignores the request, and turns the motors off once a fresh state shows the
+ * vehicle down, or failsafe_touchdown_margin_s after the touchdown expected from the last known height and
+ * vertical speed at the board's slowest true sink (descent speed less its climb-rate error): never in the air.
+ * Leaving a failsafe needs an explicit arm with a fresh, valid state. KILLED (motors off) is latched until the
+ * runtime is initialised again (a reboot). A self-test failure at init keeps the runtime disarmed and refuses to
+ * arm. No output is ever NaN or outside the box.
  */
 #ifndef NC_FC_H
 #define NC_FC_H
@@ -17,7 +23,7 @@
 typedef enum {
     NC_FC_DISARMED = 0,
     NC_FC_ACTIVE = 1,
-    NC_FC_FAILSAFE_HOVER = 2,
+    NC_FC_FAILSAFE_LAND = 2,
     NC_FC_MOTORS_OFF = 3,
     NC_FC_KILLED = 4
 } nc_fc_mode;
@@ -50,7 +56,8 @@ typedef struct {
     uint32_t faults;
     uint32_t period;                  /* control steps since init */
     uint32_t periods_since_input;     /* control steps since the last fresh state */
-    uint32_t failsafe_periods;        /* control steps spent in FAILSAFE_HOVER */
+    uint32_t failsafe_periods;        /* control steps spent in FAILSAFE_LAND */
+    uint32_t failsafe_limit_periods;  /* FAILSAFE_LAND turns the motors off after this many steps */
     uint8_t have_input;
     uint8_t selftest_ok;
     uint32_t selftest_worst;          /* ulp (float) or mismatches (int8) of the boot self-test */

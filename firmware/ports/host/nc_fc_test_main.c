@@ -72,7 +72,7 @@ static void test_bad_values_fail_safe(void)
             ((float *)&s)[field] = bad[b];
             CHECK(!nc_fc_input(&fc, &s));
             nc_fc_output out = nc_fc_step(&fc);
-            CHECK(fc.mode == NC_FC_FAILSAFE_HOVER);
+            CHECK(fc.mode == NC_FC_FAILSAFE_LAND);
             CHECK(fc.faults & (NC_FC_FAULT_NON_FINITE_INPUT | NC_FC_FAULT_OUT_OF_RANGE_INPUT));
             CHECK(nc_output_safe(out) && out.motors_enabled);
             CHECK(out.collective_thrust_m_s2 == (float)NC_SIM_GRAVITY_M_S2);
@@ -93,11 +93,17 @@ static void test_stale_input_then_motors_off_and_rearm(void)
     CHECK(steps == NC_FIRMWARE_STALE_INPUT_PERIODS); /* failsafe on the last period of the stale window */
     CHECK(fc.faults & NC_FC_FAULT_STALE_INPUT);
     uint32_t hover_steps = 0;
-    while (fc.mode == NC_FC_FAILSAFE_HOVER && hover_steps < 100000) {
+    while (fc.mode == NC_FC_FAILSAFE_LAND && hover_steps < 100000) {
         CHECK(nc_fc_step(&fc).motors_enabled);
         hover_steps++;
     }
-    CHECK(hover_steps + 1 == (uint32_t)(NC_FIRMWARE_FAILSAFE_HOVER_S / NC_FIRMWARE_CONTROL_PERIOD_S + 0.5));
+    /* Motors off only after the touchdown expected from the last height (s: z, vz), at the slowest true sink. */
+    const double sink = NC_FLIGHT_CONTROLLER_DESCENT_SPEED_M_S - fabs(NC_FLIGHT_CONTROLLER_CLIMB_RATE_ESTIMATE_ERROR_M_S);
+    const double vz = s.velocity_m_s[2] > 0.0f ? s.velocity_m_s[2] : 0.0;
+    const double fall_s = (s.position_m[2] + vz * vz / (2.0 * NC_FLIGHT_CONTROLLER_LAND_BRAKE_ACCEL_MAX_M_S2)) / sink;
+    CHECK((double)(hover_steps + 1) * NC_FIRMWARE_CONTROL_PERIOD_S >= fall_s + NC_FIRMWARE_FAILSAFE_TOUCHDOWN_MARGIN_S);
+    CHECK((double)hover_steps * NC_FIRMWARE_CONTROL_PERIOD_S
+          < fall_s + NC_FIRMWARE_FAILSAFE_TOUCHDOWN_MARGIN_S + 2 * NC_FIRMWARE_CONTROL_PERIOD_S);
     CHECK(fc.mode == NC_FC_MOTORS_OFF && !nc_fc_step(&fc).motors_enabled);
     /* Fresh input alone does not recover: only an explicit arm. */
     CHECK(nc_fc_input(&fc, &s));
@@ -149,6 +155,25 @@ static int observe_file(const char *in_path, const char *out_path)
     return fclose(fout) != 0;
 }
 
+/* In FAILSAFE_LAND a fresh state steers the motors-off time: one high up postpones it, one on the ground (low and
+ * slow) turns the motors off at once; one low but still moving does not. */
+static void test_failsafe_land_follows_fresh_states(void)
+{
+    nc_fc fc;
+    nc_active(&fc);
+    nc_fc_state s = nc_test_state();
+    CHECK(nc_fc_input(&fc, &((nc_fc_state){{0, 0, NAN}, {0, 0, 0}, {1, 0, 0, 0}, {0, 0, 0}, {0, 0, 0}})) == 0);
+    CHECK(fc.mode == NC_FC_FAILSAFE_LAND);
+    uint32_t limit_low = fc.failsafe_limit_periods;
+    s.position_m[2] = 4.0f;
+    CHECK(nc_fc_input(&fc, &s) && fc.mode == NC_FC_FAILSAFE_LAND && fc.failsafe_limit_periods > limit_low);
+    s.position_m[2] = 0.02f;
+    CHECK(nc_fc_input(&fc, &s) && fc.mode == NC_FC_FAILSAFE_LAND); /* 0.5 m/s down: not landed yet */
+    s.velocity_m_s[0] = s.velocity_m_s[1] = 0.0f;
+    s.velocity_m_s[2] = -0.05f;
+    CHECK(nc_fc_input(&fc, &s) && fc.mode == NC_FC_MOTORS_OFF && !nc_fc_step(&fc).motors_enabled);
+}
+
 int main(int argc, char **argv)
 {
     if (argc == 4 && strcmp(argv[1], "observe") == 0) return observe_file(argv[2], argv[3]);
@@ -157,6 +182,7 @@ int main(int argc, char **argv)
     test_stale_input_then_motors_off_and_rearm();
     test_kill_is_latched();
     test_arm_needs_fresh_state();
+    test_failsafe_land_follows_fresh_states();
     printf("nc_fc_test: %s (%d failures)\n", failures ? "FAILED" : "ok", failures);
     return failures != 0;
 }
