@@ -1,7 +1,9 @@
 """The ground station's state estimator (groundstation/estimator): the C++ filter core's unit tests, plain and
 under ASan/UBSan (figure-eight tracking, body rates, coasting through a short dropout, invalid after the timeout,
-rejected frames, malformed NC_MOCAP bytes), the process's options, and the process live over real udpm multicast
-inside a private network namespace: mocap frames in, estimates and heartbeats out, clean exit on SIGTERM."""
+rejected frames, malformed NC_MOCAP bytes, the innovation gate: declared and undeclared jumps, glitches, settling,
+normal flight from a session's truth), the process's options, and the process live over real udpm multicast
+inside a private network namespace: mocap frames in, estimates and heartbeats out, NC_EPISODE resets, clean exit
+on SIGTERM."""
 
 from __future__ import annotations
 
@@ -23,6 +25,9 @@ from netcatch.groundstation import messages
 from .conftest import REPO
 
 BUILD = REPO / "build" / "groundstation"
+# A session's flying truth (groundstation/estimator/flight_truth.py): the gate's normal-flight test.
+FLIGHT_TRUTH = REPO / "groundstation" / "estimator" / "flight_truth.bin"
+SETTLE_FRAMES, REACQUIRE_FRAMES = 10, 5  # nc_estimator's defaults (kalman.hpp Config)
 MAKE = ["make", "-s", "-j2", "-C", "groundstation/estimator", "OUT=../../build/groundstation",
         "LCM_CPP=../../build/lcm/cpp"]
 # A private network namespace with multicast routed over loopback (groundstation.md section 2).
@@ -53,7 +58,8 @@ def test_filter_core(build, variant):
     < 1.5 mm and below the raw measurements' 0.87 mm, velocity < 0.1 m/s; a constant body rate within 1e-3 rad/s;
     the rest are exact counts and flags (see nc_estimator_test.cpp)."""
     env = dict(os.environ, ASAN_OPTIONS="detect_leaks=1:abort_on_error=0", UBSAN_OPTIONS="print_stacktrace=1")
-    out = subprocess.run([str(build / variant)], capture_output=True, text=True, timeout=120, env=env)
+    out = subprocess.run([str(build / variant), str(FLIGHT_TRUTH)], capture_output=True, text=True, timeout=120,
+                         env=env)
     print(out.stdout)
     assert out.returncode == 0, out.stdout + out.stderr
     assert "runtime error" not in out.stderr and "AddressSanitizer" not in out.stderr, out.stderr
@@ -66,6 +72,18 @@ def test_filter_core(build, variant):
     assert (m["coast_50ms"]["dropouts"], m["coast_50ms"]["frames_missed"]) == ("1", "9")
     assert float(m["coast_250ms"]["invalid_after_s"]) > 0.1 and m["coast_250ms"]["initialisations"] == "2"
     assert m["rejections"]["rejected"] == "9"
+    # The gate (the binary checks the details): a declared 3.5 m jump gives no speed above the truth's (0 at the
+    # spawn) + 0.5 m/s, valid or not, where the old filter published 225 m/s; an undeclared 2 m jump is re-acquired
+    # after K gated frames; glitches change nothing; normal flight is not gated.
+    for name in ("declared_reset", "declared_reset_stale_frame"):
+        assert float(m[name]["max_speed_m_s"]) < 0.5
+        assert int(m[name]["invalid_frames"]) == SETTLE_FRAMES - 1
+    assert float(m["declared_reset_without_gate_or_reset"]["max_valid_speed_m_s"]) > 100
+    assert (m["undeclared_jump"]["gated"], m["undeclared_jump"]["reacquisitions"]) == (str(REACQUIRE_FRAMES), "1")
+    assert m["glitch_0.05m"]["identical_after"] == m["glitch_1m"]["identical_after"] == "1"
+    flight = m["normal_flight"]
+    assert int(flight["frames"]) > 4000 and int(flight["gated"]) <= int(flight["frames"]) // 1000
+    assert flight["reacquisitions"] == "0"
 
 
 def test_options(build):
@@ -73,17 +91,21 @@ def test_options(build):
     out = subprocess.run([exe, "--help"], capture_output=True, text=True, timeout=10)
     assert out.returncode == 0
     for option in ("--lcm-url", "--body-id", "--rate-hz", "--coast-timeout-s", "--position-noise-m",
-                   "--acceleration-noise-m-s2", "--rate-filter-s"):
+                   "--acceleration-noise-m-s2", "--rate-filter-s", "--gate-d2", "--timestamp-jitter-s",
+                   "--settle-frames", "--reacquire-frames"):
         assert option in out.stdout
     for bad, words in ((["--rate-hz", "0"], "--rate-hz"), (["--coast-timeout-s", "nan"], "not a finite number"),
                        (["--position-noise-m=-1"], "outside"), (["--body-id", "1.5"], "not a 32-bit integer"),
                        (["--rate-filter-s"], "needs a value"), (["--frobnicate", "1"], "unknown option"),
-                       (["--lcm-url", "nowhere"], "provider://")):
+                       (["--lcm-url", "nowhere"], "provider://"), (["--gate-d2", "0"], "outside"),
+                       (["--settle-frames", "0"], "outside"), (["--reacquire-frames", "2.5"], "not a 32-bit integer"),
+                       (["--timestamp-jitter-s", "-0.1"], "outside")):
         out = subprocess.run([exe, *bad], capture_output=True, text=True, timeout=10)
         assert out.returncode == 2 and words in out.stderr, (bad, out.stderr)
 
 
-LIVE = textwrap.dedent("""
+# What both live scripts share: the estimator started, a subscriber, a pump on an absolute schedule, frames.
+LIVE_PRELUDE = textwrap.dedent("""
     import json, math, os, random, select, signal, struct, subprocess, sys, time
     import lcm
     from netcatch.groundstation import messages
@@ -124,6 +146,12 @@ LIVE = textwrap.dedent("""
         q = [math.cos(0.5 * t), 0.0, 0.0, math.sin(0.5 * t)]
         return p, v, q
 
+    def d(m):
+        return {k: (list(getattr(m, k)) if isinstance(getattr(m, k), (list, tuple)) else getattr(m, k))
+                for k in m.__slots__}
+""")
+
+LIVE = LIVE_PRELUDE + textwrap.dedent("""
     # Malformed NC_MOCAP messages: random bytes, a truncated frame, another type's bytes, an absurd body count.
     good = frame(1, 0, [(1, (0, 0, 1), (1, 0, 0, 0), True)]).encode()
     hb = nclcm.heartbeat_t()
@@ -167,10 +195,6 @@ LIVE = textwrap.dedent("""
     out, err = est.communicate(timeout=20)
     pump(time.time() + 0.05)
 
-    def d(m):
-        return {k: (list(getattr(m, k)) if isinstance(getattr(m, k), (list, tuple)) else getattr(m, k))
-                for k in m.__slots__}
-
     json.dump({"rc": est.returncode, "stdout": out, "stderr": err, "t0": t0, "last": last, "accepted": accepted,
                "rejected": rejected, "malformed": len(malformed), "frames_sent": frames + 1,
                "sent_at": {str(k): v for k, v in sent_at.items()},
@@ -212,7 +236,12 @@ def test_process_live_over_udpm(build, tmp_path, variant):
     assert seqs == list(range(seqs[0], seqs[0] + len(seqs))) and seqs[0] == 0
     on_frame = [e for e in estimates if e["utime"] == e["last_mocap_utime"]]
     assert [e["utime"] for e in on_frame] == r["accepted"]
-    assert all(e["valid"] and e["body_id"] == 1 for e in on_frame)
+    assert all(e["body_id"] == 1 for e in on_frame)
+    # Invalid while the first initialisation settles (settle_frames frames, the initialising one included), then
+    # valid throughout.
+    settled = len(on_frame) - SETTLE_FRAMES + 1
+    assert [e["valid"] for e in on_frame] == [False] * (SETTLE_FRAMES - 1) + [True] * settled
+    assert all(e["settling"] for e in on_frame[:SETTLE_FRAMES - 1])
 
     # Tracking error against the truth (the decoy body 2 at (9, 9, 9) must not leak in).
     err_p, err_v, err_w = [], [], []
@@ -240,13 +269,13 @@ def test_process_live_over_udpm(build, tmp_path, variant):
     first_invalid = valid.index(False)
     assert not any(valid[first_invalid:])
     # Anywhere in the run (the single-frame gaps at k = 100, 120, 150 included): invalid only past the timeout.
-    assert all(e["utime"] - e["last_mocap_utime"] >= 100_000 for e in estimates if not e["valid"])
+    assert all(e["utime"] - e["last_mocap_utime"] >= 100_000 for e in estimates if not e["valid"] and not e["settling"])
     assert counters["invalidations"] >= 1
 
     # Heartbeats: ok while tracking, invalid at the end, with the malformed and rejected messages counted.
     beats = r["heartbeats"]
     assert all(b["process"] == "estimator" and b["pid"] > 0 for b in beats)
-    assert any(b["health"] == 0 and b["detail"] == "valid" for b in beats)
+    assert any(b["health"] == 0 and b["detail"] == "valid; gated 0, resets 0, reacquired 0" for b in beats)
     assert beats[-1]["health"] == 2 and beats[-1]["detail"].startswith("invalid: no mocap for")
     assert beats[-1]["messages_dropped"] == r["malformed"] + r["rejected"] == 4 + 4
 
@@ -256,3 +285,113 @@ def test_process_live_over_udpm(build, tmp_path, variant):
     assert counters["accepted"] == len(r["accepted"])
     assert counters["dropouts"] == 3 and counters["frames_missed"] == 3
     assert counters["estimates_published"] >= len(estimates) > len(on_frame)
+
+
+LIVE_JUMPS = LIVE_PRELUDE + textwrap.dedent("""
+    random.seed(2)
+    t0 = int(time.time() * 1e6)
+    spawn = [2.0, -1.5, 1.0]              # where NC_EPISODE puts the vehicle: 2.5 m from the circle
+    swapped = [2.0, 0.5, 1.0]             # 2 m from the spawn: an undeclared jump (a swapped rigid body)
+    reset_k, glitch_k, jump_k, frames = 200, 300, 400, 600
+    reset = nclcm.episode_reset_t()
+    reset.episode, reset.pursuer_spawn, reset.evader_spawn = 0, spawn + [0.0], [0.0, 0.0, 1.0, 0.0]
+    published, seq = {}, 0
+    for k in range(frames):
+        utime = t0 + 5000 * k
+        pump(t0 / 1e6 + 0.005 * k)
+        if k == reset_k:
+            lc.publish("NC_EPISODE", os.urandom(40))   # malformed: counted, ignored
+            published["reset_at"] = time.time()
+            lc.publish("NC_EPISODE", reset.encode())
+            p = truth(0.005 * k)[0]                    # the race of a live session: a frame captured before the
+        elif k < reset_k:                              # jump arrives after the declaration
+            p = truth(0.005 * k)[0]
+        elif k < jump_k:
+            p = spawn
+        else:
+            p = swapped
+        if k == reset_k + 60:
+            lc.publish("NC_EPISODE", reset.encode())   # the same episode again: moves nothing, ignored
+        z = [x + random.gauss(0.0, 0.0005) for x in p]
+        if k == glitch_k:
+            z[1] += 0.3                                # one glitch frame
+        lc.publish("NC_MOCAP", frame(utime, seq, [(1, z, (1, 0, 0, 0), True)]).encode())
+        seq += 1
+    pump(time.time() + 0.3)
+    est.send_signal(signal.SIGTERM)
+    out, err = est.communicate(timeout=20)
+    pump(time.time() + 0.05)
+    json.dump({"rc": est.returncode, "stdout": out, "stderr": err, "t0": t0, "spawn": spawn, "swapped": swapped,
+               "reset_k": reset_k, "glitch_k": glitch_k, "jump_k": jump_k,
+               "estimates": [dict(d(m), received_at=at) for at, m in estimates],
+               "heartbeats": [dict(d(m), received_at=at) for at, m in heartbeats], **published}, open(RESULT, "w"))
+""")
+
+
+@pytest.mark.skipif(shutil.which("unshare") is None or os.geteuid() != 0, reason="needs root and unshare")
+@pytest.mark.parametrize("variant", ["nc_estimator", "nc_estimator_sanitize"])
+def test_process_jumps_live(build, tmp_path, variant):
+    """Jumps through the process over udpm: the circle (<= 1.005 m/s), then NC_EPISODE with one frame from before
+    the jump still arriving after it, 2.5 m to a spawn held still, a glitch frame, then an undeclared 2 m jump.
+    No published estimate (valid or not) faster than the truth + 0.5 m/s; invalid at once on the reset and while
+    settling (flagged), valid settle_frames frames after the jump frame; the glitch gated; the undeclared jump gated
+    for K - 1 frames, re-acquired on the K-th, settled; counts in the estimates, the heartbeat and the exit JSON.
+    Run as built and under ASan/UBSan."""
+    script = tmp_path / "jumps.py"
+    script.write_text(LIVE_JUMPS)
+    result = tmp_path / "result.json"
+    command = f"{NAMESPACE_SETUP} && {sys.executable} {script} {build / variant} " \
+              f"'{messages.SESSION_URL}' {result}"
+    out = subprocess.run(["unshare", "-n", "sh", "-c", command], capture_output=True, text=True, timeout=120,
+                         cwd=REPO)
+    assert out.returncode == 0, out.stdout + out.stderr
+    r = json.loads(result.read_text())
+    assert r["rc"] == 0, r["stderr"]
+    assert "runtime error" not in r["stderr"] and "Sanitizer" not in r["stderr"], r["stderr"]
+    counters = json.loads(r["stdout"].strip().splitlines()[-1])
+    print("counters:", counters)
+    estimates, t0 = r["estimates"], r["t0"]
+
+    def k_of(e: dict) -> int:  # the frame an on-frame estimate was corrected with
+        return (e["utime"] - t0) // 5000
+
+    speeds = [math.hypot(*e["velocity_m_s"]) for e in estimates]
+    print(f"max published speed {max(speeds):.3f} m/s (valid: "
+          f"{max(s for s, e in zip(speeds, estimates, strict=True) if e['valid']):.3f}), truth <= 1.005 m/s")
+    assert max(speeds) < 1.005 + 0.5
+
+    on_frame = [e for e in estimates if e["utime"] == e["last_mocap_utime"]]
+    by_k = {k_of(e): e for e in on_frame}
+    reset_k, glitch_k, jump_k = r["reset_k"], r["glitch_k"], r["jump_k"]
+    # The reset: an invalid estimate at once (before the next frame's), then the stale frame and the jump frame both
+    # (re)initialise the settling; valid from the settle_frames-th frame at the spawn.
+    after_reset = [e for e in estimates if e["received_at"] >= r["reset_at"]]
+    assert not after_reset[0]["valid"] and after_reset[0]["utime"] != after_reset[0]["last_mocap_utime"]
+    settle_end = reset_k + SETTLE_FRAMES  # the stale frame at reset_k, then SETTLE_FRAMES frames from reset_k + 1
+    assert all(not by_k[k]["valid"] and by_k[k]["settling"] for k in range(reset_k, settle_end))
+    assert by_k[settle_end]["valid"] and not by_k[settle_end]["settling"]
+    assert all(not e["valid"] for e in estimates if reset_k <= (e["last_mocap_utime"] - t0) // 5000 < settle_end)
+    assert math.dist(by_k[glitch_k - 1]["position_m"], r["spawn"]) < 2e-3
+    # The glitch: no estimate from it, the state unaffected.
+    assert glitch_k not in by_k and math.dist(by_k[glitch_k + 1]["position_m"], r["spawn"]) < 2e-3
+    # The undeclared jump: K - 1 gated frames (coasting estimates, valid, at the spawn), the K-th re-acquires.
+    assert all(k not in by_k for k in range(jump_k, jump_k + REACQUIRE_FRAMES - 1))
+    coasting = [e for e in estimates if e["last_mocap_utime"] == t0 + 5000 * (jump_k - 1) and
+                e["utime"] != e["last_mocap_utime"]]
+    assert coasting and all(e["valid"] and math.dist(e["position_m"], r["spawn"]) < 0.01 for e in coasting)
+    reacquired_k = jump_k + REACQUIRE_FRAMES - 1
+    assert not by_k[reacquired_k]["valid"] and by_k[reacquired_k]["settling"]
+    valid_again = reacquired_k + SETTLE_FRAMES - 1
+    assert all(not by_k[k]["valid"] for k in range(reacquired_k, valid_again))
+    assert by_k[valid_again]["valid"] and math.dist(by_k[valid_again]["position_m"], r["swapped"]) < 2e-3
+    last = on_frame[-1]
+    assert (last["gated_frames"], last["resets"], last["reacquisitions"]) == (1 + REACQUIRE_FRAMES, 1, 1)
+    assert last["valid"] and 0 <= last["innovation_d2"] < 200
+
+    beats = r["heartbeats"]
+    assert beats[-1]["detail"].endswith(f"gated {1 + REACQUIRE_FRAMES}, resets 1, reacquired 1")
+    for key, value in (("gated", 1 + REACQUIRE_FRAMES), ("resets", 1), ("reacquisitions", 1),
+                       ("settle_restarts", 1), ("settled", 3), ("episode_messages", 2), ("episode_repeated", 1),
+                       ("malformed_episode", 1), ("malformed", 1), ("initialisations", 2), ("rejected", 0)):
+        assert counters[key] == value, (key, counters)
+    assert counters["fused_d2_max"] < 200  # the gate

@@ -20,7 +20,7 @@ LCM_LIBS := -L$(LCM_PREFIX)/lib -llcm -Wl,-rpath,$(abspath $(LCM_PREFIX)/lib)
 CORE := kalman.cpp
 HEADERS := kalman.hpp mocap_decode.hpp
 GENERATED := $(LCM_CPP)/nclcm/mocap_frame_t.hpp $(LCM_CPP)/nclcm/state_estimate_t.hpp \
-	$(LCM_CPP)/nclcm/heartbeat_t.hpp
+	$(LCM_CPP)/nclcm/heartbeat_t.hpp $(LCM_CPP)/nclcm/episode_reset_t.hpp
 
 .PHONY: all clean
 all: $(OUT)/nc_estimator $(OUT)/nc_estimator_test $(OUT)/nc_estimator_test_sanitize $(OUT)/nc_estimator_sanitize

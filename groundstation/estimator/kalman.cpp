@@ -33,6 +33,7 @@ const char *verdict_name(Verdict v) {
     case Verdict::non_finite: return "non_finite";
     case Verdict::bad_quaternion: return "bad_quaternion";
     case Verdict::non_increasing_time: return "non_increasing_time";
+    case Verdict::gated: return "gated";
     }
     return "unknown";
 }
@@ -63,7 +64,20 @@ Eigen::Vector4d rotation_vector_to_quat(const Eigen::Vector3d &r) {
     return Eigen::Vector4d(std::cos(0.5 * angle), s * axis[0], s * axis[1], s * axis[2]);
 }
 
-BodyFilter::BodyFilter(const Config &config) : config_(config) {}
+BodyFilter::BodyFilter(const Config &config) : config_(config) {
+    // The settling bound: the velocity variance this filter reaches at the nominal rate (the Riccati recursion
+    // from the initial prior; it converges in a few frames), times the factor squared. Relative, so that any
+    // noise setting can settle.
+    AxisStates x = AxisStates::Zero();
+    AxisCovariances P;
+    start_track(Eigen::Vector3d::Zero(), x, P);
+    for (int k = 0; k < 1000; ++k) {
+        propagate(1.0 / config_.nominal_rate_hz, x, P);
+        correct(Eigen::Vector3d::Zero(), x, P);
+    }
+    settle_velocity_variance_ =
+        config_.settle_velocity_std_factor * config_.settle_velocity_std_factor * P[0](1, 1);
+}
 
 void BodyFilter::propagate(double dt, AxisStates &x, AxisCovariances &P) const {
     if (dt <= 0) return;
@@ -83,19 +97,106 @@ void BodyFilter::propagate(double dt, AxisStates &x, AxisCovariances &P) const {
     }
 }
 
-void BodyFilter::initialise(const Frame &frame, const Eigen::Vector4d &q) {
-    x_.row(0) = frame.position_m.transpose();
-    x_.row(1).setZero();
+// At the frame's position, velocity 0 with the velocity prior.
+void BodyFilter::start_track(const Eigen::Vector3d &z, AxisStates &x, AxisCovariances &P) const {
+    x.row(0) = z.transpose();
+    x.row(1).setZero();
     const double r = config_.position_noise_m * config_.position_noise_m;
     const double v0 = config_.initial_velocity_std_m_s * config_.initial_velocity_std_m_s;
-    for (auto &P : P_) P << r, 0.0, 0.0, v0;
+    for (auto &Pa : P) Pa << r, 0.0, 0.0, v0;
+}
+
+// y^T S^-1 y for the position innovation y = z - Hx, S = HPH^T + R + u u^T: the filter's innovation covariance
+// (diagonal: P is block-diagonal per axis, R = r I) plus the timestamp uncertainty's share, u = sigma_t v (a frame
+// stamped sigma_t off is off by sigma_t v along the velocity; README.md: in flight that, not the position noise,
+// makes the largest innovations). Sherman-Morrison for the rank-one term: exact, no 3x3 solve.
+double BodyFilter::innovation_d2(const AxisStates &x, const AxisCovariances &P, const Eigen::Vector3d &z) const {
+    const double r = config_.position_noise_m * config_.position_noise_m;
+    double d2 = 0.0, yu = 0.0, uu = 0.0;
+    for (int axis = 0; axis < 3; ++axis) {
+        const double s = P[axis](0, 0) + r;
+        const double y = z[axis] - x(0, axis);
+        const double u = config_.timestamp_jitter_s * x(1, axis);
+        d2 += y * y / s;
+        yu += y * u / s;
+        uu += u * u / s;
+    }
+    return d2 - yu * yu / (1.0 + uu);
+}
+
+// Each axis corrected with its coordinate (H = [1 0]; the Joseph form keeps P symmetric positive definite).
+void BodyFilter::correct(const Eigen::Vector3d &z, AxisStates &x, AxisCovariances &P) const {
+    const double r = config_.position_noise_m * config_.position_noise_m;
+    for (int axis = 0; axis < 3; ++axis) {
+        Eigen::Matrix2d &Pa = P[axis];
+        const double S = Pa(0, 0) + r;
+        const Eigen::Vector2d K = Pa.col(0) / S;
+        x.col(axis) += K * (z[axis] - x(0, axis));
+        Eigen::Matrix2d IKH = Eigen::Matrix2d::Identity();
+        IKH.col(0) -= K;
+        Pa = IKH * Pa * IKH.transpose() + r * K * K.transpose();
+        Pa = 0.5 * (Pa + Pa.transpose());
+    }
+}
+
+void BodyFilter::start_settling() {
+    settling_ = true;
+    settle_count_ = 1;  // the initialising frame
+    cand_frames_ = 0;
+}
+
+void BodyFilter::initialise(const Frame &frame, const Eigen::Vector4d &q) {
+    start_track(frame.position_m, x_, P_);
     q_ = q[0] < 0 ? Eigen::Vector4d(-q) : q;
     rate_.setZero();
     have_rate_ = false;
     initialised_ = true;
     have_state_ = true;
+    reset_pending_ = false;
     last_utime_ = frame.utime;
-    ++counters_.initialisations;
+    start_settling();
+}
+
+void BodyFilter::declare_reset() {
+    ++counters_.resets;
+    initialised_ = false;  // invalid at once; the next usable frame re-initialises, wherever it is
+    settling_ = false;
+    reset_pending_ = true;
+    cand_frames_ = 0;
+}
+
+// A gated frame: feeds the re-acquisition candidate (started on the first of the consecutive gated frames,
+// restarted on one that disagrees with it). After reacquire_frames that agree, the candidate becomes the filter
+// (its state fused from those frames) and it settles as after any initialisation. Returns whether it did.
+bool BodyFilter::reacquire(const Frame &frame, const Eigen::Vector4d &q) {
+    bool agrees = false;
+    if (cand_frames_ > 0 && frame.utime > cand_utime_) {
+        AxisStates x = cand_x_;
+        AxisCovariances P = cand_P_;
+        propagate(seconds_between(frame.utime, cand_utime_), x, P);
+        if (innovation_d2(x, P, frame.position_m) <= config_.gate_d2) {
+            correct(frame.position_m, x, P);
+            cand_x_ = x;
+            cand_P_ = P;
+            ++cand_frames_;
+            agrees = true;
+        }
+    }
+    if (!agrees) {
+        start_track(frame.position_m, cand_x_, cand_P_);
+        cand_frames_ = 1;
+    }
+    cand_utime_ = frame.utime;
+    if (cand_frames_ < config_.reacquire_frames) return false;
+    x_ = cand_x_;
+    P_ = cand_P_;
+    q_ = q[0] < 0 ? Eigen::Vector4d(-q) : q;
+    rate_.setZero();
+    have_rate_ = false;
+    last_utime_ = frame.utime;
+    ++counters_.reacquisitions;
+    start_settling();
+    return true;
 }
 
 Verdict BodyFilter::update(const Frame &frame) {
@@ -107,7 +208,7 @@ Verdict BodyFilter::update(const Frame &frame) {
         verdict = Verdict::non_finite;
     } else if (!(std::fabs(norm - 1.0) <= config_.quaternion_norm_tolerance)) {
         verdict = Verdict::bad_quaternion;
-    } else if (initialised_ && frame.utime <= last_utime_) {
+    } else if (initialised_ && frame.utime <= last_seen_utime_) {  // after the last frame, gated ones included
         verdict = Verdict::non_increasing_time;
     }
     switch (verdict) {
@@ -116,42 +217,59 @@ Verdict BodyFilter::update(const Frame &frame) {
     case Verdict::non_finite: ++counters_.rejected_non_finite; ++counters_.rejected; return verdict;
     case Verdict::bad_quaternion: ++counters_.rejected_quaternion; ++counters_.rejected; return verdict;
     case Verdict::non_increasing_time: ++counters_.rejected_time; ++counters_.rejected; return verdict;
+    case Verdict::gated: break;  // not a validation verdict
     }
-    ++counters_.accepted;
 
     Eigen::Vector4d q = frame.quaternion_wxyz / norm;
     const double T = 1.0 / config_.nominal_rate_hz;
-    double dt = 0.0;
-    if (have_state_ && frame.utime > last_utime_) {
-        dt = seconds_between(frame.utime, last_utime_);
-        if (dt > 1.5 * T) {
+    // Dropouts are gaps between valid frames: a gated frame is a frame the mocap delivered.
+    if (have_state_ && frame.utime > last_seen_utime_) {
+        const double gap = seconds_between(frame.utime, last_seen_utime_);
+        if (gap > 1.5 * T) {
             ++counters_.dropouts;
-            counters_.frames_missed += std::max<int64_t>(0, std::llround(dt / T) - 1);
+            counters_.frames_missed += std::max<int64_t>(0, std::llround(gap / T) - 1);
         }
     }
+    last_seen_utime_ = frame.utime;
+    const double dt = have_state_ && frame.utime > last_utime_ ? seconds_between(frame.utime, last_utime_) : 0.0;
     if (initialised_ && dt > config_.coast_timeout_s) {  // nobody asked in between: it went invalid all the same
         initialised_ = false;
         ++counters_.invalidations;
     }
     if (!initialised_) {
         initialise(frame, q);
-        return verdict;
+        ++counters_.initialisations;
+        ++counters_.accepted;
+        last_d2_ = 0.0;
+        return Verdict::accepted;
     }
 
-    // Position / velocity: predict to the frame, then correct each axis with its coordinate (H = [1 0]; the Joseph
-    // form keeps P symmetric positive definite).
-    propagate(dt, x_, P_);
-    const double r = config_.position_noise_m * config_.position_noise_m;
-    for (int axis = 0; axis < 3; ++axis) {
-        Eigen::Matrix2d &P = P_[axis];
-        const double S = P(0, 0) + r;
-        const Eigen::Vector2d K = P.col(0) / S;
-        x_.col(axis) += K * (frame.position_m[axis] - x_(0, axis));
-        Eigen::Matrix2d IKH = Eigen::Matrix2d::Identity();
-        IKH.col(0) -= K;
-        P = IKH * P * IKH.transpose() + r * K * K.transpose();
-        P = 0.5 * (P + P.transpose());
+    // Position / velocity: predict to the frame; fuse it only inside the gate.
+    AxisStates x = x_;
+    AxisCovariances P = P_;
+    propagate(dt, x, P);
+    const double d2 = innovation_d2(x, P, frame.position_m);
+    last_d2_ = d2;
+    if (!(d2 <= config_.gate_d2)) {  // NaN-safe: a non-finite distance is outside
+        if (settling_) {
+            // Invalid anyway: the track disagrees with the newest frame (a frame from before a declared jump, a
+            // glitch), so settling restarts on it rather than waiting for reacquire_frames.
+            ++counters_.settle_restarts;
+            initialise(frame, q);
+            ++counters_.accepted;
+            return Verdict::accepted;
+        }
+        ++counters_.gated;
+        if (!reacquire(frame, q)) return Verdict::gated;
+        ++counters_.accepted;
+        return Verdict::accepted;
     }
+    cand_frames_ = 0;  // the gated frames were not consecutive
+    x_ = x;
+    P_ = P;
+    correct(frame.position_m, x_, P_);
+    counters_.fused_d2_max = std::max(counters_.fused_d2_max, d2);
+    ++counters_.accepted;
 
     // Attitude: sign-continuous with the previous one. Rates: q_prev^-1 * q_now is the rotation over dt in the
     // body frame.
@@ -166,6 +284,15 @@ Verdict BodyFilter::update(const Frame &frame) {
     }
     q_ = q;
     last_utime_ = frame.utime;
+    if (settling_) {
+        ++settle_count_;
+        bool converged = true;
+        for (const auto &Pa : P_) converged = converged && Pa(1, 1) <= settle_velocity_variance_;
+        if (settle_count_ >= config_.settle_frames && converged) {
+            settling_ = false;
+            ++counters_.settled;
+        }
+    }
     return verdict;
 }
 
@@ -173,7 +300,9 @@ Estimate BodyFilter::make_estimate(int64_t utime, double dt, bool valid) const {
     Estimate e;
     e.utime = utime;
     e.initialised = initialised_;
-    e.valid = valid;
+    e.settling = initialised_ && settling_;
+    e.valid = valid && !settling_;
+    e.innovation_d2 = last_d2_;
     e.last_mocap_utime = last_utime_;
     e.age_s = dt;
     if (!have_state_) return e;
@@ -206,7 +335,7 @@ bool BodyFilter::check(int64_t utime) {
         initialised_ = false;
         ++counters_.invalidations;
     }
-    return initialised_;
+    return initialised_ && !settling_;
 }
 
 Estimate BodyFilter::current() const { return make_estimate(last_utime_, 0.0, initialised_); }

@@ -1,7 +1,8 @@
 // nc_estimator: the ground station's state estimator process (groundstation.md section 1). NC_MOCAP frames in,
 // NC_ESTIMATE out on every accepted frame (immediately: the mocap -> command chain must stay well under 2 ms),
 // predicted estimates at --rate-hz while frames are missing, invalid after --coast-timeout-s, and a 10 Hz
-// NC_HEARTBEAT. One thread: ppoll on the LCM file descriptor with a timeout to the next timer deadline.
+// NC_HEARTBEAT. Frames outside the innovation gate are not fused; NC_EPISODE (a declared jump) re-initialises the
+// filter. One thread: ppoll on the LCM file descriptor with a timeout to the next timer deadline.
 #include <poll.h>
 #include <signal.h>
 #include <time.h>
@@ -22,6 +23,7 @@
 
 #include "kalman.hpp"
 #include "mocap_decode.hpp"
+#include "nclcm/episode_reset_t.hpp"
 #include "nclcm/heartbeat_t.hpp"
 #include "nclcm/mocap_frame_t.hpp"
 #include "nclcm/state_estimate_t.hpp"
@@ -40,12 +42,18 @@ struct Options {
     // figure-eight); 10 gives 0.07 m/s on the figure-eight and 0.17 m/s in the hard turn.
     double acceleration_noise_m_s2 = 10.0;
     double rate_filter_s = 0.01;      // DEFAULT: two frames; halves the finite-difference noise of the rates
+    // DEFAULTS of the gate, settling and re-acquisition: kalman.hpp's Config, reasons in README.md.
+    double gate_d2 = nc_est::Config().gate_d2;
+    double timestamp_jitter_s = nc_est::Config().timestamp_jitter_s;
+    int32_t settle_frames = nc_est::Config().settle_frames;
+    int32_t reacquire_frames = nc_est::Config().reacquire_frames;
 };
 
 void usage(FILE *out) {
     std::fprintf(out,
                  "usage: nc_estimator [options]\n"
-                 "  NC_MOCAP (nclcm::mocap_frame_t) in; NC_ESTIMATE (nclcm::state_estimate_t) and NC_HEARTBEAT out.\n"
+                 "  NC_MOCAP (nclcm::mocap_frame_t) and NC_EPISODE (declared jumps) in; NC_ESTIMATE\n"
+                 "  (nclcm::state_estimate_t) and NC_HEARTBEAT out.\n"
                  "  --lcm-url URL                  LCM provider (default udpm://239.255.76.67:7667?ttl=0)\n"
                  "  --body-id N                    rigid body to track (default 1)\n"
                  "  --rate-hz HZ                   nominal mocap rate and coasting publication rate (default 200)\n"
@@ -53,6 +61,10 @@ void usage(FILE *out) {
                  "  --position-noise-m M           mocap position noise, 1 sigma (default 0.0005)\n"
                  "  --acceleration-noise-m-s2 A    white-noise acceleration, 1 sigma per nominal frame (default 10)\n"
                  "  --rate-filter-s S              body-rate low-pass time constant, 0 = off (default 0.01)\n"
+                 "  --gate-d2 D2                   innovation gate: squared Mahalanobis distance (default 200)\n"
+                 "  --timestamp-jitter-s S         frame timestamp uncertainty, 1 sigma, in the gate (default 0.001)\n"
+                 "  --settle-frames N              invalid after a (re)initialisation: N frames fused (default 10)\n"
+                 "  --reacquire-frames K           re-initialise on K consecutive gated frames that agree (default 5)\n"
                  "  --help                         this text\n"
                  "Exits 0 on SIGTERM/SIGINT, printing its counters as one JSON line on stdout; 2 on bad options;\n"
                  "1 if LCM cannot be opened.\n");
@@ -94,6 +106,13 @@ int32_t parse_int32(const std::string &name, const std::string &text) {
     return static_cast<int32_t>(v);
 }
 
+int32_t parse_count(const std::string &name, const std::string &text, int32_t lo, int32_t hi) {
+    const int32_t v = parse_int32(name, text);
+    if (v < lo || v > hi) bad_option(name + ": " + text + " is outside [" + std::to_string(lo) + ", " +
+                                     std::to_string(hi) + "]");
+    return v;
+}
+
 Options parse_options(int argc, char **argv) {
     Options o;
     for (int i = 1; i < argc; ++i) {
@@ -127,6 +146,14 @@ Options parse_options(int argc, char **argv) {
             o.acceleration_noise_m_s2 = parse_double(arg, value, 0.0, 1e4, false);
         } else if (arg == "--rate-filter-s") {
             o.rate_filter_s = parse_double(arg, value, 0.0, 10.0, true);
+        } else if (arg == "--gate-d2") {
+            o.gate_d2 = parse_double(arg, value, 0.0, 1e12, false);
+        } else if (arg == "--timestamp-jitter-s") {
+            o.timestamp_jitter_s = parse_double(arg, value, 0.0, 1.0, true);
+        } else if (arg == "--settle-frames") {
+            o.settle_frames = parse_count(arg, value, 1, 100000);
+        } else if (arg == "--reacquire-frames") {
+            o.reacquire_frames = parse_count(arg, value, 1, 100000);
         } else {
             bad_option("unknown option '" + arg + "'");
         }
@@ -155,7 +182,8 @@ public:
     // sanitised build of this process crashes in lcm::LCMMHUntypedSubscription::cb_func; the C path is clean).
     Estimator(lcm_t *lc, const Options &o) : lc_(lc), opt_(o), filter_(make_config(o)) {
         period_us_ = std::max<int64_t>(1, std::llround(1e6 / o.rate_hz));
-        subscribed_ = lcm_subscribe(lc_, "NC_MOCAP", &Estimator::on_mocap_cb, this) != nullptr;
+        subscribed_ = lcm_subscribe(lc_, "NC_MOCAP", &Estimator::on_mocap_cb, this) != nullptr &&
+                      lcm_subscribe(lc_, "NC_EPISODE", &Estimator::on_episode_cb, this) != nullptr;
     }
 
     bool subscribed() const { return subscribed_; }
@@ -204,12 +232,18 @@ public:
                     ", \"rejected_quaternion\": %" PRId64 ", \"rejected_time\": %" PRId64
                     ", \"body_absent\": %" PRId64 ", \"malformed\": %" PRId64 ", \"dropouts\": %" PRId64
                     ", \"frames_missed\": %" PRId64 ", \"initialisations\": %" PRId64 ", \"invalidations\": %" PRId64
+                    ", \"gated\": %" PRId64 ", \"settle_restarts\": %" PRId64 ", \"resets\": %" PRId64
+                    ", \"reacquisitions\": %" PRId64 ", \"settled\": %" PRId64 ", \"fused_d2_max\": %.1f"
+                    ", \"episode_messages\": %" PRId64 ", \"episode_repeated\": %" PRId64
+                    ", \"malformed_episode\": %" PRId64
                     ", \"estimates_published\": %" PRId64 ", \"coasting_estimates\": %" PRId64
                     ", \"heartbeats\": %" PRId64 ", \"lcm_errors\": %" PRId64
                     ", \"receive_to_publish_us_mean\": %.1f, \"receive_to_publish_us_max\": %" PRId64 "}\n",
                     frames_, c.accepted, rejected(), c.rejected_tracking, c.rejected_non_finite, c.rejected_quaternion,
                     c.rejected_time, body_absent_, malformed_, c.dropouts, c.frames_missed, c.initialisations,
-                    c.invalidations, estimates_, coasting_estimates_, heartbeats_, lcm_errors_,
+                    c.invalidations, c.gated, c.settle_restarts, c.resets, c.reacquisitions, c.settled,
+                    c.fused_d2_max, episode_messages_, episode_repeated_, malformed_episode_, estimates_,
+                    coasting_estimates_, heartbeats_, lcm_errors_,
                     c.accepted > 0 ? static_cast<double>(latency_sum_us_) / static_cast<double>(c.accepted) : 0.0,
                     latency_max_us_);
         std::fflush(stdout);
@@ -223,6 +257,10 @@ private:
         c.rate_filter_s = o.rate_filter_s;
         c.coast_timeout_s = o.coast_timeout_s;
         c.nominal_rate_hz = o.rate_hz;
+        c.gate_d2 = o.gate_d2;
+        c.timestamp_jitter_s = o.timestamp_jitter_s;
+        c.settle_frames = o.settle_frames;
+        c.reacquire_frames = o.reacquire_frames;
         return c;
     }
 
@@ -230,6 +268,35 @@ private:
 
     static void on_mocap_cb(const lcm_recv_buf_t *rbuf, const char *, void *self) {
         static_cast<Estimator *>(self)->on_mocap(rbuf);
+    }
+    static void on_episode_cb(const lcm_recv_buf_t *rbuf, const char *, void *self) {
+        static_cast<Estimator *>(self)->on_episode(rbuf);
+    }
+
+    // A declared jump: the vehicle goes to a new spawn between two frames. The filter re-initialises on the next
+    // frame and stays invalid until settled; an invalid estimate goes out at once so that nobody acts on the old
+    // one meanwhile. A repeated episode number moves nothing (the vehicle ignores it too) and is only counted.
+    void on_episode(const lcm_recv_buf_t *rbuf) {
+        nclcm::episode_reset_t msg;
+        if (rbuf->data_size > static_cast<uint32_t>(INT32_MAX) ||
+            msg.decode(rbuf->data, 0, static_cast<int>(rbuf->data_size)) < 0) {
+            ++malformed_;
+            ++malformed_episode_;
+            return;
+        }
+        ++episode_messages_;
+        if (have_episode_ && msg.episode == last_episode_) {
+            ++episode_repeated_;
+            return;
+        }
+        have_episode_ = true;
+        last_episode_ = msg.episode;
+        filter_.declare_reset();
+        if (filter_.has_state()) {
+            const int64_t now = monotonic_us();
+            publish(filter_.predict(source_now(now)), realtime_us());
+            ++coasting_estimates_;
+        }
     }
 
     void on_mocap(const lcm_recv_buf_t *rbuf) {
@@ -277,6 +344,7 @@ private:
     }
 
     void publish(const nc_est::Estimate &e, int64_t utime) {
+        const nc_est::Counters &c = filter_.counters();
         nclcm::state_estimate_t m;
         m.utime = utime;
         m.seq = estimate_seq_++;
@@ -291,6 +359,11 @@ private:
         for (int i = 0; i < 4; ++i) m.quaternion_wxyz[i] = e.quaternion_wxyz[i];
         m.valid = e.valid;
         m.last_mocap_utime = e.last_mocap_utime;
+        m.settling = e.settling;
+        m.gated_frames = c.gated;
+        m.resets = c.resets;
+        m.reacquisitions = c.reacquisitions;
+        m.innovation_d2 = e.innovation_d2;
         publish_message("NC_ESTIMATE", m);
         ++estimates_;
     }
@@ -301,26 +374,37 @@ private:
         hb.seq = heartbeat_seq_++;
         hb.process = "estimator";
         hb.pid = static_cast<int32_t>(getpid());
-        char detail[96];
+        char state[64];
         if (!filter_.has_state()) {
             hb.health = 2;
-            std::snprintf(detail, sizeof detail, "invalid: no mocap yet");
+            std::snprintf(state, sizeof state, "invalid: no mocap yet");
         } else {
             const double age = 1e-6 * static_cast<double>(mono_now - last_accepted_mono_);
             const bool valid = filter_.check(source_now(mono_now));
-            if (!valid) {
+            if (filter_.reset_pending()) {
                 hb.health = 2;
-                std::snprintf(detail, sizeof detail, "invalid: no mocap for %.2f s", age);
+                std::snprintf(state, sizeof state, "invalid: reset, waiting for a frame");
+            } else if (filter_.settling() && age <= opt_.coast_timeout_s) {
+                hb.health = 2;
+                std::snprintf(state, sizeof state, "invalid: settling %d/%d frames", filter_.settle_count(),
+                              opt_.settle_frames);
+            } else if (!valid) {
+                hb.health = 2;
+                std::snprintf(state, sizeof state, "invalid: no mocap for %.2f s", age);
             } else if (mono_now - last_accepted_mono_ > period_us_ + period_us_ / 2) {
                 hb.health = 1;
-                std::snprintf(detail, sizeof detail, "coasting %.3f s", age);
+                std::snprintf(state, sizeof state, "coasting %.3f s", age);
             } else {
                 hb.health = 0;
-                std::snprintf(detail, sizeof detail, "valid");
+                std::snprintf(state, sizeof state, "valid");
             }
         }
+        const nc_est::Counters &c = filter_.counters();
+        char detail[160];
+        std::snprintf(detail, sizeof detail, "%s; gated %" PRId64 ", resets %" PRId64 ", reacquired %" PRId64, state,
+                      c.gated, c.resets, c.reacquisitions);
         hb.detail = detail;
-        hb.messages_dropped = malformed_ + rejected();
+        hb.messages_dropped = malformed_ + rejected() + c.gated;
         publish_message("NC_HEARTBEAT", hb);
         ++heartbeats_;
     }
@@ -348,6 +432,9 @@ private:
     int64_t estimate_seq_ = 0, heartbeat_seq_ = 0;
     int64_t frames_ = 0, malformed_ = 0, body_absent_ = 0, estimates_ = 0, coasting_estimates_ = 0, heartbeats_ = 0;
     int64_t lcm_errors_ = 0;
+    int64_t episode_messages_ = 0, episode_repeated_ = 0, malformed_episode_ = 0;
+    bool have_episode_ = false;
+    int32_t last_episode_ = 0;
     int64_t latency_sum_us_ = 0, latency_max_us_ = 0;
 };
 
@@ -368,13 +455,15 @@ int main(int argc, char **argv) {
     }
     std::fprintf(stderr,
                  "nc_estimator: body %d on %s, %.1f Hz, coast timeout %.3f s, position noise %.4g m, acceleration "
-                 "noise %.4g m/s^2, rate filter %.4g s\n",
+                 "noise %.4g m/s^2, rate filter %.4g s, gate d2 %.4g (timestamp jitter %.4g s), settle %d frames, "
+                 "reacquire after %d\n",
                  opt.body_id, opt.lcm_url.c_str(), opt.rate_hz, opt.coast_timeout_s, opt.position_noise_m,
-                 opt.acceleration_noise_m_s2, opt.rate_filter_s);
+                 opt.acceleration_noise_m_s2, opt.rate_filter_s, opt.gate_d2, opt.timestamp_jitter_s, opt.settle_frames,
+                 opt.reacquire_frames);
     {
         Estimator estimator(lc, opt);
         if (!estimator.subscribed()) {
-            std::fprintf(stderr, "nc_estimator: cannot subscribe NC_MOCAP\n");
+            std::fprintf(stderr, "nc_estimator: cannot subscribe NC_MOCAP / NC_EPISODE\n");
             lcm_destroy(lc);
             return 1;
         }

@@ -4,8 +4,12 @@
 #include "mocap_decode.hpp"
 #include "nclcm/heartbeat_t.hpp"
 
+#include <algorithm>
 #include <cmath>
+#include <cstdint>
 #include <cstdio>
+#include <cstring>
+#include <fstream>
 #include <limits>
 #include <random>
 #include <string>
@@ -255,17 +259,24 @@ void test_long_dropout() {
                 static_cast<long long>(c.initialisations));
     check(valid_before, "valid until the 0.1 s timeout");
     check(invalid_after, "invalid after the timeout, and stays invalid");
-    check(e.valid && e.initialised && c.initialisations == 2, "a fresh frame re-initialises and revalidates");
+    check(!e.valid && e.initialised && e.settling && c.initialisations == 2,
+          "a fresh frame re-initialises, invalid while it settles");
     check((e.position_m - s.p).norm() < 1e-6 && e.velocity_m_s.norm() == 0.0, "re-initialised at the fresh frame");
     check(c.dropouts == 1 && c.frames_missed == 49, "one dropout of 49 frames counted");
     check(c.rejected == 49 && c.rejected_tracking == 49, "tracking-lost frames counted");
-    feed(f, 251, 400, rng);
+    const int settle = f.config().settle_frames;
+    feed(f, 251, 250 + settle - 1, rng);
+    check(!f.current().valid && f.current().settling, "still settling one frame before settle_frames");
+    feed(f, 250 + settle - 1, 250 + settle, rng);
+    check(f.current().valid && !f.current().settling, "valid after settle_frames frames");
+    feed(f, 250 + settle, 400, rng);
     check(f.current().valid && (f.current().position_m - figure_eight(seconds(kT0 + 399 * kPeriodUs)).p).norm() < 5e-3,
           "tracks again after re-initialisation");
     // A restarted source (timestamps back in time) is accepted once the filter is invalid.
     check(!f.check(kT0 + 399 * kPeriodUs + 200000), "invalid after a second timeout");
     check(f.update(frame_at(kT0, Eigen::Vector3d(1, 2, 3))) == Verdict::accepted, "restarted source accepted");
-    check(f.current().valid, "valid after the restart");
+    for (int k = 1; k < settle; ++k) f.update(frame_at(kT0 + k * kPeriodUs, Eigen::Vector3d(1, 2, 3)));
+    check(f.current().valid, "valid after the restart has settled");
 }
 
 // Bad frames are rejected and counted, and never change the filter.
@@ -378,22 +389,295 @@ void test_extreme_timestamps() {
     BodyFilter f;
     const int64_t lo = std::numeric_limits<int64_t>::min(), hi = std::numeric_limits<int64_t>::max();
     check(f.update(frame_at(lo, Eigen::Vector3d(0, 0, 1))) == Verdict::accepted, "frame at INT64_MIN accepted");
-    check(f.predict(hi).valid == false && f.predict(lo).valid, "prediction across the whole int64 range");
+    check(!f.predict(hi).valid && f.predict(lo).initialised, "prediction across the whole int64 range");
     check(!f.check(hi), "invalid at INT64_MAX");
     check(f.update(frame_at(hi, Eigen::Vector3d(1, 0, 1))) == Verdict::accepted, "frame at INT64_MAX re-initialises");
     check(f.update(frame_at(hi, Eigen::Vector3d(1, 0, 1))) == Verdict::non_increasing_time, "nothing after INT64_MAX");
     check(f.update(frame_at(0, Eigen::Vector3d(1, 0, 1))) == Verdict::non_increasing_time, "no jump back while valid");
     const Estimate e = f.predict(lo);
-    check(e.valid && e.position_m.allFinite() && e.velocity_m_s.allFinite() && e.position_variance_m2.allFinite(),
-          "finite state after the extremes");
+    check(e.initialised && e.position_m.allFinite() && e.velocity_m_s.allFinite() &&
+              e.position_variance_m2.allFinite(), "finite state after the extremes");
     std::printf("measured extreme_timestamps accepted=%lld rejected=%lld initialisations=%lld\n",
                 static_cast<long long>(f.counters().accepted), static_cast<long long>(f.counters().rejected),
                 static_cast<long long>(f.counters().initialisations));
 }
 
+// The figure-eight's peak speed (|v| <= 2 * 1.2 * sqrt(1 + 1) + 0.45), for the velocity bounds below.
+constexpr double kFigureEightMaxSpeed = 3.85;
+// Published speeds may exceed the truth's by this much (noise, lag: 0.07 m/s RMS on the figure-eight, 0.17 in a
+// hard turn); a jump fused as a measurement gives hundreds of m/s.
+constexpr double kSpeedMargin = 0.5;
+
+Frame noisy(int64_t utime, const Eigen::Vector3d &p, std::mt19937_64 &rng) {
+    std::normal_distribution<double> noise(0.0, 0.0005);
+    return frame_at(utime, p + Eigen::Vector3d(noise(rng), noise(rng), noise(rng)));
+}
+
+// A declared jump (NC_EPISODE: the vehicle put at its next spawn between two frames): invalid at once, re-initialised
+// at the first frame after the jump with velocity 0, invalid while it settles (settle_frames frames), then valid and
+// tracking; no published speed above the truth's plus the margin, valid or not. Also the race of the live session
+// (one frame captured before the jump arrives after the declaration): the jump frame restarts the settling. The
+// same jump through the filter without the gate and the reset (the old behaviour) spikes to hundreds of m/s.
+void test_declared_reset() {
+    const Eigen::Vector3d spawn(-1.0, 1.5, 1.0);  // 2.8 m from where the figure-eight is at the jump
+    for (int stale = 0; stale < 2; ++stale) {
+        BodyFilter f;
+        std::mt19937_64 rng(21 + stale);
+        feed(f, 0, 401, rng);  // to 2.0 s
+        const int64_t t_jump = kT0 + 400 * kPeriodUs;
+        f.declare_reset();
+        const bool invalid_at_once = !f.predict(t_jump + 1000).valid && !f.check(t_jump + 1000) && f.reset_pending();
+        double max_speed = 0, max_speed_valid = 0;
+        int first_valid = -1, settle_frames_seen = 0;
+        bool settling_flag = true;
+        int k = 401;
+        if (stale) {  // the frame captured just before the jump, delivered after the declaration
+            const Truth s = figure_eight(seconds(kT0 + k * kPeriodUs));
+            check(f.update(noisy(kT0 + k * kPeriodUs, s.p, rng)) == Verdict::accepted, "stale frame initialises");
+            max_speed = std::max(max_speed, f.current().velocity_m_s.norm());
+            ++k;
+        }
+        const int k_spawn = k;
+        for (; k < k_spawn + 200; ++k) {  // held at the spawn (the supervisor's settle time) for 1 s
+            const int64_t utime = kT0 + k * kPeriodUs;
+            check(f.update(noisy(utime, spawn, rng)) == Verdict::accepted, "frame at the spawn accepted");
+            const Estimate e = f.current();
+            max_speed = std::max(max_speed, e.velocity_m_s.norm());
+            const Estimate mid = f.predict(utime + kPeriodUs / 2);  // what a coasting publication would say
+            max_speed = std::max(max_speed, mid.velocity_m_s.norm());
+            if (e.valid) max_speed_valid = std::max(max_speed_valid, e.velocity_m_s.norm());
+            if (e.valid && first_valid < 0) first_valid = k - k_spawn;
+            if (!e.valid) {
+                ++settle_frames_seen;
+                settling_flag = settling_flag && e.settling;
+            }
+        }
+        const Estimate e = f.current();
+        const nc_est::Counters &c = f.counters();
+        std::printf("measured declared_reset%s jump_m=%.2f max_speed_m_s=%.3f max_valid_speed_m_s=%.3f "
+                    "invalid_frames=%d first_valid_frame=%d settle_restarts=%lld resets=%lld gated=%lld\n",
+                    stale ? "_stale_frame" : "", (spawn - figure_eight(seconds(t_jump)).p).norm(), max_speed,
+                    max_speed_valid, settle_frames_seen, first_valid, static_cast<long long>(c.settle_restarts),
+                    static_cast<long long>(c.resets), static_cast<long long>(c.gated));
+        check(invalid_at_once, "invalid as soon as the reset is declared");
+        check(max_speed < kSpeedMargin, "no velocity spike after a declared jump (held at the spawn: truth 0)");
+        check(settling_flag, "invalid frames after the reset are flagged settling");
+        check(first_valid == f.config().settle_frames - 1, "valid from the settle_frames-th frame at the spawn");
+        check(settle_frames_seen == f.config().settle_frames - 1, "invalid for the settling frames only");
+        check(c.resets == 1 && c.gated == 0 && c.reacquisitions == 0, "one reset, nothing gated");
+        check(c.settle_restarts == stale, "a stale frame before the jump restarts the settling once");
+        check(e.valid && (e.position_m - spawn).norm() < 2e-3 && e.velocity_m_s.norm() < kSpeedMargin,
+              "tracking at the spawn");
+    }
+    // The old behaviour: no gate, no reset. The filter fuses the jump as a measurement.
+    Config open;
+    open.gate_d2 = std::numeric_limits<double>::infinity();
+    BodyFilter g(open);
+    std::mt19937_64 rng(21);
+    feed(g, 0, 401, rng);
+    double max_speed = 0;
+    for (int k = 401; k < 420; ++k) {
+        g.update(noisy(kT0 + k * kPeriodUs, spawn, rng));
+        if (g.current().valid) max_speed = std::max(max_speed, g.current().velocity_m_s.norm());
+    }
+    std::printf("measured declared_reset_without_gate_or_reset max_valid_speed_m_s=%.1f\n", max_speed);
+    check(max_speed > 100.0, "without the gate and the reset the jump gives a velocity spike (the bug)");
+}
+
+// An undeclared jump of 2 m (a swapped rigid body, a real jump nobody declared) mid-flight: the frames after it are
+// gated (the estimate coasts on the old track, valid within the coasting timeout, never moving towards the jump),
+// the reacquire_frames-th consecutive one re-initialises the filter on them, invalid while it settles, then it
+// tracks the new track. Never a velocity above the truth's plus the margin.
+void test_undeclared_jump() {
+    BodyFilter f;
+    const Config &cfg = f.config();
+    std::mt19937_64 rng(31);
+    feed(f, 0, 401, rng);
+    const Eigen::Vector3d offset(2.0, 0.0, 0.0);
+    std::vector<Verdict> verdicts;
+    double max_speed = 0, max_coast_error = 0;
+    int invalid_frames = 0, first_valid = -1;
+    bool coasting_valid = true;
+    for (int k = 401; k < 600; ++k) {
+        const int64_t utime = kT0 + k * kPeriodUs;
+        const Truth s = figure_eight(seconds(utime));
+        const Verdict v = f.update(noisy(utime, s.p + offset, rng));
+        verdicts.push_back(v);
+        const Estimate e = v == Verdict::accepted ? f.current() : f.predict(utime);
+        max_speed = std::max(max_speed, e.velocity_m_s.norm());
+        if (v == Verdict::gated) {
+            coasting_valid = coasting_valid && e.valid;
+            max_coast_error = std::max(max_coast_error, (e.position_m - s.p).norm());  // still the old track
+        } else if (!e.valid) {
+            ++invalid_frames;
+            check(e.settling, "re-acquired estimate flagged settling");
+        } else if (first_valid < 0) {
+            first_valid = k - 401;
+        }
+    }
+    const int K = cfg.reacquire_frames;
+    int gated_verdicts = 0;
+    for (int i = 0; i < K - 1; ++i) gated_verdicts += verdicts[static_cast<std::size_t>(i)] == Verdict::gated;
+    const nc_est::Counters &c = f.counters();
+    const Estimate e = f.current();
+    const Truth s = figure_eight(seconds(kT0 + 599 * kPeriodUs));
+    std::printf("measured undeclared_jump gated=%lld reacquisitions=%lld invalid_frames=%d first_valid_frame=%d "
+                "max_speed_m_s=%.3f max_coast_error_mm=%.3f final_position_error_mm=%.3f\n",
+                static_cast<long long>(c.gated), static_cast<long long>(c.reacquisitions), invalid_frames, first_valid,
+                max_speed, 1e3 * max_coast_error, 1e3 * (e.position_m - s.p - offset).norm());
+    check(gated_verdicts == K - 1 && verdicts[static_cast<std::size_t>(K - 1)] == Verdict::accepted,
+          "K-1 frames gated, the K-th re-acquires");
+    check(c.gated == K && c.reacquisitions == 1 && c.initialisations == 1, "counted: K gated, one re-acquisition");
+    check(coasting_valid && max_coast_error < 5e-3, "while gated: coasting on the old track, valid");
+    check(invalid_frames == cfg.settle_frames - 1 && first_valid == K - 1 + cfg.settle_frames - 1,
+          "invalid while it settles after the re-acquisition, then valid");
+    check(max_speed < kFigureEightMaxSpeed + kSpeedMargin, "no velocity spike through an undeclared jump");
+    check(e.valid && (e.position_m - s.p - offset).norm() < 3e-3 && (e.velocity_m_s - s.v).norm() < 0.3,
+          "tracks the new position after the re-acquisition");
+}
+
+// A single glitch frame (5 cm, and 1 m) is gated and changes nothing: the estimate and every later one are
+// bit-identical to those of a filter that never saw the frame. A burst of K-1 frames that agree (a brief swap), and
+// K frames that do not agree with each other (scattered glitches), do not re-acquire.
+void test_outliers() {
+    for (const double size : {0.05, 1.0}) {
+        BodyFilter f, ref;
+        std::mt19937_64 rng(41), rng_ref(41);
+        feed(f, 0, 401, rng);
+        feed(ref, 0, 401, rng_ref);
+        const int64_t glitch = kT0 + 401 * kPeriodUs;
+        const Estimate before = f.current();
+        const Verdict v = f.update(frame_at(glitch, figure_eight(seconds(glitch)).p + Eigen::Vector3d(0, size, 0)));
+        const double d2 = f.predict(glitch).innovation_d2;
+        check(v == Verdict::gated, "glitch frame gated");
+        check(same_state(f.current(), before), "a gated frame leaves the estimate as it was");
+        std::normal_distribution<double> noise(0.0, 0.0005);
+        (void)noise(rng), (void)noise(rng), (void)noise(rng);  // the glitch frame's draws: keep the streams equal
+        (void)noise(rng_ref), (void)noise(rng_ref), (void)noise(rng_ref);
+        bool identical = true;
+        for (int k = 402; k < 600; ++k) {
+            const int64_t utime = kT0 + k * kPeriodUs;
+            const Truth s = figure_eight(seconds(utime));
+            const Eigen::Vector3d n(noise(rng), noise(rng), noise(rng));
+            (void)noise(rng_ref), (void)noise(rng_ref), (void)noise(rng_ref);
+            f.update(frame_at(utime, s.p + n));
+            ref.update(frame_at(utime, s.p + n));
+            identical = identical && same_state(f.current(), ref.current());
+        }
+        std::printf("measured glitch_%gm d2=%.3g gated=%lld identical_after=%d\n", size, d2,
+                    static_cast<long long>(f.counters().gated), identical ? 1 : 0);
+        check(identical, "the estimates after a gated glitch are those of a filter that never saw it");
+        check(f.counters().gated == 1 && f.counters().reacquisitions == 0 && f.counters().dropouts == 0,
+              "one gated frame, no re-acquisition, no dropout");
+    }
+    const int K = Config().reacquire_frames;
+    {  // a brief swap: K-1 frames 1 m away that agree with each other
+        BodyFilter f;
+        std::mt19937_64 rng(43);
+        feed(f, 0, 401, rng);
+        for (int k = 401; k < 401 + K - 1; ++k) {
+            const int64_t utime = kT0 + k * kPeriodUs;
+            check(f.update(noisy(utime, figure_eight(seconds(utime)).p + Eigen::Vector3d(1, 0, 0), rng)) ==
+                      Verdict::gated, "brief swap gated");
+        }
+        feed(f, 401 + K - 1, 600, rng);
+        const Estimate e = f.current();
+        check(f.counters().gated == K - 1 && f.counters().reacquisitions == 0 && e.valid &&
+                  (e.position_m - figure_eight(seconds(e.utime)).p).norm() < 3e-3,
+              "a swap shorter than K frames is ridden through");
+    }
+    {  // 3K scattered glitches (each 0.5-1.5 m off in a random direction): they never agree, no re-acquisition
+        BodyFilter f;
+        std::mt19937_64 rng(47);
+        std::uniform_real_distribution<double> u(-1.0, 1.0);
+        feed(f, 0, 401, rng);
+        int gated = 0;
+        for (int k = 401; k < 401 + 3 * K; ++k) {
+            const int64_t utime = kT0 + k * kPeriodUs;
+            const Eigen::Vector3d dir = Eigen::Vector3d(u(rng), u(rng), u(rng)).normalized();
+            gated += f.update(frame_at(utime, figure_eight(seconds(utime)).p + (1.0 + 0.5 * u(rng)) * dir)) ==
+                     Verdict::gated;
+        }
+        std::printf("measured scattered_glitches frames=%d gated=%d reacquisitions=%lld\n", 3 * K, gated,
+                    static_cast<long long>(f.counters().reacquisitions));
+        check(gated == 3 * K && f.counters().reacquisitions == 0, "glitches that disagree never re-acquire");
+        // 3K frames of 5 ms: past the coasting timeout when 3K > 20 frames, else the estimate coasted through.
+        feed(f, 401 + 3 * K, 700, rng);
+        check(f.current().valid, "tracking again after the glitches");
+    }
+}
+
+// Settling needs the covariance bound as well as settle_frames: with settle_frames = 1 the estimate is still invalid
+// until every axis' velocity std is within settle_velocity_std_factor of the steady state (the first frames after an
+// initialisation carry the 10 m/s prior; after one update it is 0.14 m/s against 0.063 m/s steady).
+void test_settling_covariance() {
+    Config cfg;
+    cfg.settle_frames = 1;
+    BodyFilter f(cfg);
+    std::mt19937_64 rng(51);
+    int first_valid = -1;
+    double std_at_valid = 0;
+    for (int k = 0; k < 20 && first_valid < 0; ++k) {
+        f.update(noisy(kT0 + k * kPeriodUs, Eigen::Vector3d(0, 0, 1), rng));
+        if (f.current().valid) {
+            first_valid = k + 1;
+            std_at_valid = std::sqrt(f.current().velocity_variance_m2_s2.maxCoeff());
+        }
+    }
+    std::printf("measured settling_covariance settle_frames=1 valid_at_frame=%d velocity_std_m_s=%.4f\n", first_valid,
+                std_at_valid);
+    check(first_valid > 2, "settling waits for the velocity covariance, not only for settle_frames");
+    check(std_at_valid > 0 && std_at_valid <= 2.0 * 0.0629 + 1e-4, "valid once the velocity std is within the bound");
+}
+
+// Normal flight: the vehicle's own truth from a session (flight_truth.bin, its timestamps with the vehicle process's
+// jitter) through 0.5 mm mocap noise. Frames gated, re-acquisitions and the largest fused d2 are reported; the same
+// without the timestamp term in the gate shows why it is there.
+void test_normal_flight(const char *path) {
+    std::ifstream in(path, std::ios::binary);
+    std::vector<uint8_t> bytes((std::istreambuf_iterator<char>(in)), std::istreambuf_iterator<char>());
+    check(in.good() || in.eof(), std::string("read ") + path);
+    const std::size_t n = bytes.size() / 16;
+    check(n > 1000 && bytes.size() % 16 == 0, "flight truth has whole 16-byte records");
+    for (const double jitter : {Config().timestamp_jitter_s, 0.0}) {
+        Config cfg;
+        cfg.timestamp_jitter_s = jitter;
+        BodyFilter f(cfg);
+        std::mt19937_64 rng(61);
+        std::vector<double> d2;
+        int64_t invalid_settled = 0;
+        for (std::size_t i = 0; i < n; ++i) {
+            uint32_t us = 0;
+            float p[3];
+            std::memcpy(&us, &bytes[16 * i], 4);  // little-endian, as every target here
+            std::memcpy(p, &bytes[16 * i + 4], 12);
+            const Verdict v = f.update(noisy(kT0 + us, Eigen::Vector3d(p[0], p[1], p[2]), rng));
+            if (v == Verdict::accepted && f.current().initialised && !f.current().settling) {
+                d2.push_back(f.current().innovation_d2);
+                invalid_settled += !f.current().valid;
+            }
+        }
+        const nc_est::Counters &c = f.counters();
+        std::sort(d2.begin(), d2.end());
+        double mean = 0;
+        for (const double x : d2) mean += x / static_cast<double>(d2.size());
+        std::printf("measured normal_flight%s frames=%zu episodes=%lld gated=%lld reacquisitions=%lld "
+                    "d2_mean=%.2f d2_p999=%.1f fused_d2_max=%.1f gate_d2=%.0f\n",
+                    jitter > 0 ? "" : "_without_timestamp_term", n, static_cast<long long>(c.initialisations),
+                    static_cast<long long>(c.gated), static_cast<long long>(c.reacquisitions), mean,
+                    d2[static_cast<std::size_t>(0.999 * static_cast<double>(d2.size() - 1))], c.fused_d2_max,
+                    cfg.gate_d2);
+        if (jitter > 0) {
+            check(c.gated <= static_cast<int64_t>(n / 1000) && c.reacquisitions == 0,
+                  "normal flight: at most 1 frame in 1000 gated, no re-acquisition");
+            check(invalid_settled == 0, "normal flight: settled estimates stay valid");
+        }
+    }
+}
+
 }  // namespace
 
-int main() {
+int main(int argc, char **argv) {
     test_decode();
     test_tracking();
     test_body_rates();
@@ -401,6 +685,15 @@ int main() {
     test_long_dropout();
     test_rejections();
     test_extreme_timestamps();
+    test_declared_reset();
+    test_undeclared_jump();
+    test_outliers();
+    test_settling_covariance();
+    if (argc > 1) {
+        test_normal_flight(argv[1]);
+    } else {
+        std::printf("skipped normal_flight: no flight truth file given (nc_estimator_test FLIGHT_TRUTH)\n");
+    }
     std::printf("%d checks, %d failures\n", checks, failures);
     return failures == 0 ? 0 : 1;
 }
