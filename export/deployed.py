@@ -25,6 +25,7 @@ def is_export_dir(path: Path) -> bool:
 
 class ExportedPolicy:
     def __init__(self, directory: Path, role: str, params: Params, arena_name: str) -> None:
+        exporter.verify_export(directory)  # every file as exported, nothing missing or extra
         try:
             meta = json.loads((directory / "model.json").read_text())
         except (OSError, json.JSONDecodeError) as err:

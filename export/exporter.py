@@ -3,16 +3,28 @@
 DIR receives nc_model.h (every constant: weights as hex floats or integers, scales, shapes, the model
 fingerprint, the source config, self-test vectors, flash and RAM bytes), the policy kernel of the
 variant with its interface (copied from firmware/policy/, the one source of that code), model.json
-(the same numbers for the Python twin and `netcatch eval --pursuer DIR`) and calibration.json (where
-the int8 scales came from). The same checkpoint gives byte-identical files.
+(the same numbers for the Python twin and `netcatch eval --pursuer DIR`), calibration.json (where
+the int8 scales came from) and manifest.json (every other file with its sha256). The same checkpoint gives
+byte-identical files.
+
+DIR is written as a whole: the files go to a temporary sibling folder, which then replaces DIR in one rename, so
+a failure (a full disk) leaves DIR as it was. An existing DIR is replaced only when it is an export folder (or
+empty); a folder holding anything else needs --force, and a file at DIR is refused. Readers of an export
+(netcatch sil, eval, gs run / replay) check every file against the manifest.
 """
 
 from __future__ import annotations
 
 import argparse
+import ctypes
+import errno
 import hashlib
 import json
+import os
+import re
+import shutil
 import sys
+import tempfile
 import typing
 import zlib
 from dataclasses import dataclass
@@ -21,7 +33,7 @@ from pathlib import Path
 import numpy as np
 
 from netcatch import params as params_mod
-from netcatch.codegen import params_fingerprint, write_atomic
+from netcatch.codegen import params_fingerprint
 from netcatch.export import fixed_point
 
 REPO = Path(__file__).resolve().parents[1]
@@ -29,6 +41,11 @@ KERNEL_DIR = REPO / "firmware" / "policy"
 VARIANTS = ("float", "int8")
 SELFTEST_N = 8
 FLT_MIN = np.float32(1.17549435e-38)
+MANIFEST = "manifest.json"
+MANIFEST_FORMAT = "netcatch export manifest 1"
+# The files an export folder written before manifests held (a folder of only these is an export to replace).
+LEGACY_FILES = frozenset({"nc_model.h", "model.json", "calibration.json", "nc_policy.h", "nc_policy_float.c",
+                          "nc_policy_int8.c", "nc_crc32.c"})
 
 
 class ExportError(ValueError):
@@ -299,10 +316,169 @@ def _assemble(variant: str, actor: FloatActor, weights: list[np.ndarray], blobs:
     return Export(files, flash, ram, fingerprint)
 
 
+# ----------------------------------------------------------------------------------------------
+# The export folder: written as a whole, checked against its manifest when read
+# ----------------------------------------------------------------------------------------------
+
+
+def manifest_text(files: dict[str, str]) -> str:
+    """manifest.json of an export's files (name -> content): each file's sha256 of its UTF-8 bytes."""
+    digests = {name: hashlib.sha256(text.encode()).hexdigest() for name, text in sorted(files.items())}
+    return json.dumps({"format": MANIFEST_FORMAT, "files": digests}, indent=1, sort_keys=True) + "\n"
+
+
+def _is_legacy_export(names: set[str]) -> bool:
+    """A folder an older netcatch exported (no manifest): model.json and nc_model.h and only export files (or the
+    temporary files its per-file atomic writes could leave)."""
+    leftover = re.compile(r"^\.(" + "|".join(re.escape(n) for n in LEGACY_FILES) + r")\..*\.tmp$")
+    return {"model.json", "nc_model.h"} <= names and all(n in LEGACY_FILES or leftover.match(n) for n in names)
+
+
+def _export_folder_problem(directory: Path) -> str | None:
+    """None when `directory` is an export folder that may be replaced as a whole, else what else it holds."""
+    names = {p.name for p in directory.iterdir()}
+    if not names:
+        return None
+    def listing(items: typing.Iterable[str]) -> str:
+        items = sorted(items)
+        return ", ".join(items[:5]) + (f" and {len(items) - 5} more" if len(items) > 5 else "")
+
+    if MANIFEST in names:
+        try:
+            listed = set(json.loads((directory / MANIFEST).read_text())["files"])
+        except (OSError, ValueError, KeyError, TypeError):
+            return f"has an unreadable {MANIFEST}"
+        extra = names - listed - {MANIFEST}
+        return f"holds an export and files it did not write ({listing(extra)})" if extra else None
+    if _is_legacy_export(names):
+        return None
+    return f"is not an export folder: it holds {listing(names)}"
+
+
+def check_destination(out: Path, force: bool = False, checkpoint_path: Path | None = None) -> None:
+    """Refuse, before any work, an --out that cannot receive an export: a file (or anything not a folder), a
+    folder holding files that are not an export (unless force), a place that cannot be written."""
+    try:
+        _check_destination(out, force, checkpoint_path)
+    except OSError as err:
+        raise ExportError(f"--out {out}: cannot reach {err.filename or out} ({err.strerror or err})") from None
+
+
+def _check_destination(out: Path, force: bool, checkpoint_path: Path | None) -> None:
+    from netcatch.cli import OutputPathError, check_writable_folder
+
+    target = Path(os.path.abspath(out))
+    if os.path.lexists(out) and not out.is_dir():
+        raise ExportError(f"--out {out}: exists and is not a folder (an export is a folder; it is left alone)")
+    if target == target.parent:
+        raise ExportError(f"--out {out}: the root folder cannot be an export folder")
+    if out.is_dir():
+        problem = _export_folder_problem(out)
+        real = out.resolve()
+        if problem is not None and not force:
+            raise ExportError(f"--out {out}: {problem}; nothing was changed: choose another --out, or --force to "
+                              "replace the folder and everything in it")
+        if Path.cwd().resolve().is_relative_to(real) or (checkpoint_path is not None and
+                                                          checkpoint_path.resolve().is_relative_to(real)):
+            raise ExportError(f"--out {out}: holds the current folder or the checkpoint; it cannot be replaced")
+        target = real
+    try:
+        check_writable_folder(target.parent, out, "--out")
+    except OutputPathError as err:
+        raise ExportError(str(err)) from None
+
+
+def _rename_exchange(a: Path, b: Path) -> bool:
+    """Swap two paths in one step (Linux renameat2 RENAME_EXCHANGE); False where the system cannot."""
+    fn = getattr(ctypes.CDLL(None, use_errno=True), "renameat2", None)
+    if fn is None:
+        return False
+    at_fdcwd, rename_exchange = -100, 2
+    if fn(at_fdcwd, os.fsencode(a), at_fdcwd, os.fsencode(b), rename_exchange) == 0:
+        return True
+    err = ctypes.get_errno()
+    if err in (errno.EINVAL, errno.ENOSYS, errno.EOPNOTSUPP):
+        return False
+    raise OSError(err, os.strerror(err), str(b))
+
+
+def write_folder(out: Path, files: dict[str, str]) -> None:
+    """Write `files` (and their manifest) as the folder `out`, all or nothing: into a temporary sibling, then one
+    rename (an existing `out` swapped out in the same step and removed after). On any error `out` is unchanged and
+    the temporary folder is gone. The caller has checked the destination (check_destination)."""
+    target = out.resolve() if out.is_dir() else Path(os.path.abspath(out))
+    target.parent.mkdir(parents=True, exist_ok=True)
+    tmp = Path(tempfile.mkdtemp(prefix=f".{target.name}.", suffix=".export-tmp", dir=target.parent))
+    try:
+        os.chmod(tmp, 0o755)  # mkdtemp makes it 0700; an export is an ordinary folder
+        for name, text in sorted({**files, MANIFEST: manifest_text(files)}.items()):
+            with open(tmp / name, "w", encoding="utf-8") as fh:
+                fh.write(text)
+                fh.flush()
+                os.fsync(fh.fileno())
+        if not target.exists():
+            os.rename(tmp, target)
+        elif _rename_exchange(tmp, target):
+            shutil.rmtree(tmp)  # now the previous folder
+        else:
+            old = Path(tempfile.mkdtemp(prefix=f".{target.name}.", suffix=".export-old", dir=target.parent))
+            os.rename(target, old / "previous")  # without renameat2: a moment with no folder at `out`
+            try:
+                os.rename(tmp, target)
+            except OSError:
+                os.rename(old / "previous", target)
+                old.rmdir()
+                raise
+            shutil.rmtree(old)
+    except BaseException:
+        shutil.rmtree(tmp, ignore_errors=True)
+        raise
+
+
+def verify_export(directory: Path) -> dict[str, str]:
+    """Check an export folder against its manifest: every file listed is there with its sha256, and nothing else
+    is. Returns name -> sha256; raises ExportError naming the first problem."""
+    path = directory / MANIFEST
+    try:
+        manifest = json.loads(path.read_text(encoding="utf-8"))
+    except FileNotFoundError:
+        raise ExportError(f"{directory}: no {MANIFEST} (exported by an older netcatch, or not an export): run "
+                          "netcatch export again") from None
+    except (OSError, ValueError) as err:
+        raise ExportError(f"{path}: unreadable manifest ({err})") from None
+    files = manifest.get("files") if isinstance(manifest, dict) else None
+    if (not isinstance(files, dict) or manifest.get("format") != MANIFEST_FORMAT
+            or not all(isinstance(k, str) and isinstance(v, str) for k, v in files.items())):
+        raise ExportError(f"{path}: not a {MANIFEST_FORMAT!r} (a 'files' table of name -> sha256)")
+    if any(Path(name).name != name or name in ("", ".", "..", MANIFEST) for name in files):
+        raise ExportError(f"{path}: lists a name that is not a plain file name of the folder")
+    for required in ("model.json", "nc_model.h"):
+        if required not in files:
+            raise ExportError(f"{path}: does not list {required}")
+    present = {p.name for p in directory.iterdir()} - {MANIFEST}
+    missing, extra = sorted(set(files) - present), sorted(present - set(files))
+    if missing:
+        raise ExportError(f"{directory}: {', '.join(missing)} missing (listed in its {MANIFEST}): an incomplete "
+                          "export; run netcatch export again")
+    if extra:
+        raise ExportError(f"{directory}: holds {', '.join(extra)}, which its {MANIFEST} does not list: not one "
+                          "export as written (files of another export or added later)")
+    for name, digest in sorted(files.items()):
+        try:
+            actual = hashlib.sha256((directory / name).read_bytes()).hexdigest()
+        except OSError as err:
+            raise ExportError(f"{directory / name}: cannot read ({err.strerror or err})") from None
+        if actual != digest:
+            raise ExportError(f"{directory / name}: sha256 {actual[:16]} is not the {digest[:16]} its {MANIFEST} "
+                              "lists: changed since the export (or from another export)")
+    return files
+
+
 def export(checkpoint_path: Path, variant: str, out: Path, p: params_mod.Params, role: str = "pursuer",
-           calibration_episodes: int = 64, seed: int = 0, weight_rounding: str = "gptq") -> Export:
+           calibration_episodes: int = 64, seed: int = 0, weight_rounding: str = "gptq", force: bool = False) -> Export:
     if variant not in VARIANTS:
         raise ExportError(f"variant {variant!r} is not one of {VARIANTS}")
+    check_destination(out, force, checkpoint_path)
     actor = load_actor(checkpoint_path, role, p)
     arena = actor.source["arena"]
     obs, provenance = calibration_observations(checkpoint_path, role, p, arena, calibration_episodes, seed)
@@ -315,13 +491,17 @@ def export(checkpoint_path: Path, variant: str, out: Path, p: params_mod.Params,
         low, high = quadrotor.action_low_high(p)
         model = fixed_point.quantise(list(actor.kernels), list(actor.biases), obs, low, high, weight_rounding)
         result = build_int8(actor, p, model, selftest_obs, {**provenance, "weight_rounding": weight_rounding})
-    out.mkdir(parents=True, exist_ok=True)
-    for name, text in sorted(result.files.items()):
-        write_atomic(out / name, text)
+    check_destination(out, force, checkpoint_path)  # again: the folder may have changed during the work
+    try:
+        write_folder(out, result.files)
+    except OSError as err:
+        raise ExportError(f"writing the export to {out} failed ({err.strerror or err}); {out} is as it was"
+                          ) from None
     return result
 
 
 def _read_model_json(directory: Path, variant: str) -> dict[str, typing.Any]:
+    verify_export(directory)
     path = directory / "model.json"
     try:
         m = json.loads(path.read_text())
@@ -369,15 +549,20 @@ def main(argv: list[str] | None = None) -> int:
                         help="int8 weights: gptq (error-compensating, on the calibration set; default) or nearest "
                              "(each weight on its own, as TFLite's converter)")
     parser.add_argument("--params", type=Path, default=None, help="parameter file (default: params.toml)")
+    parser.add_argument("--force", action="store_true",
+                        help="replace --out even when it is a folder holding files that are not an export")
     args = parser.parse_args(argv)
+    if args.calibration_episodes < 1:
+        parser.error("--calibration-episodes must be positive")
     try:
+        check_destination(args.out, args.force, args.checkpoint)
         p = params_mod.load(args.params)
         result = export(args.checkpoint, args.variant, args.out, p, args.role, args.calibration_episodes,
-                        weight_rounding=args.weight_rounding)
+                        weight_rounding=args.weight_rounding, force=args.force)
     except (params_mod.ParamsError, ExportError) as err:
         print(f"netcatch export: error: {err}", file=sys.stderr)
         return 2
-    for name in sorted(result.files):
+    for name in sorted({*result.files, MANIFEST}):
         print(f"wrote {args.out / name}")
     print(f"{args.variant} policy {result.fingerprint}: flash {result.flash_bytes:,} bytes (constants), "
           f"RAM {result.ram_bytes:,} bytes (activations)")

@@ -12,15 +12,19 @@ from __future__ import annotations
 import argparse
 import itertools
 import json
+import mmap
+import re
+import struct
 import sys
 import typing
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 
 from netcatch import params as params_mod
 from netcatch.codegen import write_atomic
-from netcatch.groundstation import messages
+from netcatch.groundstation import landing, messages
 
 OUTCOMES = ("catch", "pursuer_crash", "evader_crash", "double_crash", "timeout", "aborted")
 EXPECTED_HZ = {"NC_MOCAP": 200.0, "NC_ESTIMATE": 200.0, "NC_VEHICLE_TRUTH": 200.0, "NC_EVADER": 100.0,
@@ -29,50 +33,213 @@ STATE_NAMES = ("px", "py", "pz", "vx", "vy", "vz", "qw", "qx", "qy", "qz")
 
 
 EVENT_HEADER_BYTES = 28  # an LCM log event: sync word (4), event number (8), timestamp (8), channel and data lengths
+LCM_SYNC = b"\xed\xa1\xda\x01"  # the sync word that starts every event (big-endian 0xEDA1DA01)
+MAX_CHANNEL_BYTES = 1000  # lcm's own limit on a channel name in a log
+HEADER = struct.Struct(">IqqII")
 
 
 class LogError(ValueError):
     """A log that cannot be analysed; the message names the problem."""
 
 
-def read_log(path: Path) -> tuple[dict[str, list[tuple[int, typing.Any]]], messages.Receiver, str]:
-    """Decoded messages per channel [(log utime, msg)], the receiver's counts, and a note when the log ends in a
-    truncated event (the events before it are kept)."""
-    import lcm
+@dataclass
+class LogIntegrity:
+    """What reading a log found besides whole events."""
 
+    events: int = 0
+    corrupt_stretches: list[dict[str, int]] = field(default_factory=list)  # offset, bytes, events_lost
+    truncated_bytes: int = 0  # a torn last event (lcm-logger stopped mid-write, or the file cut)
+    unknown_channel_events: int = 0
+    malformed_messages: int = 0  # whole events whose payload did not decode (per channel in the channel table)
+
+    @property
+    def corrupt_bytes(self) -> int:
+        return sum(c["bytes"] for c in self.corrupt_stretches)
+
+    @property
+    def events_lost(self) -> int:
+        return sum(c["events_lost"] for c in self.corrupt_stretches)
+
+    def as_dict(self) -> dict[str, typing.Any]:
+        return {"events": self.events, "corrupt_bytes": self.corrupt_bytes, "events_lost": self.events_lost,
+                "corrupt_stretches": self.corrupt_stretches, "truncated_bytes": self.truncated_bytes,
+                "unknown_channel_events": self.unknown_channel_events, "malformed_messages": self.malformed_messages}
+
+    def note(self) -> str:
+        parts = []
+        if self.corrupt_stretches:
+            first = self.corrupt_stretches[0]["offset"]
+            parts.append(f"{len(self.corrupt_stretches)} corrupt stretch(es) of the log skipped ({self.corrupt_bytes} "
+                         f"bytes from byte {first}, {self.events_lost} events lost); reading resumed at the next "
+                         "event's sync word and the rest was analysed")
+        if self.truncated_bytes:
+            parts.append(f"the log is truncated: {self.truncated_bytes} bytes after the last whole event were "
+                         "ignored; the events before them were analysed")
+        if self.unknown_channel_events:
+            parts.append(f"{self.unknown_channel_events} events on unknown channels ignored")
+        return "; ".join(parts)
+
+
+def _event_at(data: typing.Any, pos: int) -> tuple[int, int, str, int, int] | None:
+    """(event number, timestamp, channel, data offset, end) of a plausible event header at pos, or None."""
+    if pos + EVENT_HEADER_BYTES > len(data):
+        return None
+    sync, number, timestamp, channel_len, data_len = HEADER.unpack_from(data, pos)
+    if sync != 0xEDA1DA01 or not 0 < channel_len < MAX_CHANNEL_BYTES or data_len >= 1 << 31:
+        return None
+    start = pos + EVENT_HEADER_BYTES
+    try:
+        channel = bytes(data[start:start + channel_len]).decode("ascii")
+    except UnicodeDecodeError:
+        return None
+    if not channel.isprintable():
+        return None
+    return number, timestamp, channel, start + channel_len, start + channel_len + data_len
+
+
+def _next_event(data: typing.Any, start: int) -> int | None:
+    """The offset of the next sync word from `start` that begins a plausible event header."""
+    while (start := data.find(LCM_SYNC, start)) != -1:
+        if _event_at(data, start) is not None:
+            return start
+        start += 1
+    return None
+
+
+def scan_events(data: typing.Any, integrity: LogIntegrity) -> typing.Iterator[tuple[int, str, bytes]]:
+    """(timestamp, channel, payload) of every whole event in an LCM log's bytes. A stretch that is not a whole
+    event (overwritten bytes, a torn write) is skipped up to the next sync word that starts an event and recorded
+    in `integrity` (where, how long, and how many events it held, from the event numbers lcm-logger counts up);
+    a torn last event is recorded as truncation."""
+    size, pos = len(data), 0
+    expected: int | None = None  # the next event number
+    pending: dict[str, int] | None = None  # the stretch just skipped, until the next event says what it held
+    while pos < size:
+        event = _event_at(data, pos)
+        if event is not None and event[4] <= size:
+            end = event[4]
+            # Whole: it ends at the end of the log, where the next sync word begins, or before the next plausible
+            # event (then the damage starts where it ends).
+            whole = end == size or data[end:end + 4] == LCM_SYNC or (size - end < 4 and
+                                                                     LCM_SYNC.startswith(bytes(data[end:size])))
+            if not whole:
+                resume = _next_event(data, pos + 1)
+                whole = resume is None or resume >= end
+            if whole:
+                number, timestamp, channel, start, _ = event
+                if pending is not None:
+                    pending["events_lost"] = max(0, number - (expected or 0))
+                    pending = None
+                expected = number + 1
+                integrity.events += 1
+                yield timestamp, channel, bytes(data[start:end])
+                pos = end
+                continue
+        resume = _next_event(data, pos + 1)
+        tail = bytes(data[pos:pos + 4])
+        if resume is None and (tail == LCM_SYNC or (len(tail) < 4 and LCM_SYNC.startswith(tail))):
+            integrity.truncated_bytes = size - pos  # the last event, torn
+            return
+        pending = {"offset": pos, "bytes": (size if resume is None else resume) - pos, "events_lost": 0}
+        integrity.corrupt_stretches.append(pending)
+        if resume is None:
+            return
+        pos = resume
+
+
+def read_log_detail(path: Path) -> tuple[dict[str, list[tuple[int, typing.Any]]], messages.Receiver, LogIntegrity]:
+    """Decoded messages per channel [(log utime, msg)], the receiver's counts (malformed messages per channel), and
+    what reading found besides whole events (corrupt stretches skipped, a truncated end)."""
     if not path.is_file():
         raise LogError(f"{path}: no such log file")
-    try:
-        log = lcm.EventLog(str(path), "r")
-    except OSError as exc:
-        raise LogError(f"{path}: not an LCM log ({exc})") from exc
     receiver = messages.Receiver()
     by_channel: dict[str, list[tuple[int, typing.Any]]] = {}
-    note, unknown, end_of_last_event = "", 0, 0
+    integrity = LogIntegrity()
     try:
-        while True:
-            start = log.tell()
-            if (event := log.read_next_event()) is None:
-                break
-            # Where this event ends, from its own size (sync word, event number, timestamp, two lengths = 28 bytes):
-            # after the last whole event lcm's tell() can already stand past a few trailing bytes of a torn one.
-            end_of_last_event = start + EVENT_HEADER_BYTES + len(event.channel.encode()) + len(event.data)
-            if event.channel not in messages.CHANNELS:
-                unknown += event.channel != "LCM_SELF_TEST"  # udpm's own start-up probe
-                continue
-            msg = receiver.decode(event.channel, event.data)
-            if msg is not None:
-                by_channel.setdefault(event.channel, []).append((event.timestamp, msg))
-    except (OSError, ValueError) as exc:
-        note = f"the log ends in a damaged event ({exc}); the events before it were analysed"
-    if not note and end_of_last_event < log.size():
-        note = (f"the log is truncated: {log.size() - end_of_last_event} bytes after the last whole event were "
-                "ignored; the events before them were analysed")
+        with open(path, "rb") as fh:
+            if (size := fh.seek(0, 2)) == 0:
+                raise LogError(f"{path}: an empty file, not an LCM log")
+            with mmap.mmap(fh.fileno(), 0, access=mmap.ACCESS_READ) as data:
+                for timestamp, channel, payload in scan_events(data, integrity):
+                    if channel not in messages.CHANNELS:
+                        integrity.unknown_channel_events += channel != "LCM_SELF_TEST"  # udpm's start-up probe
+                        continue
+                    msg = receiver.decode(channel, payload)
+                    if msg is not None:
+                        by_channel.setdefault(channel, []).append((timestamp, msg))
+    except OSError as exc:
+        raise LogError(f"{path}: cannot read ({exc.strerror or exc})") from None
+    integrity.malformed_messages = sum(st.malformed for st in receiver.stats.values())
+    if integrity.events == 0:
+        raise LogError(f"{path}: not an LCM log (no whole event in its {size} bytes)")
     if not by_channel:
+        note = integrity.note()
         raise LogError(f"{path}: no netcatch messages in the log" + (f" ({note})" if note else ""))
-    if unknown:
-        note = (note + "; " if note else "") + f"{unknown} events on unknown channels ignored"
-    return by_channel, receiver, note
+    return by_channel, receiver, integrity
+
+
+def read_log(path: Path) -> tuple[dict[str, list[tuple[int, typing.Any]]], messages.Receiver, str]:
+    """Decoded messages per channel [(log utime, msg)], the receiver's counts, and a note when reading skipped
+    anything (corrupt stretches, a truncated end, unknown channels); everything else is kept."""
+    by_channel, receiver, integrity = read_log_detail(path)
+    return by_channel, receiver, integrity.note()
+
+
+def _spawn_fits(p: params_mod.Params, arena_name: str, pursuer: typing.Sequence[float],
+                evader: typing.Sequence[float]) -> bool:
+    """Whether spawns [x, y, z, yaw] lie where task.reset draws them in that arena (pursuer anywhere with the margin,
+    evader in its zone), to float32 rounding."""
+    a, margin, eps = p.arena(arena_name), p.task.pursuer_spawn_margin_m, 1e-4
+    half, zone_half = 0.5 * a.size_xy_m - margin, 0.5 * a.evader_zone_xy_m
+    zc, zh = 0.5 * a.height_m, 0.5 * a.evader_zone_height_m
+    return (abs(pursuer[0]) <= half + eps and abs(pursuer[1]) <= half + eps
+            and margin - eps <= pursuer[2] <= a.height_m - margin + eps
+            and abs(evader[0]) <= zone_half + eps and abs(evader[1]) <= zone_half + eps
+            and zc - zh - eps <= evader[2] <= zc + zh + eps)
+
+
+def log_arena(log: dict[str, list[tuple[int, typing.Any]]], p: params_mod.Params) -> tuple[str | None, str]:
+    """The arena a session log was flown in, and how that is known: the supervisor's session_start event where it
+    names the arena, else the episodes' spawns (only one arena's spawn volumes hold them all: the evader zones of
+    the two arenas do not overlap in height). (None, why) when the log does not tell."""
+    events = [ev for _, ev in log.get("NC_SUPERVISOR_EVENT", [])]
+    for ev in events:
+        if ev.kind == "session_start":
+            named = re.search(r"\barena\W{0,4}(" + "|".join(params_mod.ARENAS) + r")\b", ev.detail)
+            if named:
+                return named.group(1), "named by the supervisor's session_start event"
+    spawns = [(list(m.pursuer_spawn), list(m.evader_spawn)) for _, m in log.get("NC_EPISODE", [])]
+    if not spawns:
+        for ev in events:
+            if ev.kind == "reset":
+                try:
+                    detail = json.loads(ev.detail)
+                    spawns.append((list(detail["pursuer_spawn"]), list(detail["evader_spawn"])))
+                except (ValueError, KeyError, TypeError):
+                    continue
+    if not spawns:
+        return None, "the log holds no session_start naming the arena and no episode spawns"
+    fits = [name for name in params_mod.ARENAS if all(_spawn_fits(p, name, ps, es) for ps, es in spawns)]
+    if len(fits) == 1:
+        return fits[0], f"the spawns of its {len(spawns)} episode(s) lie in that arena's spawn volumes only"
+    if not fits:
+        return None, f"the spawns of its {len(spawns)} episode(s) fit neither arena's spawn volumes"
+    return None, f"the spawns of its {len(spawns)} episode(s) fit both arenas"
+
+
+def resolve_arena(log: dict[str, list[tuple[int, typing.Any]]], p: params_mod.Params, path: Path,
+                  arena: str | None) -> tuple[str, str]:
+    """The arena to analyse `log` in: the one it was flown in; `arena` (--arena) must agree with it. Returns the
+    arena and a note ("" when the log showed it)."""
+    flown, how = log_arena(log, p)
+    if flown is not None and arena is not None and arena != flown:
+        raise LogError(f"{path}: flown in the {flown} arena ({how}), not {arena}: drop --arena or pass "
+                       f"--arena {flown}")
+    if flown is not None:
+        return flown, ""
+    chosen = arena or "small"
+    return chosen, f"the arena is not known from the log ({how}); taken as {chosen}" + (
+        "" if arena else " (pass --arena if it was another)")
 
 
 def percentiles(values: typing.Sequence[float]) -> dict[str, float] | None:
@@ -97,6 +264,15 @@ def episodes_of(log: dict[str, list[tuple[int, typing.Any]]]) -> list[dict[str, 
     return [episodes[k] for k in sorted(episodes) if k >= 0]
 
 
+def seq_lost(seqs: list[int]) -> int:
+    """Messages missing from a publisher's sequence numbers in arrival order; a number not above the last one
+    starts a new run (a restarted process counts from 0 again)."""
+    lost = 0
+    for a, b in itertools.pairwise(seqs):
+        lost += b - a - 1 if b > a else 0
+    return lost
+
+
 def channel_stats(log: dict[str, list[tuple[int, typing.Any]]], receiver: messages.Receiver) -> dict[str, dict]:
     out = {}
     for channel in messages.CHANNELS:
@@ -110,7 +286,8 @@ def channel_stats(log: dict[str, list[tuple[int, typing.Any]]], receiver: messag
             per: dict[str, list[int]] = {}
             for _, m in items:
                 per.setdefault(m.process, []).append(m.seq)
-            entry["per_process"] = {name: {"messages": len(seqs), "lost": int(max(seqs) - min(seqs) + 1 - len(seqs))}
+            entry["per_process"] = {name: {"messages": len(seqs), "lost": seq_lost(seqs),
+                                           "restarts": sum(b <= a for a, b in itertools.pairwise(seqs))}
                                     for name, seqs in sorted(per.items())}
             entry["lost"] = sum(v["lost"] for v in entry["per_process"].values())
         else:
@@ -278,14 +455,18 @@ def fault_reactions(log: dict[str, list[tuple[int, typing.Any]]], injected: list
     return out
 
 
-def analyse_session(out: Path, params: params_mod.Params, arena: str, render: bool = True,
+def analyse_session(out: Path, params: params_mod.Params, arena: str | None, render: bool = True,
                     log_path: Path | None = None) -> dict[str, typing.Any]:
+    """Analyse a session log into `out`. `arena` None: the arena the log shows; given, it must agree (LogError)."""
     log_path = log_path or out / "session.lcmlog"
-    log, receiver, note = read_log(log_path)
+    log, receiver, integrity = read_log_detail(log_path)
+    arena, arena_note = resolve_arena(log, params, log_path, arena)
+    note = "; ".join(n for n in (integrity.note(), arena_note) if n)
     episodes = episodes_of(log)
     processes_file = log_path.parent / "processes" / "processes.json"
     processes = json.loads(processes_file.read_text()) if processes_file.exists() else None
-    summary: dict[str, typing.Any] = {"log": str(log_path), "arena": arena, "note": note}
+    summary: dict[str, typing.Any] = {"log": str(log_path), "arena": arena, "note": note,
+                                      "log_integrity": integrity.as_dict()}
     finished = [e for e in episodes if "outcome" in e]
     summary["episodes"] = [{k: e[k] for k in ("episode", "outcome", "time_s", "detail", "spawns") if k in e}
                            for e in episodes]
@@ -297,6 +478,9 @@ def analyse_session(out: Path, params: params_mod.Params, arena: str, render: bo
     summary["processes"] = processes
     summary["rmse"] = airframe_rmse(params, log)
     summary["faults"] = fault_reactions(log, (processes or {}).get("injected", []), params.firmware.control_period_s)
+    summary["landings"] = landing.landings(log, (processes or {}).get("injected", []),
+                                           0.5 * params.arena(arena).size_xy_m)
+    summary["deaths"] = (processes or {}).get("deaths", [])
     events = [{"utime": ev.utime, "episode": ev.episode, "kind": ev.kind, "detail": ev.detail[:200]}
               for _, ev in log.get("NC_SUPERVISOR_EVENT", []) if ev.kind not in ("reset",)]
     summary["events"] = events
@@ -367,6 +551,23 @@ def report(s: dict[str, typing.Any]) -> str:
             lines.append(f"- {f['fault']} at {f['at_episode_time_s']} s of episode {f['episode']}: " +
                          ", ".join(f"{k} {v}" for k, v in f.items() if k not in ("fault", "episode",
                                                                                  "at_episode_time_s")))
+    if s.get("deaths"):
+        lines += ["", "## Processes that died", ""]
+        lines += [f"- {d['name']} (exit {d['exit_code']}) in episode {d['episode']}: "
+                  + ("restarted" if d["restarted"] else "not restarted: the session ended after the landing")
+                  for d in s["deaths"]]
+    if s.get("landings"):
+        lines += ["", "## Failsafe landings (from the vehicle's true state)", "",
+                  f"Goal: tilt below {landing.LEVEL_TILT_DEG:.0f} deg within {landing.LEVEL_WITHIN_S} s, touchdown at "
+                  f"<= {landing.TOUCHDOWN_MAX_M_S} m/s, motors off only on the ground.", "",
+                  "| episode | cause | board | height m | tilt deg | level after s | max tilt after 0.5 s | "
+                  "touchdown m/s (vertical) | drift m | left the arena | motors off in air | ok |",
+                  "|---|---|---|---:|---:|---:|---:|---:|---:|---|---|---|"]
+        for f in s["landings"]:
+            lines.append(f"| {f['episode']} | {f['fault'] or '-'} | {f['reason']} | {f['start_height_m']} | "
+                         f"{f['start_tilt_deg']} | {f['level_after_s']} | {f['max_tilt_after_0_5_s_deg']} | "
+                         f"{f.get('touchdown_vertical_m_s', 'none')} | {f.get('drift_m', '-')} | "
+                         f"{f.get('left_arena', '-')} | {f['motors_off_in_air']} | {f['ok']} |")
     r = s["rmse"]
     if r.get("samples"):
         lines += ["", "## Next-state RMSE of the airframe against the nominal model (10 ms)", "",
@@ -396,19 +597,24 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("log", type=Path, help="an LCM log of a session (session.lcmlog)")
     ap.add_argument("--out", type=Path, default=None, help="folder for summary, report, CSVs, PNGs (default: the "
                                                           "log's folder)")
-    ap.add_argument("--arena", default="small", choices=("small", "large"))
+    ap.add_argument("--arena", default=None, choices=params_mod.ARENAS,
+                    help="the arena the log was flown in (default: the one the log shows; a mismatch is refused)")
     ap.add_argument("--params", default=None)
     ap.add_argument("--no-render", action="store_true")
     args = ap.parse_args(argv)
     out = args.out or args.log.parent
     try:
         params = params_mod.load(args.params)
+        if out.exists() and not out.is_dir():
+            raise LogError(f"--out {out}: is a file, not a folder")
         out.mkdir(parents=True, exist_ok=True)
         summary = analyse_session(out, params, args.arena, render=not args.no_render, log_path=args.log)
     except (LogError, params_mod.ParamsError, OSError) as exc:
         print(f"netcatch gs analyse: {exc}", file=sys.stderr)
         return 1
     print(console_summary(summary))
+    if summary["note"]:
+        print(f"note: {summary['note']}")
     r = summary["rmse"]
     if r.get("samples"):
         print("next-state RMSE (paper's real flights in brackets): " + ", ".join(

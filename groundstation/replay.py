@@ -16,6 +16,7 @@ from pathlib import Path
 
 import numpy as np
 
+from netcatch import params as params_mod
 from netcatch.codegen import write_atomic
 from netcatch.groundstation import analyse
 from netcatch.groundstation import supervisor_states as ss
@@ -35,19 +36,25 @@ def command_raw(db: typing.Any, command: typing.Sequence[float], motors: bool) -
     return tuple(int(values[k]) for k in ("THRUST", "WX", "WY", "WZ", "MOTORS_ENABLED"))
 
 
-def replay(log_path: Path, pursuer_dir: Path) -> dict[str, typing.Any]:
+def replay(log_path: Path, pursuer_dir: Path | None, arena: str | None = None,
+           params: params_mod.Params | None = None) -> dict[str, typing.Any]:
+    """Replay the log through `pursuer_dir` (None: the shipped float export of the log's arena). The arena is the one
+    the log was flown in; `arena` (--arena) and the export's arena must agree with it."""
+    from netcatch.export import exporter
     from netcatch.sim_c import sil
 
     log, _, note = analyse.read_log(log_path)
     steps = [m for _, m in log.get("NC_POLICY_IO", []) if m.input_utime and m.mode == ss.FC_ACTIVE]
     if not steps:
         raise analyse.LogError(f"{log_path}: no active flight-computer steps with an input state in the log")
-    model = pursuer_dir / "model.json"
-    arena = json.loads(model.read_text())["source"]["arena"] if model.exists() else "small"
+    arena, arena_note = analyse.resolve_arena(log, params or params_mod.load(None), log_path, arena)
+    note = "; ".join(n for n in (note, arena_note) if n)
+    if pursuer_dir is None:
+        pursuer_dir = REPO / "build" / "export" / exporter.shipped_export_folder(arena, "float")
     try:
-        sil.check_export(pursuer_dir, "pursuer", arena)
+        sil.check_export(pursuer_dir, "pursuer", arena)  # a pursuer of another arena is refused here
     except sil.SilError as exc:
-        raise ValueError(str(exc)) from exc
+        raise ValueError(f"--pursuer: {exc} (the log was flown in the {arena} arena)") from exc
     lib = sil.library(pursuer_dir)
     dbl = ctypes.POINTER(ctypes.c_double)
     lib.nc_sil_replay_step.argtypes = [ctypes.c_int, dbl, dbl, ctypes.POINTER(ctypes.c_int)]
@@ -66,25 +73,31 @@ def replay(log_path: Path, pursuer_dir: Path) -> dict[str, typing.Any]:
             differing.append({"step": k, "utime": m.utime, "recorded_raw": recorded, "replayed_raw": replayed,
                               "recorded": [round(x, 4) for x in m.command],
                               "replayed": [round(float(x), 4) for x in command], "mode": mode})
-    return {"log": str(log_path), "pursuer": str(pursuer_dir), "fingerprint": lib.nc_sil_policy_fingerprint().decode(),
+    return {"log": str(log_path), "arena": arena, "pursuer": str(pursuer_dir),
+            "fingerprint": lib.nc_sil_policy_fingerprint().decode(),
             "steps": len(steps), "differing_steps": len(differing), "differences": differing, "note": note}
 
 
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="netcatch gs replay", description=__doc__)
     ap.add_argument("log", type=Path)
-    ap.add_argument("--pursuer", type=Path, default=REPO / "build" / "export" / "float",
-                    help="the export folder to replay through (default: the shipped float policy)")
+    ap.add_argument("--pursuer", type=Path, default=None,
+                    help="the export folder to replay through (default: the shipped float policy of the log's arena)")
+    ap.add_argument("--arena", default=None, choices=params_mod.ARENAS,
+                    help="the arena the log was flown in (default: the one the log shows; a mismatch is refused)")
+    ap.add_argument("--params", default=None, help="parameter file (default: params.toml)")
     ap.add_argument("--json", type=Path, default=None, help="write the result here")
     ap.add_argument("--show", type=int, default=10, help="differing steps to print (default 10)")
     args = ap.parse_args(argv)
     try:
-        result = replay(args.log, args.pursuer)
+        result = replay(args.log, args.pursuer, args.arena, params_mod.load(args.params))
     except (analyse.LogError, ValueError, OSError) as exc:
         print(f"netcatch gs replay: {exc}", file=sys.stderr)
         return 1
-    print(f"replayed {result['steps']} active steps of {args.log} through {args.pursuer} "
-          f"(policy {result['fingerprint']}): {result['differing_steps']} differ")
+    print(f"replayed {result['steps']} active steps of {args.log} ({result['arena']} arena) through "
+          f"{result['pursuer']} (policy {result['fingerprint']}): {result['differing_steps']} differ")
+    if result["note"]:
+        print(f"note: {result['note']}")
     for d in result["differences"][: args.show]:
         print(f"  step {d['step']}: recorded {d['recorded']} replayed {d['replayed']}")
     if args.json:

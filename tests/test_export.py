@@ -8,9 +8,13 @@ from __future__ import annotations
 
 import functools
 import json
+import os
 import re
 import shutil
 import subprocess
+import tempfile
+import typing
+from pathlib import Path
 
 import jax
 import jax.numpy as jnp
@@ -331,3 +335,173 @@ def test_gptq_export_tracks_the_float_policy_closer_than_nearest_rounding(params
         command = fixed_point.forward(model, fixed_point.obs_to_q16(held_out)) / fixed_point.Q16
         rms[rounding] = np.sqrt(np.mean(((command - reference) / (high - low)) ** 2, axis=0))
     assert np.all(rms["gptq"] < rms["nearest"]), rms
+
+
+# ----------------------------------------------------------------------------------------------
+# The export folder as a whole: written atomically, refused destinations, checked against its manifest
+# ----------------------------------------------------------------------------------------------
+
+
+@pytest.fixture(scope="module")
+def small_exports(params, tmp_path_factory) -> dict[str, Path]:
+    """The shipped pursuer exported both ways (4 calibration episodes: quick, and a real export all the same)."""
+    base = tmp_path_factory.mktemp("exports")
+    for variant in VARIANTS:
+        exporter.export(POLICY, variant, base / variant, params, calibration_episodes=4)
+    return {v: base / v for v in VARIANTS}
+
+
+def test_re_export_replaces_the_whole_folder(small_exports, params, tmp_path):
+    """A float export into an int8 export folder leaves the float export and nothing of the int8 one (no
+    calibration.json, no nc_policy_int8.c), listed in full by its manifest, and no temporary folder beside it."""
+    out = tmp_path / "out"
+    shutil.copytree(small_exports["int8"], out)
+    exporter.export(POLICY, "float", out, params, calibration_episodes=4)
+    names = sorted(p.name for p in out.iterdir())
+    assert names == sorted(p.name for p in small_exports["float"].iterdir())
+    assert "calibration.json" not in names and "nc_policy_int8.c" not in names
+    for name in names:
+        assert (out / name).read_bytes() == (small_exports["float"] / name).read_bytes(), name
+    assert set(exporter.verify_export(out)) == set(names) - {exporter.MANIFEST}
+    assert [p.name for p in tmp_path.iterdir()] == ["out"]
+
+
+def test_export_refuses_a_destination_before_any_work(small_exports, tmp_path):
+    """--out a file, a folder holding other things, or inside a file: refused with a message before the checkpoint is
+    even read (the checkpoint here does not exist), and nothing is touched. --force replaces a non-export folder;
+    an export folder, and one written before manifests, are replaced without it (the Makefile re-exports so)."""
+    def export_cli(out: Path, *extra: str, checkpoint: Path = tmp_path / "absent.ckpt") -> subprocess.CompletedProcess:
+        return subprocess.run([*NETCATCH, "export", "--checkpoint", str(checkpoint), "--variant", "int8", "--out",
+                               str(out), "--calibration-episodes", "2", *extra], capture_output=True, text=True,
+                              timeout=300)
+
+    a_file = tmp_path / "model.bin"
+    a_file.write_bytes(b"precious")
+    result = export_cli(a_file)
+    assert result.returncode == 2 and "Traceback" not in result.stderr
+    assert f"--out {a_file}: exists and is not a folder (an export is a folder; it is left alone)" in result.stderr
+    assert a_file.read_bytes() == b"precious"
+    result = export_cli(a_file / "sub")
+    assert result.returncode == 2 and f"{a_file} is a file, not a folder" in result.stderr
+    mine = tmp_path / "mine"
+    mine.mkdir()
+    (mine / "notes.txt").write_text("keep me")
+    result = export_cli(mine)
+    assert result.returncode == 2 and "Traceback" not in result.stderr
+    assert (f"--out {mine}: is not an export folder: it holds notes.txt; nothing was changed: choose another --out, "
+            "or --force to replace the folder and everything in it") in result.stderr
+    assert (mine / "notes.txt").read_text() == "keep me"
+    mixed = tmp_path / "mixed"
+    shutil.copytree(small_exports["int8"], mixed)
+    (mixed / "notes.txt").write_text("keep me too")
+    result = export_cli(mixed)
+    assert result.returncode == 2 and "holds an export and files it did not write (notes.txt)" in result.stderr
+    legacy = tmp_path / "legacy"
+    shutil.copytree(small_exports["float"], legacy)
+    (legacy / exporter.MANIFEST).unlink()
+    for folder in (small_exports["float"], legacy, tmp_path / "new" / "deeper"):
+        exporter.check_destination(folder)  # replaced (or created) without --force
+    with pytest.raises(exporter.ExportError, match="not an export folder"):
+        exporter.check_destination(mine)
+    result = export_cli(mine, "--force", checkpoint=POLICY)
+    assert result.returncode == 0, result.stderr
+    assert not (mine / "notes.txt").exists() and "nc_policy_int8.c" in {p.name for p in mine.iterdir()}
+    exporter.verify_export(mine)
+
+
+def test_export_refuses_a_read_only_parent(tmp_path):
+    base = Path(tempfile.mkdtemp(prefix="netcatch-read-only-"))  # pytest's tmp folders are root's alone
+    try:
+        base.chmod(0o755)
+        locked = base / "locked"
+        locked.mkdir(mode=0o555)
+        locked.chmod(0o555)
+        home = base / "home"
+        home.mkdir(mode=0o777)
+        home.chmod(0o777)
+        who = ["setpriv", "--reuid=65534", "--regid=65534", "--clear-groups"] if os.geteuid() == 0 else []
+        result = subprocess.run([*who, *NETCATCH, "export", "--checkpoint", str(POLICY), "--variant", "float", "--out",
+                                 str(locked / "export")], capture_output=True, text=True, timeout=300, cwd=REPO,
+                                env={**os.environ, "HOME": str(home)})
+        assert result.returncode == 2 and "Traceback" not in result.stderr, result.stderr
+        assert (f"--out {locked / 'export'}: cannot write in {locked} (no write permission, or a read-only file "
+                "system)") in result.stderr
+        assert list(locked.iterdir()) == []
+    finally:
+        shutil.rmtree(base)
+
+
+def test_check_export_verifies_every_file_against_the_manifest(small_exports, params, tmp_path):
+    """What sil, eval, gs run and replay use: a folder mixing two exports (model.json of one, nc_model.h of the
+    other: the firmware would build and self-test it), a missing or extra file, an edited file, no manifest: each
+    refused with a message naming the file."""
+    from netcatch.sim_c import sil
+    from netcatch.training import policies
+
+    good = small_exports["int8"]
+    sil.check_export(good, "pursuer", "small")
+
+    def broken(name: str, change: typing.Callable[[Path], None]) -> Path:
+        folder = tmp_path / name
+        shutil.copytree(good, folder)
+        change(folder)
+        return folder
+
+    other = small_exports["float"]
+    cases = {
+        "header_of_another": (lambda d: shutil.copy(other / "nc_model.h", d / "nc_model.h"),
+                              r"nc_model\.h: sha256 [0-9a-f]{16} is not the [0-9a-f]{16} its manifest\.json lists"),
+        "model_of_another": (lambda d: shutil.copy(other / "model.json", d / "model.json"),
+                             r"model\.json: sha256 .* changed since the export"),
+        "extra": (lambda d: shutil.copy(other / "nc_policy_float.c", d / "nc_policy_float.c"),
+                  r"holds nc_policy_float\.c, which its manifest\.json does not list"),
+        "missing": (lambda d: (d / "calibration.json").unlink(),
+                    r"calibration\.json missing \(listed in its manifest\.json\): an incomplete export"),
+        "edited": (lambda d: (d / "nc_policy.h").write_text((d / "nc_policy.h").read_text() + "\n"),
+                   r"nc_policy\.h: sha256"),
+        "no_manifest": (lambda d: (d / exporter.MANIFEST).unlink(),
+                        r"no manifest\.json \(exported by an older netcatch, or not an export\): run netcatch export"),
+        "bad_manifest": (lambda d: (d / exporter.MANIFEST).write_text('{"files": {"../x": "0"}}'),
+                         r"manifest\.json: not a 'netcatch export manifest 1'"),
+    }
+    for name, (change, message) in cases.items():
+        folder = broken(name, change)
+        with pytest.raises(sil.SilError, match=message):
+            sil.check_export(folder, "pursuer", "small")
+        with pytest.raises(policies.PolicyLoadError, match=message):  # netcatch eval --pursuer DIR
+            policies.load_policy(str(folder), "pursuer", params, "small")
+    result = subprocess.run([*NETCATCH, "sil", "--pursuer", str(tmp_path / "header_of_another"), "--episodes", "1"],
+                            capture_output=True, text=True, timeout=300, cwd=REPO)
+    assert result.returncode == 2 and "Traceback" not in result.stderr and "nc_model.h: sha256" in result.stderr
+
+
+@pytest.mark.skipif(os.geteuid() != 0 or shutil.which("unshare") is None, reason="needs root to mount a small tmpfs")
+def test_a_full_disk_during_re_export_leaves_the_previous_export(small_exports, tmp_path):
+    """The large arena's int8 pursuer exported into a folder holding the small one, on a file system with room for
+    only one of them: the export fails with a message, the folder still holds the small export byte for byte (and
+    passes check_export), and no temporary folder is left."""
+    disk, after = tmp_path / "disk", tmp_path / "after"
+    disk.mkdir()
+    script = f"""
+set -e
+mount -t tmpfs -o size=300k tmpfs {disk}
+cp -a {small_exports['int8']} {disk}/out
+set +e
+{' '.join(NETCATCH)} export --checkpoint {REPO / 'policies' / 'large.ckpt'} --variant int8 --out {disk}/out \
+    --calibration-episodes 4
+echo "export exit $?"
+ls -A {disk} > {tmp_path}/listing
+cp -a {disk}/out {after}
+"""
+    result = subprocess.run(["unshare", "-m", "--propagation", "private", "bash", "-c", script], capture_output=True,
+                            text=True, timeout=600, cwd=REPO)
+    assert "export exit 2" in result.stdout, result.stdout + result.stderr
+    assert "Traceback" not in result.stderr and "No space left on device" in result.stderr, result.stderr
+    assert f"{disk}/out is as it was" in result.stderr
+    assert (tmp_path / "listing").read_text().split() == ["out"]
+    assert sorted(p.name for p in after.iterdir()) == sorted(p.name for p in small_exports["int8"].iterdir())
+    for path in small_exports["int8"].iterdir():
+        assert (after / path.name).read_bytes() == path.read_bytes(), path.name
+    from netcatch.sim_c import sil
+
+    sil.check_export(after, "pursuer", "small")

@@ -81,6 +81,55 @@ def test_bad_values_are_rejected(section, key, value, message):
         params_mod.from_dict(data)
 
 
+@pytest.mark.parametrize(
+    ("section", "key", "value", "message"),
+    [
+        ("vehicle", "mass_kg", 1e300, r"'vehicle\.mass_kg' = 1e\+300 kg is outside the physically plausible range"),
+        ("vehicle", "mass_kg", 1e-6, r"'vehicle\.mass_kg' = 1e-06 kg is outside"),
+        # 14 N of rotors against 5 kg: thrust-to-weight 0.29
+        ("vehicle", "mass_kg", 5.0, r"thrust-to-weight 0\.285 is below 1\.2"),
+        # just under 1.2: 4 x 0.55 N / (0.2 kg x g) = 1.12
+        ("motor", "thrust_max_per_rotor_n", 0.55, r"thrust-to-weight 1\.12 is below 1\.2"),
+        # the ceiling unreachable: k_f W_max^2 = 2e-7 x 1000^2 = 0.2 N per rotor, T/W 0.41
+        ("motor", "speed_max_rad_s", 1000.0, r"thrust-to-weight 0\.408 .*k_f \* speed_max\^2"),
+        ("groundstation", "mocap_dropout_probability", 2.0, "is not a probability"),
+        ("vehicle", "inertia_diag_kg_m2", [1e-4, 1e-4, 5e-4], "triangle inequality"),
+        ("vehicle", "inertia_diag_kg_m2", [1e-4, 1e-4, 1e6], r"inertia_diag_kg_m2\[2\]' = 1e\+06 kg m\^2 is outside"),
+        ("vehicle", "air_density_kg_m3", 1000.0, r"air_density_kg_m3' = 1000 kg/m\^3"),
+        ("sim", "gravity_m_s2", 981.0, r"'sim\.gravity_m_s2' = 981"),
+        ("delay", "command_delay_s", 0.0195, r"not a whole number of 'sim\.dt_inner_s'"),
+        ("arena_small", "evader_zone_xy_m", 9.0, "evader zone .* does not fit in the arena"),
+        ("firmware", "position_limit_m", 20.0, "inside the large arena"),
+    ],
+)
+def test_physically_impossible_values_are_rejected(section, key, value, message):
+    data = raw()
+    data[section][key] = value
+    with pytest.raises(params_mod.ParamsError, match=message):
+        params_mod.from_dict(data)
+
+
+def test_sanity_bounds_leave_room_around_the_shipped_values():
+    """The shipped file passes, and so do values a real lab might set (a heavier 1 kg airframe with thrust to
+    weight 1.4, certain mocap dropout, a 0 ms delay): the bounds refuse the impossible, not the unusual."""
+    params_mod.from_dict(raw())
+    unusual = [("vehicle", "mass_kg", 1.0), ("groundstation", "mocap_dropout_probability", 1.0),
+               ("delay", "command_delay_s", 0.0), ("vehicle", "inertia_diag_kg_m2", [1e-3, 1e-3, 2e-3])]
+    for section, key, value in unusual:
+        data = raw()
+        data[section][key] = value
+        params_mod.from_dict(data)
+
+
+def test_params_check_refuses_an_impossible_file_with_a_message(tmp_path):
+    bad = tmp_path / "bad.toml"
+    bad.write_text((REPO / "params.toml").read_text().replace("mocap_dropout_probability = 0.0",
+                                                              "mocap_dropout_probability = 2.0"))
+    result = run_cli("params", "check", "--params", str(bad))
+    assert result.returncode == 2 and "Traceback" not in result.stderr
+    assert "'groundstation.mocap_dropout_probability' = 2 is not a probability" in result.stderr
+
+
 def test_broken_file_exits_nonzero_naming_the_problem(tmp_path):
     bad = tmp_path / "bad.toml"
     bad.write_text((REPO / "params.toml").read_text().replace("mass_kg", "mas_kg"))

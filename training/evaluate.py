@@ -239,23 +239,35 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
     if args.episodes < 1 or args.chunk < 1:
         parser.error("--episodes and --chunk must be positive")
+    from netcatch.cli import OutputPathError, check_output_file, check_writable_folder
     from netcatch.training import policies
 
     try:
+        # Where the results go is checked before the episodes run, so a wrong path costs nothing.
+        if args.json:
+            check_output_file(args.json, "--json")
+        if args.plot:
+            if args.plot.exists() and not args.plot.is_dir():
+                raise OutputPathError(f"--plot {args.plot}: is a file; give a folder for the PNGs")
+            check_writable_folder(args.plot, args.plot, "--plot")
         p = params_mod.load(args.params)
         metrics = evaluate(p, args.arena, args.pursuer, args.evader, args.episodes, args.seed, args.chunk,
                            show_progress=not args.quiet)
-    except (params_mod.ParamsError, policies.PolicyLoadError) as err:
+    except (params_mod.ParamsError, policies.PolicyLoadError, OutputPathError) as err:
         print(f"netcatch eval: error: {err}", file=sys.stderr)
         return 2
     print(format_summary(metrics))
-    if args.plot:
-        from netcatch.training import plots
+    try:
+        if args.json:  # the metrics first: the plots re-run episodes and take longer
+            write_atomic(args.json, json.dumps(metrics, indent=2) + "\n")
+            print(f"wrote {args.json}")
+        if args.plot:
+            from netcatch.training import plots
 
-        for path in plots.write_plots(p, args.arena, args.pursuer, args.evader, args.seed, args.plot_episodes,
-                                      metrics, args.plot):
-            print(f"wrote {path}")
-    if args.json:
-        write_atomic(args.json, json.dumps(metrics, indent=2) + "\n")
-        print(f"wrote {args.json}")
+            for path in plots.write_plots(p, args.arena, args.pursuer, args.evader, args.seed, args.plot_episodes,
+                                          metrics, args.plot):
+                print(f"wrote {path}")
+    except OSError as err:
+        print(f"netcatch eval: error: cannot write {err.filename or ''}: {err.strerror or err}", file=sys.stderr)
+        return 2
     return 0

@@ -27,6 +27,9 @@ TRAJ_COLUMNS = ("t", "px", "py", "pz", "vx", "vy", "vz", "qw", "qx", "qy", "qz",
                 "wx", "wy", "wz", "m1", "m2", "m3", "m4")
 INIT_FIELDS = {"p": 3, "v": 3, "q": 4, "w": 3, "motors": 4}
 QUATERNION_NORM_TOLERANCE = 1e-6
+# The full scale of a flight controller's gyroscope (2000 deg/s, the MPU-6000 / BMI270 / ICM-42688 class): a body
+# rate beyond it is neither something the vehicle reaches in flight nor something its board could have measured.
+BODY_RATE_LIMIT_RAD_S = math.radians(2000.0)
 
 
 class RolloutInputError(ValueError):
@@ -61,6 +64,53 @@ def load_init(path: Path) -> dict[str, list[float]]:
         if abs(norm - 1.0) > QUATERNION_NORM_TOLERANCE:
             raise RolloutInputError(f"{path}: quaternion 'q' has norm {norm:.9f}, expected 1 (w, x, y, z)")
     return init
+
+
+def check_init_range(params: params_mod.Params, init: dict[str, list[float]], path: Path) -> None:
+    """Refuse an initial state the vehicle cannot be in (the model is only valid where a vehicle can fly): farther
+    than firmware.position_limit_m from the origin, faster than firmware.velocity_limit_m_s, a body rate beyond
+    BODY_RATE_LIMIT_RAD_S, motor speeds outside [motor.speed_min_rad_s, motor.speed_max_rad_s]."""
+    fw, motor = params.firmware, params.motor
+
+    def norm(name: str) -> float:
+        return math.sqrt(sum(x * x for x in init[name]))
+
+    if "p" in init and norm("p") > fw.position_limit_m:
+        raise RolloutInputError(f"{path}: position 'p' is {norm('p'):.6g} m from the origin, beyond "
+                                f"firmware.position_limit_m = {fw.position_limit_m:g} m")
+    if "v" in init and norm("v") > fw.velocity_limit_m_s:
+        raise RolloutInputError(f"{path}: speed |v| = {norm('v'):.6g} m/s is beyond what the vehicle can reach "
+                                f"(firmware.velocity_limit_m_s = {fw.velocity_limit_m_s:g} m/s)")
+    if "w" in init and norm("w") > BODY_RATE_LIMIT_RAD_S:
+        raise RolloutInputError(f"{path}: body rate |w| = {norm('w'):.6g} rad/s is beyond what the vehicle can reach "
+                                f"or its gyro measure ({BODY_RATE_LIMIT_RAD_S:.1f} rad/s = 2000 deg/s)")
+    if "motors" in init and not all(motor.speed_min_rad_s <= x <= motor.speed_max_rad_s for x in init["motors"]):
+        raise RolloutInputError(f"{path}: motor speeds {init['motors']} rad/s outside [{motor.speed_min_rad_s:g}, "
+                                f"{motor.speed_max_rad_s:g}] rad/s (motor.speed_min_rad_s, motor.speed_max_rad_s)")
+
+
+def delay_from_ms(params: params_mod.Params, delay_ms: float | None) -> float | None:
+    """--delay-ms as seconds, refused unless it is a whole number of inner steps within the delay line."""
+    if delay_ms is None:
+        return None
+    step_ms = params.sim.dt_inner_s * 1e3
+    if not math.isfinite(delay_ms) or delay_ms < 0.0:
+        raise RolloutInputError(f"--delay-ms {delay_ms:g}: a delay is a finite number of milliseconds, 0 or more")
+    steps = delay_ms / step_ms
+    if abs(steps - round(steps)) > 1e-9 * max(1.0, steps):
+        below, above = math.floor(steps) * step_ms, math.ceil(steps) * step_ms
+        raise RolloutInputError(f"--delay-ms {delay_ms:g}: not a whole number of the {step_ms:g} ms inner steps (the "
+                                f"delay line holds whole steps; {below:g} or {above:g} ms would be)")
+    if round(steps) > params.max_command_delay_steps:
+        raise RolloutInputError(f"--delay-ms {delay_ms:g}: command delay outside [0, "
+                                f"{params.delay.max_command_delay_s * 1e3:g}] ms (delay.max_command_delay_s)")
+    return round(steps) * params.sim.dt_inner_s
+
+
+def first_non_finite(traj: np.ndarray) -> int | None:
+    """The first trajectory row with a NaN or an infinity, or None."""
+    bad = np.flatnonzero(~np.all(np.isfinite(traj), axis=1))
+    return int(bad[0]) if bad.size else None
 
 
 def load_commands(path: Path, dt_env_s: float) -> np.ndarray:
@@ -187,17 +237,31 @@ def main(argv: list[str] | None = None) -> int:
         from netcatch.training import precision
 
         precision.enable_float64()
+    from netcatch.cli import OutputPathError, check_output_file
+
     try:
+        check_output_file(args.out)
         p = params_mod.load(args.params)
+        delay_s = delay_from_ms(p, args.delay_ms)
         init = load_init(args.init)
+        check_init_range(p, init, args.init)
         commands = load_commands(args.commands, p.dt_env_s)
-        delay_s = None if args.delay_ms is None else args.delay_ms * 1e-3
         engine = rollout if args.engine == "jax" else rollout_c
         traj = engine(p, init, commands, delay_s, args.float64)
-    except (params_mod.ParamsError, RolloutInputError, ValueError, RuntimeError) as err:
+    except (params_mod.ParamsError, RolloutInputError, OutputPathError, ValueError, RuntimeError) as err:
         print(f"netcatch sim rollout: error: {err}", file=sys.stderr)
         return 2
-    write_atomic(args.out, format_csv(traj, args.float64))
+    bad = first_non_finite(traj)
+    if bad is not None:
+        print(f"netcatch sim rollout: error: the {args.engine} model's state became non-finite at t = "
+              f"{traj[bad, 0]:.3f} s (step {bad}; finite up to t = {traj[max(bad - 1, 0), 0]:.3f} s): the flight left "
+              f"the range the model holds; {args.out} not written", file=sys.stderr)
+        return 1
+    try:
+        write_atomic(args.out, format_csv(traj, args.float64))
+    except OSError as err:
+        print(f"netcatch sim rollout: error: cannot write {args.out}: {err.strerror or err}", file=sys.stderr)
+        return 2
     print(f"wrote {args.out}: {len(traj) - 1} steps of {p.dt_env_s * 1e3:.0f} ms "
           f"({'float64' if args.float64 else 'float32'}, {args.engine} engine)")
     return 0
