@@ -47,6 +47,7 @@ class Process:
         self._stop = False
         self.started_utime = utime_now()
         self._delayed: collections.deque[tuple[int, typing.Any]] = collections.deque()
+        self.tick_due_s = 0.0  # the monotonic time the running tick was scheduled for (it may run late)
 
     # ---- messages ----
     def on(self, channel: str, handler: typing.Callable[[typing.Any], None]) -> None:
@@ -150,6 +151,7 @@ class Process:
                 self.lc.handle_timeout(0)
             now = time.monotonic()
             if period and now >= next_tick:
+                self.tick_due_s = next_tick
                 self.tick(now)
                 next_tick += period
                 if now - next_tick > 10 * period:  # fell far behind (suspended): restart the schedule

@@ -90,7 +90,7 @@ class SupervisorProcess(process.Process):
         slowest_sink = fc.descent_speed_m_s - abs(fc.climb_rate_estimate_error_m_s)
         self.land_timeout_s = p.arena(args.arena).height_m / slowest_sink + p.firmware.failsafe_touchdown_margin_s + 1.0
         self.stop_requested = ""
-        self.last_mocap_utime, self.estimate_valid = 0, False
+        self.last_mocap_utime, self.estimate_valid, self.estimate_settling = 0, False, False
         self.landed_height_m, self.landed_speed_m_s = p.firmware.landed_height_m, p.firmware.landed_speed_m_s
         self.down_since_s: float | None = None
         self.results: list[dict[str, typing.Any]] = []
@@ -117,6 +117,7 @@ class SupervisorProcess(process.Process):
 
     def on_estimate(self, msg: typing.Any) -> None:
         self.last_mocap_utime, self.estimate_valid = msg.last_mocap_utime, bool(msg.valid)
+        self.estimate_settling = bool(msg.settling)
         down = (msg.valid and msg.position_m[2] < self.landed_height_m
                 and float(np.linalg.norm(msg.velocity_m_s)) < self.landed_speed_m_s)
         self.down_since_s = (self.down_since_s or time.monotonic()) if down else None
@@ -222,7 +223,8 @@ class SupervisorProcess(process.Process):
         if self.state == ss.IDLE:
             lost = self.lost_processes(now_s)
             if not lost:
-                self.event("session_start", f"{self.episodes_total} episodes")
+                arena = "large" if self.large else "small"
+                self.event("session_start", f"{self.episodes_total} episodes, arena {arena}")
                 self.start_episode(0, now_s)
             elif now_s - self.started > self.startup_timeout_s:
                 self.event("startup_failed", "no heartbeat from " + ", ".join(lost))
@@ -258,8 +260,10 @@ class SupervisorProcess(process.Process):
             stale_us = process.utime_now() - self.last_mocap_utime
             lost = self.lost_processes(now_s)
             if stale_us > self.mocap_stale_us or not self.estimate_valid:
-                self.event("watchdog", f"mocap stale for {stale_us / 1e6:.3f} s", stale_us / 1e6)
-                self.end_episode("aborted", now_s, "mocap stale")
+                why = ("mocap stale" if stale_us > self.mocap_stale_us else
+                       "estimate re-acquiring" if self.estimate_settling else "estimate invalid")
+                self.event("watchdog", f"{why}: last mocap frame {stale_us / 1e6:.3f} s ago", stale_us / 1e6)
+                self.end_episode("aborted", now_s, why)
             elif lost:
                 self.event("watchdog", "lost " + ", ".join(lost))
                 self.end_episode("aborted", now_s, "lost " + ", ".join(lost))

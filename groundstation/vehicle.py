@@ -136,6 +136,9 @@ class VehicleProcess(process.Process):
         if self.failed:
             return
         truth = self.message("NC_VEHICLE_TRUTH")
+        # Stamped with the tick's scheduled time, the moment the model's state stands for (each tick advances it by
+        # one period whenever it runs): a tick run late on a loaded machine must not look like a position jump.
+        truth.utime -= max(0, round((time.monotonic() - self.tick_due_s) * 1e6))
         s = self.vehicle.state
         truth.episode, truth.pinned = self.episode, self.pinned
         truth.position_m, truth.velocity_m_s = list(s[0:3]), list(s[3:6])
