@@ -2,14 +2,20 @@
 the 200 Hz mocap) and the latest evader state it builds the DBC's five state frames, plus GS_CONTROL (10 Hz and
 whenever the supervisor makes a new request), sends them through python-can, and turns the firmware's
 FC_COMMAND + FC_STATUS replies into NC_POLICY_IO for the vehicle. It relays the firmware's status as the
-"firmware" heartbeat. Bad frames are counted (frames.LinkStats) and dropped.
+"firmware" heartbeat, 10 Hz on an absolute schedule. Bad frames (checksum, id, length, a duplicate or stale
+counter: frames.decode) are counted (frames.LinkStats) and dropped. Every GS_CONTROL echoes the ARM_TOKEN of the
+latest FC_STATUS: the firmware acts on an ARM or DISARM only with its current token (a request sent before any
+status, or racing a token change, is refused and counted there; the supervisor retries arms), so a recorded or
+repeated request cannot act again (groundstation/README.md, "The CAN link's threat model").
 
 Transport (groundstation.md section 3): python-can `serial` framing over TCP to the firmware process or QEMU's
 UART (`--can-interface serial --can-channel socket://127.0.0.1:PORT`, the default), or any python-can
 interface, e.g. `socketcan` on a lab adapter (`--can-interface socketcan --can-channel can0`).
 
 While the supervisor holds (hold, land, killed) no state frames go out, so the firmware's own stale-input
-failsafe takes over (hover, then motors off). SIGUSR2 injects a link loss: nothing sent for --link-drop-s.
+failsafe takes over (it lands, then motors off); GS_CONTROL keeps its 10 Hz, with the kill request in every frame
+once killed (a kill lost on the bus, or taken by the firmware as the first frame of a resynchronisation, is sent
+again). SIGUSR2 injects a link loss: nothing sent for --link-drop-s.
 """
 
 from __future__ import annotations
@@ -100,7 +106,7 @@ class FcLinkProcess(process.Process):
         self.command: dict[str, float] | None = None
         self.fc_status: dict[str, float] | None = None
         self.sent_states = self.skipped_invalid = self.skipped_hold = self.send_errors = self.replies = 0
-        self.firmware_heartbeat_s = 0.0
+        self.firmware_heartbeat_due = 0.0  # the next point of the relayed heartbeat's 10 Hz grid (monotonic s)
         self.link_drop_s, self.link_down_until, self.link_drops = args.link_drop_s, 0.0, 0
         signal.signal(signal.SIGUSR2, lambda *_: self.drop_link())
         self.lock = threading.Lock()
@@ -131,9 +137,12 @@ class FcLinkProcess(process.Process):
 
     def send_control(self, request: int) -> None:
         sup = self.supervisor
-        self.send(*self.encode("GS_CONTROL", {"REQUEST": request, "SESSION_STATE": sup.state if sup else 0,
+        status = self.fc_status  # the firmware's latest: its token is the one an ARM or DISARM must echo
+        token = int(status["ARM_TOKEN"]) if status else 0
+        self.send(*self.encode("GS_CONTROL", {"REQUEST": request, "ARM_TOKEN": token,
+                                              "SESSION_STATE": sup.state if sup else 0,
                                               "EPISODE": (sup.episode if sup else 0) % 65536,
-                                              "HEARTBEAT": self.counters.get("GS_CONTROL", 0) % 65536}))
+                                              "HEARTBEAT": self.counters.get("GS_CONTROL", 0) % 256}))
         self.last_control_s = time.monotonic()
 
     def on_supervisor(self, msg: typing.Any) -> None:
@@ -148,6 +157,13 @@ class FcLinkProcess(process.Process):
         self.evader = msg
 
     def on_estimate(self, msg: typing.Any) -> None:
+        self.send_state(msg)
+        # After the states (never delaying them), also while holding: the kill goes again in every one once killed.
+        if time.monotonic() - self.last_control_s >= CONTROL_PERIOD_S:
+            self.send_control(ss.REQUEST_KILL if self.supervisor is not None and self.supervisor.state == ss.KILLED
+                              else ss.REQUEST_NONE)
+
+    def send_state(self, msg: typing.Any) -> None:
         if msg.utime - self.last_input_utime < self.min_interval_us:
             return
         if not msg.valid or self.evader is None:
@@ -172,9 +188,6 @@ class FcLinkProcess(process.Process):
         for payload in payloads:
             self.send(*payload)
         self.sent_states += 1
-        if time.monotonic() - self.last_control_s >= CONTROL_PERIOD_S:
-            self.send_control(ss.REQUEST_KILL if self.supervisor is not None and self.supervisor.state == ss.KILLED
-                              else ss.REQUEST_NONE)
 
     # ---- flight computer -> ground ----
     def receive_loop(self) -> None:
@@ -212,8 +225,12 @@ class FcLinkProcess(process.Process):
         self.publish("NC_POLICY_IO", io)
         self.replies += 1
         now = time.monotonic()
-        if now - self.firmware_heartbeat_s >= 1.0 / process.HEARTBEAT_HZ:
-            self.firmware_heartbeat_s = now
+        if now >= self.firmware_heartbeat_due:
+            # On the grid, not "0.1 s since the last one": the 100 Hz replies land just after the 0.1 s mark half
+            # of the time, which relayed the heartbeat every 0.1x s (9.5 Hz).
+            self.firmware_heartbeat_due += 1.0 / process.HEARTBEAT_HZ
+            if self.firmware_heartbeat_due <= now:  # the first, or after a silence: a new grid, no burst
+                self.firmware_heartbeat_due = now + 1.0 / process.HEARTBEAT_HZ
             self.firmware_heartbeat(status)
 
     def firmware_heartbeat(self, status: dict[str, float]) -> None:
@@ -221,7 +238,7 @@ class FcLinkProcess(process.Process):
         hb = self.message("NC_HEARTBEAT", stream="firmware")
         hb.process, hb.pid = "firmware", 0
         hb.health = (process.HEALTH_FAILED if mode == ss.FC_KILLED or not status["SELFTEST_OK"] else
-                     process.HEALTH_DEGRADED if mode in (ss.FC_FAILSAFE_HOVER, ss.FC_MOTORS_OFF) else
+                     process.HEALTH_DEGRADED if mode in (ss.FC_FAILSAFE_LAND, ss.FC_MOTORS_OFF) else
                      process.HEALTH_OK)
         name = ss.FC_MODE_NAMES[mode] if 0 <= mode < len(ss.FC_MODE_NAMES) else f"mode {mode}"
         hb.detail = f"{name}, faults 0x{int(status['FAULTS']):02x}, heartbeat {int(status['HEARTBEAT'])}"
@@ -241,7 +258,7 @@ class FcLinkProcess(process.Process):
         return {"states_sent": self.sent_states, "replies": self.replies, "skipped_invalid": self.skipped_invalid,
                 "skipped_hold": self.skipped_hold, "link_drops_injected": self.link_drops,
                 "send_errors": self.send_errors, "link": {k: v for k, v in vars(self.link).items()
-                                                          if k != "last_counter"}}
+                                                          if k not in ("last_counter", "stale_last")}}
 
 
 def main(argv: list[str] | None = None) -> int:

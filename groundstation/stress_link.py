@@ -3,7 +3,7 @@ process (build/firmware/<variant>/host/nc_fc_link), driven through python-can ex
 
 One injection: arm, stream states at 100 Hz, then send nothing for --drop-s (100 ms) while reading the
 firmware's status; record how many of its own control periods (commands without a new state) and how many
-milliseconds after the last state it reported FAILSAFE_HOVER; resume the states and check it stays in failsafe
+milliseconds after the last state it reported FAILSAFE_LAND; resume the states and check it stays in failsafe
 (no re-arm without a request) and that no command was ever non-finite or had motors enabled outside ACTIVE;
 then re-arm explicitly for the next one. Prints the distribution and writes it as JSON (--json).
 """
@@ -44,6 +44,7 @@ class Link:
         self.stats = frames.LinkStats()
         self.violations: list[str] = []
         self.command: dict | None = None  # a command frame waiting for its status frame
+        self.token = 0  # the latest FC_STATUS ARM_TOKEN: what an arm request must echo
 
     def send(self, name: str, values: dict[str, float]) -> None:
         counter = self.counters.get(name, 0)
@@ -52,8 +53,8 @@ class Link:
                                   is_extended_id=False))
 
     def request(self, request: int) -> None:
-        self.send("GS_CONTROL", {"REQUEST": request, "SESSION_STATE": ss.RUNNING, "EPISODE": 0,
-                                 "HEARTBEAT": self.counters.get("GS_CONTROL", 0) % 65536})
+        self.send("GS_CONTROL", {"REQUEST": request, "ARM_TOKEN": self.token, "SESSION_STATE": ss.RUNNING,
+                                 "EPISODE": 0, "HEARTBEAT": self.counters.get("GS_CONTROL", 0) % 256})
 
     def state(self, estimate: typing.Any, evader: typing.Any) -> None:
         for name, values in fc_link.state_frames(estimate, evader):
@@ -73,6 +74,7 @@ class Link:
             if frame.arbitration_id == self.ids["FC_COMMAND"]:
                 self.command = values
             elif self.command is not None:
+                self.token = int(values["ARM_TOKEN"])
                 out.append((time.monotonic(), self.command, values))
                 self.check(self.command, values)
                 self.command = None
@@ -81,7 +83,7 @@ class Link:
     def check(self, command: dict, status: dict) -> None:
         if not all(math.isfinite(command[k]) for k in ("THRUST", "WX", "WY", "WZ")):
             self.violations.append(f"non-finite command {command}")
-        if command["MOTORS_ENABLED"] and int(status["MODE"]) not in (ss.FC_ACTIVE, ss.FC_FAILSAFE_HOVER):
+        if command["MOTORS_ENABLED"] and int(status["MODE"]) not in (ss.FC_ACTIVE, ss.FC_FAILSAFE_LAND):
             self.violations.append(f"motors enabled in mode {int(status['MODE'])}")
 
 
@@ -137,12 +139,12 @@ def run(count: int, variant: str, drop_s: float, seed: int = 0, realtime_priorit
             # The link is down: nothing sent for drop_s, or longer if the firmware (descheduled on a loaded
             # machine) has not reported yet: its reaction is counted in its own control periods.
             silent = link.replies(drop_s)
-            while not any(int(st["MODE"]) == ss.FC_FAILSAFE_HOVER for _, _, st in silent):
+            while not any(int(st["MODE"]) == ss.FC_FAILSAFE_LAND for _, _, st in silent):
                 more = link.replies(0.05)
                 if not more and time.monotonic() - last_state_s > 2.0:
                     raise RuntimeError(f"injection {i}: no failsafe report within 2 s: {silent}")
                 silent += more
-            failsafe = next(k for k, (_, _, st) in enumerate(silent) if int(st["MODE"]) == ss.FC_FAILSAFE_HOVER)
+            failsafe = next(k for k, (_, _, st) in enumerate(silent) if int(st["MODE"]) == ss.FC_FAILSAFE_LAND)
             periods.append(failsafe + 1)  # timer steps up to and including the first failsafe report
             latencies_ms.append((silent[failsafe][0] - last_state_s) * 1e3)
             after = stream(link, 0.03, period, rng)  # the link is back

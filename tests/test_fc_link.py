@@ -140,6 +140,8 @@ class Ground:
         self._thread.start()
         self.counter = 0
         self.control_counter = 0
+        self.token = 0  # the latest FC_STATUS ARM_TOKEN (0: none yet)
+        self.controls: list[tuple[int, bytes]] = []  # every GS_CONTROL frame sent, for replays
 
     def _read(self) -> None:
         command = None
@@ -162,9 +164,11 @@ class Ground:
                 continue
             if msg.arbitration_id == self.db.get_message_by_name("FC_COMMAND").frame_id:
                 command = (t, values)
-            elif msg.arbitration_id == self.db.get_message_by_name("FC_STATUS").frame_id and command:
-                self.pairs.put(Pair(command[0], command[1], values))
-                command = None
+            elif msg.arbitration_id == self.db.get_message_by_name("FC_STATUS").frame_id:
+                self.token = int(values["ARM_TOKEN"])
+                if command:
+                    self.pairs.put(Pair(command[0], command[1], values))
+                    command = None
 
     def write(self, raw: bytes) -> None:
         self.bus._ser.write(raw)
@@ -183,11 +187,29 @@ class Ground:
         self.send(*payloads[-1])
         return s5, time.monotonic()
 
-    def control(self, request: int) -> None:
-        values = {"REQUEST": request, "SESSION_STATE": 0, "EPISODE": 0, "HEARTBEAT": self.control_counter}
-        msg = self.db.get_message_by_name("GS_CONTROL")
-        self.send(msg.frame_id, frames.encode(self.db, "GS_CONTROL", values, self.control_counter))
+    def control(self, request: int, token: int | None = None) -> tuple[int, bytes]:
+        """A GS_CONTROL request echoing `token` (default: the latest FC_STATUS's; an ARM or DISARM waits for the
+        firmware's first one). Returns the frame sent, for replays."""
+        if token is None and request in (ARM, DISARM):
+            deadline = time.monotonic() + WAIT_S
+            while self.token == 0 and time.monotonic() < deadline:
+                time.sleep(0.001)
+        values = {"REQUEST": request, "ARM_TOKEN": self.token if token is None else token, "SESSION_STATE": 0,
+                  "EPISODE": 0, "HEARTBEAT": self.control_counter % 256}
+        frame = (self.db.get_message_by_name("GS_CONTROL").frame_id,
+                 frames.encode(self.db, "GS_CONTROL", values, self.control_counter))
+        self.send(*frame)
         self.control_counter += 1
+        self.controls.append(frame)
+        return frame
+
+    def token_after(self, old: int) -> int:
+        """Waits for FC_STATUS to show a token other than `old` (the firmware took a request); returns it."""
+        deadline = time.monotonic() + WAIT_S
+        while self.token == old:
+            assert time.monotonic() < deadline, f"the token stayed {old}"
+            time.sleep(0.001)
+        return self.token
 
     def next_pair(self, timeout: float = WAIT_S) -> Pair:
         self.last = self.pairs.get(timeout=timeout)
@@ -397,7 +419,7 @@ def check_stream(result: Stream, label: str, previous: np.ndarray | None = None)
     on time got exactly one command. Returns the number of states on time."""
     pairs = result.pairs()
     beats = [p.status["HEARTBEAT"] for p in pairs]
-    assert all((b - a) % 65536 == 1 for a, b in itertools.pairwise(beats)), f"{label}: {beats}"
+    assert all((b - a) % 256 == 1 for a, b in itertools.pairwise(beats)), f"{label}: {beats}"
     known = [] if previous is None else list(previous)
     for k, slot in enumerate(result.slots):
         known.append(slot.expected)
@@ -547,7 +569,7 @@ def no_sof(rng: np.random.Generator, n: int) -> bytes:
 
 
 def junk_frames(rng: np.random.Generator, good: list[tuple[int, bytes]]) -> bytes:
-    """50 garbage bytes, two broken framings, a bad checksum, a repeat (stale counter) of good[0], an unknown
+    """50 garbage bytes, two broken framings, a bad checksum, a repeat (duplicate counter) of good[0], an unknown
     id, an extended id, a wrong DLC: 87 skipped bytes, 2 framing errors, 5 frames dropped by the codec."""
     pos_id, vel_id = good[0][0], good[1][0]
     return (no_sof(rng, 50)
@@ -561,7 +583,7 @@ def junk_frames(rng: np.random.Generator, good: list[tuple[int, bytes]]) -> byte
 
 
 def test_garbage_and_bad_frames_are_counted_and_survived(db, period, reference_float, fc_san):
-    """(d) Garbage bytes, broken framing, a bad checksum, a stale counter, unknown ids, a wrong DLC: counted
+    """(d) Garbage bytes, broken framing, a bad checksum, a duplicate counter, unknown ids, a wrong DLC: counted
     (FC_STATUS RX_DROPPED and the stats), nothing acted on, valid states still answered; then a random byte
     blast through the sanitised parser."""
     states = random_states(np.random.default_rng(30), 10)
@@ -584,7 +606,8 @@ def test_garbage_and_bad_frames_are_counted_and_survived(db, period, reference_f
     assert rc == 0 and stats == from_file
     assert stats["framing_errors"] >= 2 and stats["bytes_skipped"] >= 50 + 19 + 18
     rx = stats["rx"]
-    assert rx["bad_length"] >= 1 and rx["bad_checksum"] >= 1 and rx["stale_counter"] >= 1 and rx["unknown_id"] >= 2
+    assert rx["bad_length"] >= 1 and rx["bad_checksum"] >= 1 and rx["duplicate_counter"] >= 1
+    assert rx["unknown_id"] >= 2
     print(f"after the blast: frames {stats['frames_received']}, framing errors {stats['framing_errors']}, "
           f"bytes skipped {stats['bytes_skipped']}, rx {rx}")
 
@@ -602,9 +625,118 @@ def test_garbage_counts_are_exact(db, fc_san):
     assert rc == 0
     assert (stats["framing_errors"], stats["bytes_skipped"]) == (2, 50 + 19 + 18)
     rx = stats["rx"]
-    assert (rx["bad_checksum"], rx["stale_counter"], rx["unknown_id"], rx["bad_length"]) == (1, 1, 2, 1)
+    assert (rx["bad_checksum"], rx["duplicate_counter"], rx["unknown_id"], rx["bad_length"]) == (1, 1, 2, 1)
+    assert rx["stale_counter"] == rx["bad_token"] == 0
     assert rx["received"] == 5 and rx["states_completed"] == 1
     assert stats["frames_received"] == 5 + 5
+
+
+def test_older_and_far_ahead_state_sets_are_dropped_while_flying(db, period, reference_float, fc_san):
+    """Flying (ACTIVE), between two states of the live stream: a state set with an older counter than the last
+    (a late or replayed set) and two far-ahead sets in a row (no resynchronisation while the motors are on) are
+    dropped: no command flies them, the live stream goes on with one command per state, and the 15 frames come
+    back in FC_STATUS RX_DROPPED and the stats as stale counters."""
+    states = random_states(np.random.default_rng(80), 10)
+    fc, ground, result = run_clean(fc_san, db, period, states, reference_float, "before the stale sets")
+    stale, more = random_states(np.random.default_rng(81), 3), random_states(np.random.default_rng(82), 10)
+    w = frames.counter_window(db)
+
+    def inject(k: int) -> None:
+        if k == 1:
+            last = ground.counter - 1
+            for state, counter in zip(stale, (last - 3, last + w + 1, last + w + 2), strict=True):
+                ground.send_state(state, counter=counter % 256)
+            ground.counter = last + 1
+
+    previous = np.stack([s.expected for s in result.slots])
+    after = judge(stream(ground, more, period, before=inject), reference_float(db, more), period, previous=previous)
+    check_stream(after, "after the stale sets", previous=previous)  # ACTIVE commands fly live states only
+    assert all(p.status["MODE"] == MODE_ACTIVE for p in after.pairs())
+    stale_reference = reference_float(db, stale)
+    assert not any(matches(p, e) for p in after.pairs() for e in stale_reference)
+    assert after.slots[-1].pair.status["RX_DROPPED"] == 15
+    ground.close()
+    rc, stats, _ = fc.stop()
+    assert rc == 0
+    rx = stats["rx"]
+    assert (rx["stale_counter"], rx["duplicate_counter"], rx["resyncs"], rx["dropped"]) == (15, 0, 0, 15)
+    assert rx["states_completed"] == len(states) + len(more)
+
+
+def test_a_replayed_arm_after_a_disarm_does_not_rearm(db, period, reference_float, fc_san):
+    """Armed with the token FC_STATUS showed, then disarmed with the next one: the recorded arm frame replayed
+    as it was (its counter is behind: stale), and re-sent with a fresh counter and its old token, or the token
+    the disarm used (refused: not the current token), leave the runtime disarmed while states keep coming; the
+    three are counted (RX_DROPPED, stats). An arm echoing the current token flies again."""
+    states = random_states(np.random.default_rng(90), 10)
+    fc, ground, _ = run_clean(fc_san, db, period, states, reference_float, "before the disarm")
+    arm = ground.controls[-1]
+    t0 = int(db.decode_message(*arm)["ARM_TOKEN"])
+    t1 = ground.token
+    assert db.decode_message(*arm)["REQUEST"] == ARM and t0 != 0 and t1 not in (0, t0)
+    ground.control(DISARM)
+    t2 = ground.token_after(t1)
+    assert ground.until(lambda p: p.status["MODE"] == MODE_DISARMED)[-1].command["MOTORS_ENABLED"] == 0
+    ground.send(*arm)
+    ground.control(ARM, token=t0)
+    ground.control(ARM, token=t1)
+    later = stream(ground, random_states(np.random.default_rng(91), 10), period)
+    for p in later.pairs():
+        assert p.status["MODE"] == MODE_DISARMED and p.command["MOTORS_ENABLED"] == 0, p.status
+    assert later.slots[-1].pair.status["RX_DROPPED"] == 3 and ground.token == t2
+    again = random_states(np.random.default_rng(92), 10)
+    result = judge(stream(ground, again, period, arm_first=True), reference_float(db, again), period)
+    check_stream(result, "armed again")
+    assert all(slot.pair.status["MODE"] == MODE_ACTIVE for slot in result.slots[1:])
+    ground.close()
+    rc, stats, _ = fc.stop()
+    assert rc == 0
+    rx = stats["rx"]
+    assert (rx["stale_counter"], rx["bad_token"], rx["duplicate_counter"], rx["dropped"]) == (1, 2, 0, 3)
+
+
+def test_fc_link_echoes_the_token_and_relays_the_heartbeat_at_10_hz(db, fc_san):
+    """groundstation/fc_link.py itself (over memq://, no network) against the firmware process, free-running on
+    its 100 Hz timer: the relayed "firmware" NC_HEARTBEAT comes at 10 Hz on average (gated on 0.1 s since the
+    last one it came every 0.1x s, 9.5 Hz: the 100 Hz replies land just after each mark half the time), and
+    its GS_CONTROL requests echo the firmware's current token (an arm, then a disarm: both pass the link's
+    token check; the runtime refuses the arm for want of a state)."""
+    import argparse
+    import types
+
+    from netcatch.groundstation import fc_link
+
+    fc = fc_san()
+    args = argparse.Namespace(lcm_url="memq://", params=None, can_interface="serial",
+                              can_channel=f"socket://127.0.0.1:{fc.port}", connect_timeout_s=10.0, link_drop_s=0.1)
+    usr2 = signal.getsignal(signal.SIGUSR2)
+    link = fc_link.FcLinkProcess(args)
+    beats: list = []
+    link.lc.subscribe("NC_HEARTBEAT", lambda _, data: beats.append(link.nclcm.heartbeat_t.decode(data)))
+    tokens = []
+    try:
+        end = time.monotonic() + 6.0
+        link.send_control(0)  # a first valid frame: the firmware draws its first token there
+        for seq, request in ((1, ARM), (2, DISARM)):
+            while link.fc_status is None or int(link.fc_status["ARM_TOKEN"]) in (0, *tokens):
+                assert time.monotonic() < end, f"no new token after {tokens}: {link.fc_status}"
+                link.lc.handle_timeout(20)
+            tokens.append(int(link.fc_status["ARM_TOKEN"]))
+            link.on_supervisor(types.SimpleNamespace(request=request, request_seq=seq, state=0, episode=0))
+        while time.monotonic() < end:
+            link.lc.handle_timeout(100)
+    finally:
+        link.stop()
+        link.stats()
+        signal.signal(signal.SIGUSR2, usr2)
+    rc, stats, _ = fc.stop()
+    assert rc == 0
+    assert (stats["rx"]["received"], stats["rx"]["bad_token"], stats["mode_name"]) == (3, 0, "disarmed")
+    firmware = [b for b in beats if b.process == "firmware"]
+    t = np.array([b.utime for b in firmware]) * 1e-6
+    rate = (len(t) - 1) / (t[-1] - t[0])
+    print(f"relayed firmware heartbeat: {len(t)} in {t[-1] - t[0]:.3f} s, {rate:.3f} Hz")
+    assert len(t) >= 50 and abs(rate - 10.0) < 0.2
 
 
 def test_disconnect_and_reconnect(db, period, reference_float, fc_san):
@@ -616,18 +748,22 @@ def test_disconnect_and_reconnect(db, period, reference_float, fc_san):
     assert other.recv(64) == b""  # closed at once: one ground station at a time
     other.close()
     last_heartbeat = ground.drain()[-1:] or [ground.last]
-    counter = ground.counter
+    counter, old_token = ground.counter, ground.token
+    assert old_token != 0
     ground.close()
     time.sleep(0.3)
     ground = fc.connect(db)
     first = ground.next_pair()
     assert first.status["MODE"] in (MODE_FAILSAFE, MODE_MOTORS_OFF) and first.status["FAULTS"] & FAULT_STALE
-    assert (first.status["HEARTBEAT"] - last_heartbeat[0].status["HEARTBEAT"]) % 65536 > 1  # it kept stepping
+    assert (first.status["HEARTBEAT"] - last_heartbeat[0].status["HEARTBEAT"]) % 256 > 1  # it kept stepping
+    # A new connection: no token until its first valid frame, and then not the old connection's.
+    assert first.status["ARM_TOKEN"] == 0
     ground.counter = counter - 1  # the old stream's last counter again: a new stream, not a repeat
     again = random_states(np.random.default_rng(41), 20)
     result = judge(stream(ground, again, period, arm_first=True), reference_float(db, again), period)
     check_stream(result, "after reconnect")
     assert all(slot.pair.status["MODE"] == MODE_ACTIVE for slot in result.slots[1:])
+    assert result.slots[0].pair.status["ARM_TOKEN"] not in (0, old_token)
     ground.close()
     rc, stats, _ = fc.stop()
     assert rc == 0

@@ -4,9 +4,30 @@
 #include <string.h>
 
 #include "netcatch_can.h"
+#include "netcatch_params.h"
 
 #define NC_SIG(msg, sig) NC_CAN_##msg##_##sig##_START, NC_CAN_##msg##_##sig##_LENGTH, NC_CAN_##msg##_##sig##_SIGNED
 #define NC_SCALE(msg, sig) NC_CAN_##msg##_##sig##_SCALE
+
+/* The rule's premises, checked where the DBC and params.toml meet. */
+#if NC_CAN_COUNTER_WINDOW < 1 || NC_CAN_COUNTER_WINDOW > 127
+#error "CounterWindow (netcatch.dbc) must be in 1..127: ahead and behind must not overlap on an 8-bit counter"
+#endif
+#if NC_CAN_COUNTER_WINDOW <= NC_FIRMWARE_STALE_INPUT_PERIODS
+#error "CounterWindow must exceed firmware.stale_input_periods: a gap that leaves the window must trip the failsafe"
+#endif
+#if NC_CAN_GS_CONTROL_COUNTER_LENGTH != NC_CAN_GS_OWN_POSITION_COUNTER_LENGTH
+#error "every GS frame's COUNTER must have the same width"
+#endif
+#if NC_CAN_GS_CONTROL_ARM_TOKEN_LENGTH != NC_CAN_FC_STATUS_ARM_TOKEN_LENGTH || NC_CAN_FC_STATUS_ARM_TOKEN_LENGTH > 16
+#error "GS_CONTROL echoes FC_STATUS's ARM_TOKEN: the same width, at most 16 bits"
+#endif
+#define NC_CAN_COUNTER_BITS ((unsigned)NC_CAN_GS_OWN_POSITION_COUNTER_LENGTH)
+#define NC_CAN_COUNTER_MASK ((1u << NC_CAN_COUNTER_BITS) - 1u)
+#define NC_CAN_TOKEN_MASK ((1u << NC_CAN_FC_STATUS_ARM_TOKEN_LENGTH) - 1u)
+#define NC_CAN_REQUEST_ARM 1
+#define NC_CAN_REQUEST_DISARM 2
+#define NC_CAN_REQUEST_KILL 3
 
 static uint64_t nc_can_word(const uint8_t data[8])
 {
@@ -50,15 +71,74 @@ static int64_t nc_can_raw(double value, double scale, int length, int is_signed)
     return (int64_t)(r < 0 ? -floor(-r + 0.5) : floor(r + 0.5));
 }
 
-void nc_can_rx_init(nc_can_rx *rx)
+/* lowbias32 (C. Wellons): a 32-bit bijection in which every input bit reaches every output bit. The golden-ratio
+ * increment keeps a chain off the fixed point 0. */
+static uint32_t nc_can_mix(uint32_t x)
+{
+    x += 0x9E3779B9u;
+    x ^= x >> 16;
+    x *= 0x7FEB352Du;
+    x ^= x >> 15;
+    x *= 0x846CA68Bu;
+    x ^= x >> 16;
+    return x;
+}
+
+/* A new token: never 0 (the ground's "none"), never the last one drawn (also across nc_can_rx_new_link). */
+static void nc_can_new_token(nc_can_rx *rx)
+{
+    uint16_t previous = rx->last_token, t = 0;
+    for (int i = 0; i < 4 && (t == 0 || t == previous); i++) {
+        rx->token_state = nc_can_mix(rx->token_state);
+        t = (uint16_t)(rx->token_state & NC_CAN_TOKEN_MASK);
+    }
+    if (t == 0 || t == previous) t = (uint16_t)(previous % NC_CAN_TOKEN_MASK + 1u); /* bounded; odds < 2^-40 */
+    rx->arm_token = rx->last_token = t;
+}
+
+void nc_can_rx_init(nc_can_rx *rx, uint32_t seed)
 {
     memset(rx, 0, sizeof *rx);
-    for (int i = 0; i < 6; i++) rx->last_counter[i] = -1;
+    rx->token_state = nc_can_mix(seed);
+    nc_can_rx_new_link(rx);
+}
+
+void nc_can_rx_stir(nc_can_rx *rx, uint32_t entropy)
+{
+    rx->token_state = nc_can_mix(rx->token_state ^ entropy);
+}
+
+void nc_can_rx_new_link(nc_can_rx *rx)
+{
+    rx->pending_mask = 0;
+    for (int i = 0; i < 6; i++) rx->last_counter[i] = rx->stale_last[i] = -1;
+    rx->arm_token = 0; /* drawn at the new link's first valid frame, after its arrival time was stirred in */
 }
 
 uint32_t nc_can_dropped(const nc_can_rx *rx)
 {
-    return rx->bad_checksum + rx->stale_counter + rx->unknown_id + rx->bad_length;
+    return rx->bad_checksum + rx->duplicate_counter + rx->stale_counter + rx->bad_token + rx->unknown_id
+           + rx->bad_length;
+}
+
+unsigned nc_can_window(unsigned bits)
+{
+    unsigned half = (1u << (bits - 1u)) - 1u;
+    return NC_CAN_COUNTER_WINDOW < half ? (unsigned)NC_CAN_COUNTER_WINDOW : half;
+}
+
+nc_can_freshness nc_can_classify(int last, unsigned counter, unsigned bits)
+{
+    if (last < 0) return NC_CAN_FRESH;
+    unsigned d = (counter - (unsigned)last) & ((1u << bits) - 1u);
+    if (d == 0) return NC_CAN_DUPLICATE;
+    return d <= nc_can_window(bits) ? NC_CAN_FRESH : NC_CAN_STALE;
+}
+
+/* The modes in which a state cannot reach the motors (an explicit list: a new mode does not resynchronise). */
+static int nc_can_motors_off(const nc_fc *fc)
+{
+    return fc->mode == NC_FC_DISARMED || fc->mode == NC_FC_MOTORS_OFF || fc->mode == NC_FC_KILLED;
 }
 
 /* Every state frame lays out x, y, z as signed 16-bit fields at bits 0, 16, 32 and COUNTER at 48|8
@@ -85,20 +165,48 @@ int nc_can_receive(nc_can_rx *rx, nc_fc *fc, const nc_can_frame *f)
         return 0;
     }
     uint8_t counter = (uint8_t)nc_can_get(f->data, NC_SIG(GS_OWN_POSITION, COUNTER));
-    if (rx->last_counter[index] == counter) {
-        rx->stale_counter++;
+    nc_can_freshness fresh = nc_can_classify(rx->last_counter[index], counter, NC_CAN_COUNTER_BITS);
+    if (fresh == NC_CAN_DUPLICATE) {
+        rx->duplicate_counter++;
         return 0;
     }
+    if (fresh == NC_CAN_STALE) {
+        /* Resynchronise on two stale frames in a row with consecutive counters (a sender that ran on during a
+         * gap); one late or replayed frame never moves the baseline. States only while they cannot reach the
+         * motors; GS_CONTROL always, so that a kill gets through after any gap. */
+        int may = f->id == NC_CAN_GS_CONTROL_ID || nc_can_motors_off(fc);
+        int16_t last_stale = rx->stale_last[index];
+        int follows = last_stale >= 0 && ((counter - (unsigned)last_stale) & NC_CAN_COUNTER_MASK) == 1u;
+        if (!may || !follows) {
+            rx->stale_counter++;
+            rx->stale_last[index] = counter;
+            return 0;
+        }
+        rx->resyncs++;
+    }
+    rx->stale_last[index] = -1;
     rx->last_counter[index] = counter;
-    rx->received++;
+    uint16_t published = rx->arm_token; /* what FC_STATUS has shown: the only token a request can echo */
+    if (published == 0) nc_can_new_token(rx); /* the link's first valid frame */
     const uint8_t *d = f->data;
     if (f->id == NC_CAN_GS_CONTROL_ID) {
         int64_t request = nc_can_get(d, NC_SIG(GS_CONTROL, REQUEST));
-        if (request == 1) nc_fc_arm(fc);
-        if (request == 2) nc_fc_disarm(fc);
-        if (request == 3) nc_fc_kill(fc);
+        uint16_t token = (uint16_t)nc_can_get(d, NC_SIG(GS_CONTROL, ARM_TOKEN));
+        int needs_token = request == NC_CAN_REQUEST_ARM || request == NC_CAN_REQUEST_DISARM;
+        if (needs_token && (published == 0 || token != published)) {
+            rx->bad_token++; /* not the token FC_STATUS shows: a replayed, repeated or blind request */
+            return 0;
+        }
+        rx->received++;
+        if (request == NC_CAN_REQUEST_ARM) nc_fc_arm(fc);
+        if (request == NC_CAN_REQUEST_DISARM) nc_fc_disarm(fc);
+        if (request == NC_CAN_REQUEST_KILL) nc_fc_kill(fc);
+        /* Every request that got this far voids the token, even one the runtime refused (an arm without a fresh
+         * state): otherwise that very frame, replayed later, could act. */
+        if (request >= NC_CAN_REQUEST_ARM && request <= NC_CAN_REQUEST_KILL) nc_can_new_token(rx);
         return 1;
     }
+    rx->received++;
     if (rx->pending_mask && counter != rx->pending_counter) rx->pending_mask = 0; /* a frame set was lost */
     rx->pending_counter = counter;
     nc_fc_state *s = &rx->pending;
@@ -149,6 +257,7 @@ void nc_can_status_frame(const nc_fc *fc, const nc_can_rx *rx, uint16_t heartbea
     f->dlc = 8;
     uint32_t dropped = nc_can_dropped(rx);
     nc_can_put(f->data, NC_CAN_FC_STATUS_MODE_START, NC_CAN_FC_STATUS_MODE_LENGTH, fc->mode);
+    nc_can_put(f->data, NC_CAN_FC_STATUS_ARM_TOKEN_START, NC_CAN_FC_STATUS_ARM_TOKEN_LENGTH, rx->arm_token);
     nc_can_put(f->data, NC_CAN_FC_STATUS_FAULTS_START, NC_CAN_FC_STATUS_FAULTS_LENGTH, fc->faults & 0xFFu);
     nc_can_put(f->data, NC_CAN_FC_STATUS_SELFTEST_OK_START, 1, fc->selftest_ok ? 1 : 0);
     nc_can_put(f->data, NC_CAN_FC_STATUS_INPUT_COUNTER_START, NC_CAN_FC_STATUS_INPUT_COUNTER_LENGTH,

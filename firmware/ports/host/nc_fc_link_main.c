@@ -169,6 +169,7 @@ static void nc_receive(nc_link *l)
         for (ssize_t i = 0; i < n; i++) {
             nc_can_frame f;
             if (!nc_link_parser_push(&l->parser, chunk[i], &f)) continue;
+            nc_can_rx_stir(&l->rx, (uint32_t)nc_now_ns()); /* arrival times: what makes the next arm token new */
             uint32_t before = l->rx.states_completed;
             nc_can_receive(&l->rx, &l->fc, &f);
             if (l->rx.states_completed != before) nc_on_state(l);
@@ -199,10 +200,10 @@ static void nc_accept(nc_link *l)
         }
         l->conn_fd = fd;
         l->connections++;
-        /* A new byte stream: no half frame, half state or counter history carries over (the counts do). */
+        /* A new byte stream: no half frame, half state, counter history or arm token carries over (the counts
+         * do); a request recorded on an earlier connection cannot act on this one. */
         l->parser.len = 0;
-        l->rx.pending_mask = 0;
-        for (int i = 0; i < 6; i++) l->rx.last_counter[i] = -1;
+        nc_can_rx_new_link(&l->rx);
         l->tx_len = 0;
     }
 }
@@ -212,7 +213,7 @@ static const char *nc_mode_name(nc_fc_mode mode)
     switch (mode) {
     case NC_FC_DISARMED: return "disarmed";
     case NC_FC_ACTIVE: return "active";
-    case NC_FC_FAILSAFE_HOVER: return "failsafe_hover";
+    case NC_FC_FAILSAFE_LAND: return "failsafe_land";
     case NC_FC_MOTORS_OFF: return "motors_off";
     case NC_FC_KILLED: return "killed";
     }
@@ -227,8 +228,9 @@ static int nc_stats_json(const nc_link *l, char *buf, size_t size)
         buf, size,
         "{\n"
         "  \"frames_received\": %llu,\n  \"framing_errors\": %llu,\n  \"bytes_skipped\": %llu,\n"
-        "  \"rx\": {\"received\": %lu, \"bad_checksum\": %lu, \"stale_counter\": %lu, \"unknown_id\": %lu, "
-        "\"bad_length\": %lu, \"states_completed\": %lu, \"dropped\": %lu},\n"
+        "  \"rx\": {\"received\": %lu, \"bad_checksum\": %lu, \"duplicate_counter\": %lu, \"stale_counter\": %lu, "
+        "\"bad_token\": %lu, \"unknown_id\": %lu, \"bad_length\": %lu, \"resyncs\": %lu, \"states_completed\": %lu, "
+        "\"dropped\": %lu, \"arm_token\": %u},\n"
         "  \"steps\": %llu,\n  \"steps_input\": %llu,\n  \"steps_timer\": %llu,\n  \"states_absorbed\": %llu,\n"
         "  \"tx_frames\": %llu,\n  \"tx_dropped\": %llu,\n"
         "  \"connections\": %llu,\n  \"connections_refused\": %llu,\n  \"disconnects\": %llu,\n"
@@ -238,8 +240,10 @@ static int nc_stats_json(const nc_link *l, char *buf, size_t size)
         "}\n",
         (unsigned long long)l->parser.frames, (unsigned long long)l->parser.framing_errors,
         (unsigned long long)l->parser.bytes_skipped, (unsigned long)rx->received, (unsigned long)rx->bad_checksum,
-        (unsigned long)rx->stale_counter, (unsigned long)rx->unknown_id, (unsigned long)rx->bad_length,
-        (unsigned long)rx->states_completed, (unsigned long)nc_can_dropped(rx), (unsigned long long)l->steps,
+        (unsigned long)rx->duplicate_counter, (unsigned long)rx->stale_counter, (unsigned long)rx->bad_token,
+        (unsigned long)rx->unknown_id, (unsigned long)rx->bad_length, (unsigned long)rx->resyncs,
+        (unsigned long)rx->states_completed, (unsigned long)nc_can_dropped(rx), (unsigned)rx->arm_token,
+        (unsigned long long)l->steps,
         (unsigned long long)l->steps_input, (unsigned long long)l->steps_timer,
         (unsigned long long)l->states_absorbed, (unsigned long long)l->tx_frames,
         (unsigned long long)l->tx_dropped, (unsigned long long)l->connections,
@@ -313,7 +317,10 @@ int main(int argc, char **argv)
     nc_link *l = &nc_the_link;
     l->listen_fd = l->conn_fd = -1;
     nc_fc_init(&l->fc);
-    nc_can_rx_init(&l->rx);
+    /* The arm token's seed: the wall clock and the pid differ between boots (the token need not be secret). */
+    struct timespec wall;
+    clock_gettime(CLOCK_REALTIME, &wall);
+    nc_can_rx_init(&l->rx, (uint32_t)wall.tv_nsec ^ (uint32_t)wall.tv_sec * 0x9E3779B9u ^ (uint32_t)getpid() << 16);
     fprintf(stderr, "nc_fc_link: selftest %s worst %lu variant %s fingerprint %s%s\n",
             l->fc.selftest_ok ? "ok" : "FAILED", (unsigned long)l->fc.selftest_worst, nc_policy_variant(),
             nc_policy_fingerprint(), l->fc.selftest_ok ? "" : " (faults set; the runtime refuses to arm)");

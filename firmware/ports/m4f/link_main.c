@@ -17,7 +17,8 @@
  * nodelay=on matters: QEMU writes the UART's bytes to the socket one at a time, and with Nagle's algorithm
  * each reply would wait for the ground's delayed acknowledgement (~40 ms measured).
  * Without -icount QEMU's SysTick runs on the host's clock, which is what a real-time link needs. The boot
- * self-test result is printed through semihosting.
+ * self-test result is printed through semihosting. A UART has no connections: the counters resynchronise by the
+ * rule of core/nc_can.h, and the arm token changes only at boot and on requests.
  */
 #include <stdint.h>
 #include <stdio.h>
@@ -26,6 +27,7 @@
 #include "nc_can.h"
 #include "nc_fc.h"
 #include "nc_link.h"
+#include "netcatch_can.h"
 #include "netcatch_params.h"
 
 extern void initialise_monitor_handles(void);
@@ -117,10 +119,15 @@ static void nc_receive(void)
         uint8_t byte = (uint8_t)UART0_DATA;
         nc_can_frame f;
         if (!nc_link_parser_push(&nc_parser, byte, &f)) continue;
+        /* No RNG on this board: arrival times in 40 ns ticks are what make the arm token new. The clock is a
+         * device read (costly under QEMU), so it is read where a token may be drawn next (the link's first
+         * valid frame, a request) and, below, at every complete state. */
+        if (nc_the_rx.arm_token == 0 || f.id == NC_CAN_GS_CONTROL_ID) nc_can_rx_stir(&nc_the_rx, (uint32_t)nc_now());
         uint32_t before = nc_the_rx.states_completed;
         nc_can_receive(&nc_the_rx, &nc_the_fc, &f);
         if (nc_the_rx.states_completed == before) continue;
         uint64_t now = nc_now();
+        nc_can_rx_stir(&nc_the_rx, (uint32_t)now);
         if (now - nc_last_step >= NC_TICKS_PER_PERIOD / 2) nc_step(now); /* else: input without a step */
         nc_deadline = now + NC_TICKS_PER_PERIOD + NC_TICKS_PER_PERIOD / 2;
     }
@@ -137,16 +144,17 @@ static void nc_idle(void)
 int main(void)
 {
     initialise_monitor_handles();
+    SYST_RVR = 0x00FFFFFFu;
+    SYST_CVR = 0;
+    SYST_CSR = 5u; /* enabled, processor clock, no interrupt */
     nc_fc_init(&nc_the_fc);
-    nc_can_rx_init(&nc_the_rx);
     printf("nc_fc_link m4f: selftest %s worst %lu variant %s fingerprint %s%s\n",
            nc_the_fc.selftest_ok ? "ok" : "FAILED", (unsigned long)nc_the_fc.selftest_worst, nc_policy_variant(),
            nc_policy_fingerprint(), nc_the_fc.selftest_ok ? "" : " (the runtime refuses to arm)");
     fflush(stdout);
-
-    SYST_RVR = 0x00FFFFFFu;
-    SYST_CVR = 0;
-    SYST_CSR = 5u; /* enabled, processor clock, no interrupt */
+    /* The token's seed: SysTick after the self-test and the semihosting print (it varies under QEMU, hardly on a
+     * board); the first token is drawn only at the ground's first valid frame, its arrival time stirred in. */
+    nc_can_rx_init(&nc_the_rx, SYST_CVR);
     nc_last_cvr = SYST_CVR;
     UART0_BAUDDIV = UART_BAUDDIV;
     UART0_CTRL = UART_CTRL_TX_EN | UART_CTRL_RX_EN;
