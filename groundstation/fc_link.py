@@ -12,10 +12,13 @@ Transport (groundstation.md section 3): python-can `serial` framing over TCP to 
 UART (`--can-interface serial --can-channel socket://127.0.0.1:PORT`, the default), or any python-can
 interface, e.g. `socketcan` on a lab adapter (`--can-interface socketcan --can-channel can0`).
 
-While the supervisor holds (hold, land, killed) no state frames go out, so the firmware's own stale-input
-failsafe takes over (it lands, then motors off); GS_CONTROL keeps its 10 Hz, with the kill request in every frame
-once killed (a kill lost on the bus, or taken by the firmware as the first frame of a resynchronisation, is sent
-again). SIGUSR2 injects a link loss: nothing sent for --link-drop-s.
+While the supervisor holds (hold, killed) no state frames go out, so the firmware's own stale-input failsafe
+takes over (it lands, then motors off); nor while the evader's state is older than EVADER_STALE_S (a dead or
+hung evader process: the firmware fails safe within its stale-input periods instead of flying on a frozen
+opponent). In LAND they go out again, so that the firmware, still in its failsafe, sees the vehicle down and
+stops the motors on the ground rather than on its timer. GS_CONTROL keeps its 10 Hz, with the kill request in
+every frame once killed (a kill lost on the bus, or taken by the firmware as the first frame of a resynchronisation,
+is sent again). SIGUSR2 injects a link loss: nothing sent for --link-drop-s.
 """
 
 from __future__ import annotations
@@ -37,7 +40,8 @@ from netcatch.groundstation import supervisor_states as ss
 from netcatch.groundstation.can import frames
 
 CONTROL_PERIOD_S = 0.1  # GS_CONTROL at 10 Hz besides every new request (the DBC's comment)
-HOLDING = (ss.HOLD, ss.LAND, ss.KILLED)
+HOLDING = (ss.HOLD, ss.KILLED)
+EVADER_STALE_S = 0.05  # an opponent state older than this (5 of its 100 Hz periods) is no state to fly on
 
 
 def state_frames(estimate: typing.Any, evader: typing.Any) -> list[tuple[str, dict[str, float]]]:
@@ -57,13 +61,19 @@ def state_frames(estimate: typing.Any, evader: typing.Any) -> list[tuple[str, di
 
 
 def decoded_state(db: typing.Any, payloads: list[tuple[int, bytes]]) -> list[float]:
-    """The 16 state values exactly as the firmware decodes them from the frames (w restored from x, y, z)."""
+    """The 16 state values exactly as the firmware decodes them from the frames, bit for bit: each signal
+    (float)(raw * scale) as firmware/core/nc_can.c nc_can_vec3, and w restored in float32 arithmetic in its order,
+    sqrtf(max(0, 1 - ((x*x + y*y) + z*z))) (computed in double from the unrounded signals, w differed from the
+    firmware's in its last bits on most attitudes, and a replayed command now and then by a frame quantum)."""
     values = [db.decode_message(frame_id, data, decode_choices=False) for frame_id, data in payloads]
     own_p, own_v, att, opp_p, opp_v = values
-    x, y, z = att["QX"], att["QY"], att["QZ"]
-    w = math.sqrt(max(0.0, 1.0 - x * x - y * y - z * z))
-    return [own_p["PX"], own_p["PY"], own_p["PZ"], own_v["VX"], own_v["VY"], own_v["VZ"], w, x, y, z,
-            opp_p["PX"], opp_p["PY"], opp_p["PZ"], opp_v["VX"], opp_v["VY"], opp_v["VZ"]]
+    f32 = np.float32
+    x, y, z = f32(att["QX"]), f32(att["QY"]), f32(att["QZ"])
+    w2 = f32(1.0) - ((x * x + y * y) + z * z)
+    w = np.sqrt(w2 if w2 > f32(0.0) else f32(0.0))
+    return [float(f32(v)) for v in (own_p["PX"], own_p["PY"], own_p["PZ"], own_v["VX"], own_v["VY"], own_v["VZ"],
+                                    w, x, y, z, opp_p["PX"], opp_p["PY"], opp_p["PZ"], opp_v["VX"], opp_v["VY"],
+                                    opp_v["VZ"])]
 
 
 def open_bus(interface: str, channel: str, timeout_s: float) -> can.BusABC:
@@ -106,6 +116,7 @@ class FcLinkProcess(process.Process):
         self.command: dict[str, float] | None = None
         self.fc_status: dict[str, float] | None = None
         self.sent_states = self.skipped_invalid = self.skipped_hold = self.send_errors = self.replies = 0
+        self.skipped_stale_evader = 0
         self.firmware_heartbeat_due = 0.0  # the next point of the relayed heartbeat's 10 Hz grid (monotonic s)
         self.link_drop_s, self.link_down_until, self.link_drops = args.link_drop_s, 0.0, 0
         signal.signal(signal.SIGUSR2, lambda *_: self.drop_link())
@@ -168,6 +179,9 @@ class FcLinkProcess(process.Process):
             return
         if not msg.valid or self.evader is None:
             self.skipped_invalid += 1  # the firmware sees its input go stale and fails safe on its own
+            return
+        if process.utime_now() - self.evader.utime > EVADER_STALE_S * 1e6:
+            self.skipped_stale_evader += 1
             return
         if self.supervisor is not None and self.supervisor.state in HOLDING:
             self.skipped_hold += 1
@@ -256,7 +270,8 @@ class FcLinkProcess(process.Process):
         self.rx.join(timeout=1.0)
         self.bus.shutdown()
         return {"states_sent": self.sent_states, "replies": self.replies, "skipped_invalid": self.skipped_invalid,
-                "skipped_hold": self.skipped_hold, "link_drops_injected": self.link_drops,
+                "skipped_hold": self.skipped_hold,
+                "skipped_stale_evader": self.skipped_stale_evader, "link_drops_injected": self.link_drops,
                 "send_errors": self.send_errors, "link": {k: v for k, v in vars(self.link).items()
                                                           if k not in ("last_counter", "stale_last")}}
 
