@@ -13,12 +13,13 @@ UART (`--can-interface serial --can-channel socket://127.0.0.1:PORT`, the defaul
 interface, e.g. `socketcan` on a lab adapter (`--can-interface socketcan --can-channel can0`).
 
 While the supervisor holds (hold, killed) no state frames go out, so the firmware's own stale-input failsafe
-takes over (it lands, then motors off); nor while the evader's state is older than EVADER_STALE_S (a dead or
-hung evader process: the firmware fails safe within its stale-input periods instead of flying on a frozen
-opponent). In LAND they go out again, so that the firmware, still in its failsafe, sees the vehicle down and
-stops the motors on the ground rather than on its timer. GS_CONTROL keeps its 10 Hz, with the kill request in
-every frame once killed (a kill lost on the bus, or taken by the firmware as the first frame of a resynchronisation,
-is sent again). SIGUSR2 injects a link loss: nothing sent for --link-drop-s.
+takes over (it lands, then motors off); nor on an estimate that has coasted longer than
+groundstation.flight_coast_max_s (mocap lost: the policy does not fly blind), nor while the evader's state is
+older than EVADER_STALE_S (a dead or hung evader process: the firmware fails safe within its stale-input periods
+instead of flying on a frozen opponent). In LAND they go out again, so that the firmware, still in its failsafe,
+sees the vehicle down and stops the motors on the ground rather than on its timer. GS_CONTROL keeps its 10 Hz,
+with the kill request in every frame once killed (a kill lost on the bus, or taken by the firmware as the first
+frame of a resynchronisation, is sent again). SIGUSR2 injects a link loss: nothing sent for --link-drop-s.
 """
 
 from __future__ import annotations
@@ -41,7 +42,7 @@ from netcatch.groundstation.can import frames
 
 CONTROL_PERIOD_S = 0.1  # GS_CONTROL at 10 Hz besides every new request (the DBC's comment)
 HOLDING = (ss.HOLD, ss.KILLED)
-EVADER_STALE_S = 0.05  # an opponent state older than this (5 of its 100 Hz periods) is no state to fly on
+EVADER_STALE_S = 0.1  # an opponent state older than this (10 of its 100 Hz periods) is no state to fly on
 
 
 def state_frames(estimate: typing.Any, evader: typing.Any) -> list[tuple[str, dict[str, float]]]:
@@ -116,7 +117,8 @@ class FcLinkProcess(process.Process):
         self.command: dict[str, float] | None = None
         self.fc_status: dict[str, float] | None = None
         self.sent_states = self.skipped_invalid = self.skipped_hold = self.send_errors = self.replies = 0
-        self.skipped_stale_evader = 0
+        self.skipped_stale_evader = self.skipped_coasting = 0
+        self.coast_max_us = round(p.groundstation.flight_coast_max_s * 1e6)
         self.firmware_heartbeat_due = 0.0  # the next point of the relayed heartbeat's 10 Hz grid (monotonic s)
         self.link_drop_s, self.link_down_until, self.link_drops = args.link_drop_s, 0.0, 0
         signal.signal(signal.SIGUSR2, lambda *_: self.drop_link())
@@ -179,6 +181,9 @@ class FcLinkProcess(process.Process):
             return
         if not msg.valid or self.evader is None:
             self.skipped_invalid += 1  # the firmware sees its input go stale and fails safe on its own
+            return
+        if msg.utime - msg.last_mocap_utime > self.coast_max_us:  # a prediction, no longer a measurement
+            self.skipped_coasting += 1
             return
         if process.utime_now() - self.evader.utime > EVADER_STALE_S * 1e6:
             self.skipped_stale_evader += 1
@@ -270,8 +275,8 @@ class FcLinkProcess(process.Process):
         self.rx.join(timeout=1.0)
         self.bus.shutdown()
         return {"states_sent": self.sent_states, "replies": self.replies, "skipped_invalid": self.skipped_invalid,
-                "skipped_hold": self.skipped_hold,
-                "skipped_stale_evader": self.skipped_stale_evader, "link_drops_injected": self.link_drops,
+                "skipped_hold": self.skipped_hold, "skipped_stale_evader": self.skipped_stale_evader,
+                "skipped_coasting": self.skipped_coasting, "link_drops_injected": self.link_drops,
                 "send_errors": self.send_errors, "link": {k: v for k, v in vars(self.link).items()
                                                           if k not in ("last_counter", "stale_last")}}
 

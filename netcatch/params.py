@@ -197,6 +197,8 @@ class GroundstationParams:
     mocap_attitude_noise_rad: float = _doc("simulated mocap attitude noise (std of a small rotation per axis)")
     mocap_latency_s: float = _doc("simulated mocap latency, capture to publication")
     mocap_dropout_probability: float = _doc("probability that a simulated mocap frame is lost")
+    flight_coast_max_s: float = _doc("fc_link sends no state on an estimate that has coasted longer than this: the "
+                                     "policy does not fly blind, the firmware's failsafe lands", positive=True)
     estimator_coast_timeout_s: float = _doc("the estimator declares itself invalid after this long without mocap",
                                             positive=True)
     mocap_stale_s: float = _doc("the supervisor's mocap watchdog: estimate older than this is stale", positive=True)

@@ -203,6 +203,23 @@ LIVE = LIVE_PRELUDE + textwrap.dedent("""
 """)
 
 
+def run_live(script_text: str, binary: Path, tmp_path: Path) -> tuple[dict, dict]:
+    """Run a live script against the estimator inside a private namespace: its result and the exit counters."""
+    script = tmp_path / "live.py"
+    script.write_text(script_text)
+    result = tmp_path / "result.json"
+    command = f"{NAMESPACE_SETUP} && {sys.executable} {script} {binary} '{messages.SESSION_URL}' {result}"
+    out = subprocess.run(["unshare", "-n", "sh", "-c", command], capture_output=True, text=True, timeout=120,
+                         cwd=REPO)
+    assert out.returncode == 0, out.stdout + out.stderr
+    r = json.loads(result.read_text())
+    assert r["rc"] == 0, r["stderr"]
+    assert "runtime error" not in r["stderr"] and "Sanitizer" not in r["stderr"], r["stderr"]
+    counters = json.loads(r["stdout"].strip().splitlines()[-1])
+    print("counters:", counters)
+    return r, counters
+
+
 def truth(t: float) -> tuple[list[float], list[float]]:
     return [0.5 * math.cos(2 * t), 0.5 * math.sin(2 * t), 1.5 + 0.1 * t], [-math.sin(2 * t), math.cos(2 * t), 0.1]
 
@@ -215,19 +232,7 @@ def test_process_live_over_udpm(build, tmp_path, variant):
     position < 2 mm, velocity < 0.15 m/s, body rate < 0.05 rad/s), coasting estimates once frames stop, invalid
     only after the 0.1 s timeout and from then on, the heartbeat's drop count, a clean exit with its counters.
     Run as built and under ASan/UBSan."""
-    script = tmp_path / "live.py"
-    script.write_text(LIVE)
-    result = tmp_path / "result.json"
-    command = f"{NAMESPACE_SETUP} && {sys.executable} {script} {build / variant} " \
-              f"'{messages.SESSION_URL}' {result}"
-    out = subprocess.run(["unshare", "-n", "sh", "-c", command], capture_output=True, text=True, timeout=120,
-                         cwd=REPO)
-    assert out.returncode == 0, out.stdout + out.stderr
-    r = json.loads(result.read_text())
-    assert r["rc"] == 0, r["stderr"]
-    assert "runtime error" not in r["stderr"] and "Sanitizer" not in r["stderr"], r["stderr"]
-    counters = json.loads(r["stdout"].strip().splitlines()[-1])
-    print("counters:", counters)
+    r, counters = run_live(LIVE, build / variant, tmp_path)
     t0, last = r["t0"], r["last"]
 
     # One estimate per accepted frame, published on receipt with the frame's utime; seq counts up without gaps.
@@ -337,19 +342,7 @@ def test_process_jumps_live(build, tmp_path, variant):
     settling (flagged), valid settle_frames frames after the jump frame; the glitch gated; the undeclared jump gated
     for K - 1 frames, re-acquired on the K-th, settled; counts in the estimates, the heartbeat and the exit JSON.
     Run as built and under ASan/UBSan."""
-    script = tmp_path / "jumps.py"
-    script.write_text(LIVE_JUMPS)
-    result = tmp_path / "result.json"
-    command = f"{NAMESPACE_SETUP} && {sys.executable} {script} {build / variant} " \
-              f"'{messages.SESSION_URL}' {result}"
-    out = subprocess.run(["unshare", "-n", "sh", "-c", command], capture_output=True, text=True, timeout=120,
-                         cwd=REPO)
-    assert out.returncode == 0, out.stdout + out.stderr
-    r = json.loads(result.read_text())
-    assert r["rc"] == 0, r["stderr"]
-    assert "runtime error" not in r["stderr"] and "Sanitizer" not in r["stderr"], r["stderr"]
-    counters = json.loads(r["stdout"].strip().splitlines()[-1])
-    print("counters:", counters)
+    r, counters = run_live(LIVE_JUMPS, build / variant, tmp_path)
     estimates, t0 = r["estimates"], r["t0"]
 
     def k_of(e: dict) -> int:  # the frame an on-frame estimate was corrected with

@@ -7,9 +7,7 @@
  *   - nothing outside the window acts: the runtime (mode, faults, state) changes only on an accepted frame;
  *   - no ARM or DISARM acts without the token FC_STATUS showed before it (never 0), every accepted request
  *     draws a new non-zero token, and the runtime enters ACTIVE only on such an ARM.
- * Harness aids (groundstation/can/frames.py FUZZ_*), so that the fuzzer reaches the armed runtime and replays: in
- * the dlc byte, bit 7 on a GS_CONTROL frame writes in the current token, bit 5 the one before it (a replayed
- * request), and any of bits 7, 6, 5 a valid checksum; the dlc is then the low five bits.
+ * The harness aids of nc_can_record.h let the fuzzer reach the armed runtime and replay requests.
  * Built by `make -C firmware fuzz` with clang -fsanitize=fuzzer,address,undefined. */
 #include <math.h>
 #include <stdint.h>
@@ -17,6 +15,7 @@
 #include <string.h>
 
 #include "nc_can.h"
+#include "nc_can_record.h"
 #include "netcatch_can.h"
 #include "netcatch_params.h"
 
@@ -117,17 +116,7 @@ int LLVMFuzzerTestOneInput(const uint8_t *data, size_t size)
     uint16_t previous_token = 0; /* the token before the current one: what a replayed request carries */
     for (size_t pos = 0; pos + 13 <= size; pos += 13) {
         nc_can_frame f;
-        f.id = (uint32_t)data[pos] | (uint32_t)data[pos + 1] << 8 | (uint32_t)data[pos + 2] << 16
-               | (uint32_t)data[pos + 3] << 24;
-        f.dlc = data[pos + 4];
-        memcpy(f.data, data + pos + 5, 8);
-        if ((f.dlc & 0xA0u) && f.id == NC_CAN_GS_CONTROL_ID)
-            nc_can_put(f.data, NC_CAN_GS_CONTROL_ARM_TOKEN_START, NC_CAN_GS_CONTROL_ARM_TOKEN_LENGTH,
-                       (f.dlc & 0x80u) ? rx.arm_token : previous_token);
-        if (f.dlc & 0xE0u) {
-            f.data[7] = nc_can_checksum(f.id, f.data);
-            f.dlc &= 0x1Fu;
-        }
+        nc_can_record_frame(data + pos, rx.arm_token, previous_token, &f);
         nc_can_rx_stir(&rx, (uint32_t)pos); /* as a port stirs in arrival times; reproducible here */
         rx_before = rx;
         fc_before = fc;

@@ -13,6 +13,7 @@
 #include <stdlib.h>
 #include <string.h>
 
+#include "../../fuzz/nc_can_record.h"
 #include "nc_can.h"
 #include "netcatch_can.h"
 
@@ -32,16 +33,7 @@ int main(int argc, char **argv)
         uint16_t previous_token = 0;
         while (fread(rec, 1, sizeof rec, fin) == sizeof rec) {
             nc_can_frame f;
-            f.id = (uint32_t)rec[0] | (uint32_t)rec[1] << 8 | (uint32_t)rec[2] << 16 | (uint32_t)rec[3] << 24;
-            f.dlc = rec[4];
-            memcpy(f.data, rec + 5, 8);
-            if ((f.dlc & 0xA0u) && f.id == NC_CAN_GS_CONTROL_ID)
-                nc_can_put(f.data, NC_CAN_GS_CONTROL_ARM_TOKEN_START, NC_CAN_GS_CONTROL_ARM_TOKEN_LENGTH,
-                           (f.dlc & 0x80u) ? rx.arm_token : previous_token);
-            if (f.dlc & 0xE0u) {
-                f.data[7] = nc_can_checksum(f.id, f.data);
-                f.dlc &= 0x1Fu;
-            }
+            nc_can_record_frame(rec, rx.arm_token, previous_token, &f);
             uint16_t token = rx.arm_token;
             nc_can_receive(&rx, &fc, &f);
             if (rx.arm_token != token) previous_token = token;
