@@ -364,7 +364,11 @@ def run_processes(args: argparse.Namespace, commands: list[tuple[str, list[str]]
           flush=True)
     if prefix:  # the Python processes raise themselves once imported (process.Process.run): imports at
         env["NETCATCH_RT_PRIORITY"] = str(args.realtime_priority)  # FIFO priority would starve each other
-    argvs = {name: argv if argv[0] == sys.executable else prefix + argv for name, argv in commands}
+    # Not QEMU: its emulated core polls the UART and its threads spin at 100 % of both cores; at real-time
+    # priority they held the cores against the session's own processes (QEMU sessions failed safe on stale
+    # input with no fault injected). At ordinary priority every real-time process preempts them.
+    argvs = {name: argv if argv[0] in (sys.executable, "qemu-system-arm") else prefix + argv
+             for name, argv in commands}
 
     def start(name: str) -> None:
         with open(logs / f"{name}.log", "ab") as log:
