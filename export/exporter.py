@@ -479,9 +479,13 @@ def export(checkpoint_path: Path, variant: str, out: Path, p: params_mod.Params,
     if variant not in VARIANTS:
         raise ExportError(f"variant {variant!r} is not one of {VARIANTS}")
     check_destination(out, force, checkpoint_path)
+    from netcatch.export import calibration
+
     actor = load_actor(checkpoint_path, role, p)
     arena = actor.source["arena"]
-    obs, provenance = calibration_observations(checkpoint_path, role, p, arena, calibration_episodes, seed)
+    # The stored set where one was recorded for this checkpoint: rollouts are not the same bits on every machine.
+    obs, provenance = calibration.observations(checkpoint_path, actor.source["sha256"], role, p, arena,
+                                               calibration_episodes, seed)
     selftest_obs = obs[np.linspace(0, len(obs) - 1, SELFTEST_N).astype(int)]
     if variant == "float":
         result = build_float(actor, p, selftest_obs)
@@ -544,7 +548,9 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--out", type=Path, required=True, help="output folder")
     parser.add_argument("--role", choices=("pursuer", "evader"), default="pursuer")
     parser.add_argument("--calibration-episodes", type=int, default=64,
-                        help="evaluation episodes per heuristic opponent for calibration and self-test vectors")
+                        help="evaluation episodes per heuristic opponent for calibration and self-test vectors "
+                             "(a stored set recorded for the checkpoint, episodes and seed is used instead of "
+                             "rolling out: export/calibration.py)")
     parser.add_argument("--weight-rounding", choices=fixed_point.WEIGHT_ROUNDINGS, default="gptq",
                         help="int8 weights: gptq (error-compensating, on the calibration set; default) or nearest "
                              "(each weight on its own, as TFLite's converter)")

@@ -103,11 +103,66 @@ def obs_to_q16(obs: np.ndarray) -> np.ndarray:
 
 def integer_matmul(x: np.ndarray, w: np.ndarray) -> np.ndarray:
     """x @ w of integer arrays as int64, computed by float64 BLAS: exact, because every product and partial
-    sum is an integer below 2^53 in magnitude (|x| <= 255, |w| <= 127, n_in <= 2^30); numpy's int64
-    matmul has no BLAS and is 20-50 times slower (closed-loop int8 evaluation)."""
-    if x.shape[-1] > 1 << 30:
-        raise ValueError(f"{x.shape[-1]} inputs: float64 sums would no longer be exact")
-    return (np.asarray(x, np.float64) @ np.asarray(w, np.float64)).astype(np.int64)
+    sum is an integer below 2^53 in magnitude (checked from the operands' magnitudes), so the result does not
+    depend on the BLAS kernel's order or FMA use; numpy's int64 matmul has no BLAS and is 20-50 times slower
+    (closed-loop int8 evaluation)."""
+    x, w = np.asarray(x, np.float64), np.asarray(w, np.float64)
+    bound = x.shape[-1] * (float(np.max(np.abs(x), initial=0.0)) * float(np.max(np.abs(w), initial=0.0)))
+    if bound >= 2.0**53:
+        raise ValueError(f"integer matmul could reach {bound:.3g}: float64 sums would no longer be exact")
+    return (x @ w).astype(np.int64)
+
+
+def ordered_matmul(x: np.ndarray, w: np.ndarray, block_rows: int = 256) -> np.ndarray:
+    """x @ w in float64 for real (non-integer) operands, every output summed in input order from 0 with one
+    rounding per multiply and per add, in elementwise numpy (no BLAS): IEEE 754 fixes each result, so every
+    machine gives the same bits. BLAS does not: OpenBLAS picks its kernel (FMA, blocking, SIMD width) by CPU, and
+    its float64 products differ in the last bits between kernels. Rows go in blocks that stay in cache."""
+    x, w = np.asarray(x, np.float64), np.asarray(w, np.float64)
+    out = np.empty((x.shape[0], w.shape[1]))
+    for start in range(0, x.shape[0], block_rows):
+        xt = np.ascontiguousarray(x[start:start + block_rows].T)
+        acc = np.zeros((xt.shape[1], w.shape[1]))
+        term = np.empty_like(acc)
+        for k in range(w.shape[0]):
+            np.multiply(xt[k][:, None], w[k], out=term)  # a multiply, then an add: numpy never fuses the two
+            acc += term
+        out[start:start + block_rows] = acc
+    return out
+
+
+def column_means(a: np.ndarray) -> np.ndarray:
+    """Mean of each column of a (N, n) float64 array, summed pairwise in a fixed pairing (row i with row
+    i + N/2, halving until one row is left) by elementwise numpy: the same bits on every machine."""
+    a = np.asarray(a, np.float64)
+    n = a.shape[0]
+    if n == 0:
+        raise ValueError("no rows to average")
+    while a.shape[0] > 1:
+        half = a.shape[0] // 2
+        head = a[:half] + a[half:2 * half]
+        a = np.concatenate([head, a[2 * half:]]) if a.shape[0] % 2 else head
+    return a[0] / n
+
+
+def upper_cholesky_of_inverse(h: np.ndarray) -> np.ndarray:
+    """U upper triangular with H^-1 = U^T U (H symmetric positive definite), in fixed-order float64 elementwise
+    numpy, no LAPACK (whose blocked factorisations run CPU-picked BLAS kernels): with J the order reversal,
+    J H J = L L^T (Cholesky, outer-product form) and U = J L^-1 J. No explicit inverse of H is formed."""
+    a = np.array(np.asarray(h, np.float64)[::-1, ::-1])
+    n = a.shape[0]
+    low = np.zeros((n, n))
+    for j in range(n):
+        if not a[j, j] > 0.0:
+            raise ValueError(f"H is not positive definite (pivot {j} is {a[j, j]})")
+        low[j, j] = math.sqrt(a[j, j])
+        low[j + 1:, j] = a[j + 1:, j] / low[j, j]
+        a[j + 1:, j + 1:] -= np.outer(low[j + 1:, j], low[j + 1:, j])
+    inv = np.eye(n)  # L^-1 by forward substitution, one finished row per step
+    for k in range(n):
+        inv[k] /= low[k, k]
+        inv[k + 1:] -= np.outer(low[k + 1:, k], inv[k])
+    return np.ascontiguousarray(inv[::-1, ::-1])
 
 
 def forward(model: Int8Model, obs_q16: np.ndarray) -> np.ndarray:
@@ -138,11 +193,15 @@ def round_weights_gptq(w_real: np.ndarray, w_scale: np.ndarray, x_int: np.ndarra
     one's rounding error is pushed onto the weights of the inputs not yet rounded, in proportion to how
     those inputs co-vary on the calibration set (the inverse Hessian of the layer's squared output error,
     H = X^T X). Same grid and range as nearest rounding; smaller error in the layer's output. H is exact
-    (integer inputs, sums below 2^53); an input the calibration set never excites keeps nearest rounding."""
+    (integer inputs, sums below 2^53); its inverse's Cholesky factor and every later step are fixed-order
+    float64 (upper_cholesky_of_inverse), so the integers are the same on any machine. An input the
+    calibration set never excites keeps nearest rounding."""
     x = np.asarray(x_int, np.float64)
-    h = x.T @ x
-    h[np.diag_indices_from(h)] += damping * max(float(np.mean(np.diag(h))), 1.0)
-    upper = np.linalg.cholesky(np.linalg.inv(h)).T  # H^-1 = U^T U
+    if not np.array_equal(x, np.round(x)):
+        raise ValueError("GPTQ needs integer layer inputs (H = X^T X is then exact)")
+    h = integer_matmul(x.T, x).astype(np.float64)
+    h[np.diag_indices_from(h)] += damping * max(math.fsum(np.diag(h).tolist()) / h.shape[0], 1.0)
+    upper = upper_cholesky_of_inverse(h)  # H^-1 = U^T U
     w = np.asarray(w_real, np.float64).copy()
     scale = np.asarray(w_scale, np.float64)
     q = np.zeros(w.shape, np.int64)
@@ -175,11 +234,12 @@ def quantise(kernels: list[np.ndarray], biases: list[np.ndarray], calibration_ob
     input_m0 = np.array([m for m, _ in input_mult], np.int32)
     input_shift = np.array([s for _, s in input_mult], np.int32)
 
-    # Float activations of the calibration set give each hidden layer's range (and the bias targets).
+    # Float activations of the calibration set give each hidden layer's range (and the bias targets); summed in
+    # a fixed order, not by BLAS, so the ranges and targets are the same bits on every machine.
     x_float = obs
     act_max, pre_float = [], []
     for k, b in zip(kernels, biases, strict=True):
-        pre_float.append(x_float @ k + b)
+        pre_float.append(ordered_matmul(x_float, k) + b)
         x_float = np.maximum(pre_float[-1], 0.0)
         act_max.append(float(np.max(x_float)))
 
@@ -196,7 +256,7 @@ def quantise(kernels: list[np.ndarray], biases: list[np.ndarray], calibration_ob
         if weight_rounding == "gptq":
             q_w = round_weights_gptq(w_real, w_scale, x_centred).T.astype(np.int8)
             # Exact integer accumulator without the bias, then the bias that centres its error.
-            q_b = round_half_away(np.mean(pre_float[layer] / acc_scale - integer_matmul(x_centred, q_w.T), axis=0))
+            q_b = round_half_away(column_means(pre_float[layer] / acc_scale - integer_matmul(x_centred, q_w.T)))
         else:
             q_w = np.clip(round_half_away(w_real / w_scale.astype(np.float64)), -INT8_MAX, INT8_MAX).T.astype(np.int8)
             q_b = round_half_away(b / acc_scale)

@@ -11,7 +11,9 @@ extremes.
 (policy_large.json): the sha256 of the float outputs (batch-1 jax.jit, which the host C equals) and of
 the int8 outputs (the numpy twin, which host C and QEMU equal), with the jax version, the checkpoint and
 the export fingerprints they came from. Regenerating is deliberate: a changed hash means the deployed
-arithmetic changed.
+arithmetic changed. The recorded observations are kept as they are (rollouts are not the same bits on every
+machine, so recording them again elsewhere would change the inputs, not the arithmetic); `--re-record` records
+them again on purpose.
 """
 
 from __future__ import annotations
@@ -113,13 +115,18 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--int8-export", type=Path, required=True)
     parser.add_argument("--arena", choices=ARENAS, default="small", help="the arena the checkpoint flies")
     parser.add_argument("--out", type=Path, default=GOLDEN_DIR)
+    parser.add_argument("--re-record", action="store_true",
+                        help="record the observations again (this machine's rollouts) instead of keeping them")
     args = parser.parse_args(argv)
     p = params_mod.load(None)
     args.out.mkdir(parents=True, exist_ok=True)
-    recorded = record(args.checkpoint, p, args.arena)
-    tmp = args.out / f".{recorded_name(args.arena)}.tmp"
-    recorded.astype("<f4").tofile(tmp)
-    tmp.replace(args.out / recorded_name(args.arena))
+    recorded_path = args.out / recorded_name(args.arena)
+    if args.re_record or not recorded_path.exists():
+        recorded = record(args.checkpoint, p, args.arena)
+        tmp = args.out / f".{recorded_name(args.arena)}.tmp"
+        recorded.astype("<f4").tofile(tmp)
+        tmp.replace(recorded_path)
+    recorded = np.fromfile(recorded_path, "<f4").reshape(-1, OBS_SIZE)
     obs = regression_obs(args.out, p.task.observation_clip, arena=args.arena)
     f_out = float_outputs(args.float_export, obs, p)
     i_out = int8_outputs(args.int8_export, int8_inputs(obs))

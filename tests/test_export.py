@@ -8,10 +8,12 @@ from __future__ import annotations
 
 import functools
 import json
+import math
 import os
 import re
 import shutil
 import subprocess
+import sys
 import tempfile
 import typing
 from pathlib import Path
@@ -21,7 +23,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from netcatch.export import exporter, fixed_point, goldens, target
+from netcatch.export import calibration, exporter, fixed_point, goldens, target
 from netcatch.training import quadrotor, task
 
 from .conftest import NETCATCH, REPO
@@ -335,6 +337,98 @@ def test_gptq_export_tracks_the_float_policy_closer_than_nearest_rounding(params
         command = fixed_point.forward(model, fixed_point.obs_to_q16(held_out)) / fixed_point.Q16
         rms[rounding] = np.sqrt(np.mean(((command - reference) / (high - low)) ** 2, axis=0))
     assert np.all(rms["gptq"] < rms["nearest"]), rms
+
+
+def test_fixed_order_float64_steps_are_their_written_order_and_agree_with_blas_and_lapack():
+    """The float64 steps the int8 rounding decisions rest on, done without BLAS/LAPACK: ordered_matmul is each
+    output's sum in input order (Python floats are IEEE doubles), column_means the pairwise mean, and the Cholesky
+    factor of H^-1 is upper triangular and LAPACK's to rounding."""
+    rng = np.random.default_rng(11)
+    x, w = rng.normal(size=(300, 7)), rng.normal(size=(7, 5))
+    got = fixed_point.ordered_matmul(x, w, block_rows=64)
+    for i, j in [(0, 0), (63, 4), (64, 2), (299, 3)]:
+        total = 0.0
+        for k in range(7):
+            total = total + float(x[i, k]) * float(w[k, j])
+        assert got[i, j] == total, (i, j)
+    np.testing.assert_allclose(got, x @ w, rtol=1e-13, atol=1e-13)
+    a = rng.normal(size=(1001, 6))
+    np.testing.assert_allclose(fixed_point.column_means(a), [math.fsum(c) / 1001 for c in a.T], rtol=1e-14, atol=1e-16)
+    np.testing.assert_array_equal(fixed_point.column_means(np.array([[1.0, 2.0], [3.0, 4.0], [5.0, 9.0]])), [3.0, 5.0])
+    z = np.round(rng.normal(size=(2000, 40)) @ rng.normal(size=(40, 40)) * 5)
+    h = z.T @ z + 10.0 * np.eye(40)
+    upper = fixed_point.upper_cholesky_of_inverse(h)
+    assert np.array_equal(upper, np.triu(upper)) and np.all(np.diag(upper) > 0)
+    np.testing.assert_allclose(upper.T @ upper @ h, np.eye(40), atol=1e-9)
+    np.testing.assert_allclose(upper, np.linalg.cholesky(np.linalg.inv(h)).T, rtol=1e-9, atol=1e-15)
+    with pytest.raises(ValueError, match="positive definite"):
+        fixed_point.upper_cholesky_of_inverse(-h)
+    with pytest.raises(ValueError, match="integer layer inputs"):
+        fixed_point.round_weights_gptq(w[:5], np.ones(5), x[:, :5])
+
+
+def _export_int8_in_subprocess(out: Path, env: dict[str, str | None]) -> dict[str, bytes]:
+    full = {k: v for k, v in os.environ.items() if k not in env}
+    full.update({k: v for k, v in env.items() if v is not None})
+    run = subprocess.run([*NETCATCH, "export", "--checkpoint", str(POLICY), "--variant", "int8", "--out", str(out)],
+                         capture_output=True, text=True, env=full, cwd=REPO, timeout=600)
+    assert run.returncode == 0, run.stderr
+    return {p.name: p.read_bytes() for p in sorted(out.iterdir())}
+
+
+def test_int8_export_is_the_same_under_other_blas_kernels_and_xla_instruction_sets(tmp_path):
+    """The shipped small pursuer's int8 export in two processes that compute differently: OpenBLAS's Haswell
+    kernels (what an AMD Zen gets) with XLA:CPU held to AVX (no FMA: its rollouts drift from the first steps)
+    against OpenBLAS's Sandybridge kernels with XLA on this CPU's full instruction set. Every file is the same
+    bytes, and the fingerprint is the one pinned in tests/goldens (made on this or any other machine)."""
+    first = _export_int8_in_subprocess(tmp_path / "a", {"OPENBLAS_CORETYPE": "Haswell",
+                                                         "XLA_FLAGS": "--xla_cpu_max_isa=AVX"})
+    second = _export_int8_in_subprocess(tmp_path / "b", {"OPENBLAS_CORETYPE": "Sandybridge", "XLA_FLAGS": None})
+    assert sorted(first) == sorted(second) and "calibration.json" in first
+    for name in first:
+        assert first[name] == second[name], f"{name} differs between the two settings"
+    fingerprint = json.loads(first["model.json"])["fingerprint"]
+    assert fingerprint == arena_golden("small")["export_fingerprints"]["int8"]
+    assert json.loads(first["calibration.json"])["source"].startswith("stored calibration set")
+
+
+def test_stored_calibration_set_round_trip_and_refusals(params, tmp_path, monkeypatch):
+    """A set recorded by `python -m netcatch.export.calibration` (and reproduced by its --check) is what the export
+    calibrates on when the checkpoint, role, episodes and seed match (the same observations, its sha256 in
+    calibration.json); a changed or truncated set is refused, naming the file."""
+    store = tmp_path / "store"
+    command = [sys.executable, "-m", "netcatch.export.calibration", "--checkpoint", str(POLICY), "--episodes", "2",
+               "--seed", "7", "--store", str(store)]
+    for extra, expect in (([], "wrote"), (["--check"], "reproduces small_pursuer.f32 bit for bit")):
+        run = subprocess.run(command + extra, capture_output=True, text=True, cwd=REPO, timeout=600)
+        assert run.returncode == 0 and expect in run.stdout, run.stdout + run.stderr
+    meta_path = store / "small_pursuer.json"
+    meta = json.loads(meta_path.read_text())
+    assert meta["recorded"]["xla_flags"].endswith(calibration.RECORD_XLA_FLAG)
+    recorded = np.fromfile(meta_path.with_suffix(".f32"), "<f4").reshape(-1, 24)
+    sha = meta["checkpoint_sha256"]
+    obs, provenance = calibration.observations(POLICY, sha, "pursuer", params, "small", 2, 7, store)
+    np.testing.assert_array_equal(obs.view(np.uint32), recorded.view(np.uint32))
+    assert provenance["source"].startswith("stored calibration set") and provenance["samples"] == len(recorded)
+    assert calibration.find(sha, "pursuer", 2, 8, store) is None
+    assert calibration.find(sha, "evader", 2, 7, store) is None
+    monkeypatch.setattr(calibration, "STORE", store)
+    exporter.export(POLICY, "int8", tmp_path / "int8", params, calibration_episodes=2, seed=7)
+    written = json.loads((tmp_path / "int8" / "calibration.json").read_text())
+    assert written["sha256"] == meta["sha256"] and written["samples"] == len(recorded)
+    input_scales = json.loads((tmp_path / "int8" / "model.json").read_text())["int8"]["scales"]["input"]
+    expected = (np.maximum(np.abs(recorded.astype(np.float64)).max(axis=0), 1e-3) / 127).astype(np.float32)
+    np.testing.assert_array_equal(np.array(input_scales, np.float32), expected)  # calibrated on the stored set
+    data = meta_path.with_suffix(".f32")
+    raw = bytearray(data.read_bytes())
+    raw[100] ^= 1
+    data.write_bytes(bytes(raw))
+    with pytest.raises(calibration.CalibrationError, match=r"f32: sha256 .* changed since it was recorded"):
+        exporter.export(POLICY, "int8", tmp_path / "x", params, calibration_episodes=2, seed=7)
+    data.write_bytes(bytes(raw[:-8]))
+    with pytest.raises(calibration.CalibrationError, match=r"f32: \d+ bytes, not the"):
+        calibration.observations(POLICY, sha, "pursuer", params, "small", 2, 7)
+    assert not (tmp_path / "x").exists()
 
 
 # ----------------------------------------------------------------------------------------------
