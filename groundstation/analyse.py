@@ -441,7 +441,10 @@ def fault_reactions(log: dict[str, list[tuple[int, typing.Any]]], injected: list
                         and m.last_mocap_utime < t0]
             rec["coasted_estimates"] = len(coasting)
             rec["estimate_invalid_ms"] = ms(first_invalid, t0)
-            rec["watchdog_ms"] = ms(after(events, t0, lambda m: m.kind == "watchdog"), t0)  # the hold starts here
+            # The hold starts at the supervisor's first reaction: its stale-mocap watchdog, or the alarm when the
+            # firmware failed safe first (fc_link stops sending on an estimate coasting beyond flight_coast_max_s).
+            rec["abort_ms"] = ms(after(events, t0, lambda m: m.kind in ("watchdog", "alarm")), t0)
+            rec["failsafe_ms"] = ms(after(io, t0, lambda m: m.mode == 2), t0)
             rec["land_ms"] = ms(after(events, t0, lambda m: m.kind == "land"), t0)
         elif fault == "kill-evader":
             rec["watchdog_ms"] = ms(after(events, t0, lambda m: m.kind == "watchdog" and "evader" in m.detail), t0)

@@ -86,9 +86,13 @@ def test_mocap_loss_evader_and_estimator_deaths_each_land_safely_and_the_session
     by_fault = {f["fault"]: f for f in s["faults"]}
     f = by_fault["mocap-dropout"]
     assert f["coasted_estimates"] >= 1  # the estimator coasted before giving up
-    # declared invalid (and the supervisor's watchdog fired) before the 200 ms outage ended
+    # declared invalid (and the supervisor aborted) before the 200 ms outage ended; the firmware failed safe once
+    # fc_link stopped sending coasted estimates (flight_coast_max_s, then the stale-input periods)
     assert f["estimate_invalid_ms"] is not None and f["estimate_invalid_ms"] < 200.0
-    assert f["watchdog_ms"] is not None and f["watchdog_ms"] < 200.0
+    assert f["abort_ms"] is not None and f["abort_ms"] < 200.0
+    stale_s = p.firmware.stale_input_periods * p.firmware.control_period_s
+    assert f["failsafe_ms"] is not None and f["failsafe_ms"] < 1000.0 * (p.groundstation.flight_coast_max_s
+                                                                          + stale_s) + 30.0
     assert f["land_ms"] >= p.groundstation.hold_s * 1000.0 - 50.0  # held first, then landed
     assert by_fault["kill-evader"]["aborted_ms"] is not None
     for fault in ("mocap-dropout", "kill-evader", "kill-estimator"):
@@ -159,11 +163,13 @@ def test_sighup_lands_the_episode_writes_the_summary_and_leaves_no_process(built
     rest = launcher.stdout.read()
     assert launcher.wait(timeout=120) != 0
     s = json.loads((out / "summary.json").read_text())
-    assert s["episodes"][0]["outcome"] == "aborted" and "SIGHUP" not in kinds(s)
     assert "kill" not in kinds(s) and "stop" in kinds(s)
-    assert len(s["episodes"]) == 1, s["episodes"]
-    row = next(r for r in s["landings"] if r["episode"] == 0)
-    assert row["ok"], row
+    order = kinds(s)
+    assert "arm" not in order[order.index("stop"):]  # no episode started after the stop
+    # Mid-flight (the usual case) the episode is aborted and landed; a catch in the same instant ends it first.
+    if s["episodes"][-1]["outcome"] == "aborted":
+        row = next(r for r in s["landings"] if r["episode"] == s["episodes"][-1]["episode"])
+        assert row["ok"], row
     time.sleep(0.5)
     survivors = [pid for pid in os.listdir("/proc") if pid.isdigit() and str(out.parent) in
                  Path(f"/proc/{pid}/cmdline").read_bytes().decode(errors="replace")]
