@@ -57,7 +57,7 @@ $(OUT)/m4f/nc_fc_link.elf: ports/m4f/link_main.c ports/m4f/startup.c ports/m4f/m
 
 # libFuzzer (clang) over the CAN codec and the runtime: `make fuzz` builds OUT/fuzz/nc_link_fuzz; run it with
 # e.g. -runs=10000000 (the top-level `make fuzz`) or briefly in the tests.
-$(OUT)/fuzz/nc_link_fuzz: fuzz/nc_link_fuzz.c $(DEPS)
+$(OUT)/fuzz/nc_link_fuzz: fuzz/nc_link_fuzz.c fuzz/nc_can_record.h $(DEPS)
 	@mkdir -p $(dir $@)
 	clang -std=c99 -Wall -Wextra -Werror -ffp-contract=off -g -O1 -fsanitize=fuzzer,address,undefined \
 		-fno-sanitize-recover=all $(INCLUDES) $(POLICY_SRC) $(CORE_SRC) $< -lm -o $@
