@@ -44,6 +44,16 @@ def run(tmp_path, devices: int):
 def test_one_and_two_devices_agree(tmp_path):
     one, two = run(tmp_path, 1), run(tmp_path, 2)
     assert len(one) == len(two)
+    # Same computation, partitioned: only the order of floating-point reductions may differ. Adam divides each
+    # gradient by its own running magnitude, so for a unit whose gradient is near zero that rounding noise becomes
+    # a step of order the learning rate: a handful of weights may move by up to about 1e-4 (one hidden unit's
+    # input weights did). A partition that changed the data or dropped a device's gradients moves nearly every
+    # weight (a different seed moves 99.97 % of them by more than the tolerance).
+    off, total = 0, 0
     for a, b in zip(one, two, strict=True):
-        # Same computation, partitioned: only the order of floating-point reductions may differ.
-        np.testing.assert_allclose(a, b, rtol=1e-4, atol=1e-5)
+        assert a.shape == b.shape
+        np.testing.assert_allclose(a, b, rtol=0.0, atol=1e-3)
+        leaf_off = int(np.sum(~np.isclose(a, b, rtol=1e-4, atol=1e-5)))
+        assert leaf_off <= max(1, a.size // 50), f"{leaf_off} of {a.size} weights of a {a.shape} leaf differ"
+        off, total = off + leaf_off, total + a.size
+    assert off <= total // 100, f"{off} of {total} weights differ between one and two devices"
