@@ -21,7 +21,8 @@ SANITIZE := -O1 -g -fsanitize=address,undefined -fno-sanitize-recover=all -fno-o
 
 M4F_CC := arm-none-eabi-gcc
 M4F_FLAGS := -mcpu=cortex-m4 -mthumb -mfpu=fpv4-sp-d16 -mfloat-abi=hard -O2 -ffunction-sections -fdata-sections
-M4F_LINK := -T ports/m4f/m4f.ld -nostartfiles --specs=rdimon.specs -Wl,--gc-sections
+M4F_LINK_FLAGS := -Lports/m4f -nostartfiles --specs=rdimon.specs -Wl,--gc-sections
+M4F_LINK := -T ports/m4f/m4f.ld $(M4F_LINK_FLAGS)
 
 HOST_BINS := $(OUT)/host/nc_policy $(OUT)/host/nc_fc_test $(OUT)/host/nc_bench $(OUT)/host/nc_can_tool \
 	$(OUT)/host/nc_fc_link
@@ -43,17 +44,19 @@ $(OUT)/host-sanitize/%: ports/host/%_main.c $(DEPS)
 	@mkdir -p $(dir $@)
 	$(CC) $(WARN) $(SANITIZE) $(HOST_ARCH) $(INCLUDES) $(POLICY_SRC) $(CORE_SRC) $< -lm -o $@
 
-$(OUT)/m4f/nc_firmware.elf: ports/m4f/main.c ports/m4f/startup.c ports/m4f/m4f.ld $(DEPS)
+$(OUT)/m4f/nc_firmware.elf: ports/m4f/main.c ports/m4f/startup.c ports/m4f/m4f.ld ports/m4f/m4f_sections.ld $(DEPS)
 	@mkdir -p $(dir $@)
 	$(M4F_CC) $(WARN) $(M4F_FLAGS) $(INCLUDES) $(POLICY_SRC) $(CORE_SRC) ports/m4f/main.c ports/m4f/startup.c \
 		$(M4F_LINK) -lm -o $@
 	arm-none-eabi-size $@ | tee $(OUT)/m4f/size.txt
 
-# The CAN link on UART0 (python-can `serial` framing), the M4F twin of ports/host/nc_fc_link_main.c.
-$(OUT)/m4f/nc_fc_link.elf: ports/m4f/link_main.c ports/m4f/startup.c ports/m4f/m4f.ld $(DEPS)
+# The CAN link on a UART (python-can `serial` framing), the M4F twin of ports/host/nc_fc_link_main.c, for QEMU's
+# ast1030-evb (ports/m4f/board_ast1030.c: a 16550 UART with a receive FIFO).
+$(OUT)/m4f/nc_fc_link.elf: ports/m4f/link_main.c ports/m4f/board_ast1030.c ports/m4f/board.h \
+		ports/m4f/startup.c ports/m4f/ast1030.ld ports/m4f/m4f_sections.ld $(DEPS)
 	@mkdir -p $(dir $@)
-	$(M4F_CC) $(WARN) $(M4F_FLAGS) $(INCLUDES) $(POLICY_SRC) $(CORE_SRC) ports/m4f/link_main.c ports/m4f/startup.c \
-		$(M4F_LINK) -lm -o $@
+	$(M4F_CC) $(WARN) $(M4F_FLAGS) $(INCLUDES) $(POLICY_SRC) $(CORE_SRC) ports/m4f/link_main.c \
+		ports/m4f/board_ast1030.c ports/m4f/startup.c -T ports/m4f/ast1030.ld $(M4F_LINK_FLAGS) -lm -o $@
 
 # libFuzzer (clang) over the CAN codec and the runtime: `make fuzz` builds OUT/fuzz/nc_link_fuzz; run it with
 # e.g. -runs=10000000 (the top-level `make fuzz`) or briefly in the tests.

@@ -190,14 +190,19 @@ def mocap_commands(args: argparse.Namespace, simulated: list[str], common: list[
     raise ValueError(f"--mocap {args.mocap!r}: expected sim, natnet, natnet:ADDR or replay:LOG")
 
 
+def qemu_link_command(elf: Path, port: int) -> list[str]:
+    """QEMU running the M4F link `elf` on ast1030-evb (firmware/ports/m4f/board_ast1030.c: a UART with a receive
+    FIFO), the UART carried to a TCP server on `port` (nodelay: QEMU writes the UART's bytes one at a time), the
+    boot self-test on stdout through semihosting."""
+    return ["qemu-system-arm", "-M", "ast1030-evb", "-display", "none", "-monitor", "none",
+            "-semihosting-config", "enable=on,target=native",
+            "-serial", f"tcp:127.0.0.1:{port},server=on,wait=off,nodelay=on", "-kernel", str(elf)]
+
+
 def firmware_command(args: argparse.Namespace, paths: dict[str, Path], out: Path) -> list[str]:
-    """The flight computer: the host build as a process, or the Cortex-M4F build under QEMU (mps2-an386) with its
-    UART0 carried to a TCP server on the same port (nodelay: QEMU writes the UART's bytes one at a time)."""
+    """The flight computer: the host build as a process, or the Cortex-M4F build under QEMU."""
     if args.target == "qemu":
-        return ["qemu-system-arm", "-M", "mps2-an386", "-cpu", "cortex-m4", "-display", "none", "-monitor", "none",
-                "-semihosting-config", "enable=on,target=native",
-                "-serial", f"tcp:127.0.0.1:{args.firmware_port},server=on,wait=off,nodelay=on",
-                "-kernel", str(paths["firmware_m4f"])]
+        return qemu_link_command(paths["firmware_m4f"], args.firmware_port)
     return [str(paths["firmware"]), "--port", str(args.firmware_port),
             "--stats-file", str(out / "processes" / "firmware_stats.json")]
 
@@ -670,7 +675,7 @@ if __name__ == "__main__":
 
 def bench_main(argv: list[str] | None = None) -> int:
     """`netcatch bench gs`: a session of N episodes, then its latency, jitter and per-process CPU figures."""
-    from netcatch.export.bench_policy import cpu_name
+    from netcatch.machine import cpu_name
 
     ap = argparse.ArgumentParser(prog="netcatch bench gs", description="ground-station latency, jitter and CPU "
                                  "per process, measured on a headless session over loopback multicast")

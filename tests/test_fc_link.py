@@ -41,6 +41,7 @@ import numpy as np
 import pytest
 
 from netcatch.export import deployed
+from netcatch.groundstation import session
 from netcatch.groundstation.can import frames
 from netcatch.training import quadrotor, task
 
@@ -799,18 +800,15 @@ def test_int8_build_flies_the_int8_reference(db, params, period, fc_san):
 
 
 class QemuLink:
-    """The Cortex-M4F build under QEMU (mps2-an386): UART0 is a TCP server (nodelay: QEMU writes the UART's
-    bytes one at a time), the boot self-test comes through semihosting on stdout."""
+    """The Cortex-M4F link build under QEMU (session.qemu_link_command): its UART is a TCP server, the boot
+    self-test comes through semihosting on stdout."""
 
     def __init__(self, elf: Path) -> None:
         with socket.socket() as probe:  # a free port for QEMU to listen on
             probe.bind(("127.0.0.1", 0))
             self.port = probe.getsockname()[1]
-        self.proc = subprocess.Popen(
-            ["qemu-system-arm", "-M", "mps2-an386", "-cpu", "cortex-m4", "-display", "none", "-monitor", "none",
-             "-semihosting-config", "enable=on,target=native",
-             "-serial", f"tcp:127.0.0.1:{self.port},server=on,wait=off,nodelay=on", "-kernel", elf],
-            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+        self.proc = subprocess.Popen(session.qemu_link_command(elf, self.port),
+                                     stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
         self.lines: queue.Queue[str] = queue.Queue()
         threading.Thread(target=lambda: [self.lines.put(x) for x in self.proc.stdout], daemon=True).start()
 
@@ -834,15 +832,14 @@ class QemuLink:
 def test_m4f_under_qemu_answers_like_the_host_build(db, params, period, reference_float, fc_san):
     """The Cortex-M4F build (ports/m4f/link_main.c) under QEMU, the link on its UART: it arms, every state it
     is established to have stepped on gets the reference command, the same frame values as the host build's
-    on the same states, and its own SysTick timer takes it to failsafe when the states stop. QEMU needs a
-    host core of its own to keep the period: a stream with fewer than half its states established is
-    repeated (a fresh QEMU); if none gets there on an overloaded machine the test is skipped, unless not one
-    state was ever established (a build that never steps on its input fails)."""
+    on the same states, and its own SysTick timer takes it to failsafe when the states stop. At least half the
+    states must be stepped on as they came (39 of 40 on an idle 2-core host; a UART that dropped the bytes
+    received before its set-up armed nothing); a stream short of that is repeated with a fresh QEMU."""
     states = random_states(np.random.default_rng(70), 40)
     expected = reference_float(db, states)
     best = 0
     for attempt in range(ATTEMPTS):
-        qemu = QemuLink(M4F)
+        qemu, ground = QemuLink(M4F), None
         try:
             ground = qemu.connect(db)
             boot = qemu.lines.get(timeout=60)
@@ -850,24 +847,24 @@ def test_m4f_under_qemu_answers_like_the_host_build(db, params, period, referenc
             m4f = judge(stream(ground, states, period, arm_first=True), expected, period, bounded_transit=False)
             check_stream(m4f, "m4f")
             established = [s for s in m4f.slots if s.own]
-            # When the states stop its own SysTick timer takes it to failsafe, however few states it kept up with
-            # (QEMU's one-byte UART hand-offs cannot always keep 100 Hz on 2 cores: docs/reliability.md); one
-            # period less when the last state was not taken at all.
+            # When the states stop its own SysTick timer takes it to failsafe, however few states it kept up
+            # with; one period less when the last state was not taken at all.
             after = ground.until(lambda p: p.status["MODE"] == MODE_FAILSAFE)
             stale = params.firmware.stale_input_periods
             low = stale if m4f.slots[-1].own else stale - 1
             assert low <= len(after) + 1 <= stale + 1, [p.status for p in after]
-            ground.close()
         finally:
+            if ground is not None:
+                ground.close()
             qemu.kill()
         best = max(best, len(established))
         if len(established) >= len(states) // 2:
             break
         print(f"m4f (QEMU): {len(established)} of {len(states)} states established (attempt {attempt + 1}): "
               f"{m4f.summary(period)}")
-    else:  # the failsafe timing above was asserted in every attempt; the commands need QEMU to keep up
-        pytest.skip(f"QEMU could not keep the control period on this machine ({best} of {len(states)} states "
-                    "stepped on as they came; its UART moves one byte per hand-off between its two threads)")
+    else:
+        raise AssertionError(f"QEMU did not keep the control period: at best {best} of {len(states)} states stepped "
+                             f"on as they came in {ATTEMPTS} attempts")
     rtt = np.array([(s.pair.t - s.s5) * 1e3 for s in established])
     fc, hground, host = run_clean(lambda: fc_san(FIRMWARE / "float" / "host" / "nc_fc_link"), db, period, states,
                                   reference_float, "host (plain) for the M4F comparison")

@@ -424,8 +424,8 @@ def test_large_arena_session_flies_the_large_shipped_policies(built, tmp_path):
 def test_qemu_target_flies_an_episode(built, tmp_path):
     """`--target qemu`: the Cortex-M4F build of the link firmware under qemu-system-arm (its UART carried to TCP)
     is the flight computer of a whole episode: it boots, arms through the token, flies on states it is sent, and
-    when QEMU cannot keep the 100 Hz period (its UART hands over one byte at a time: on 2 cores a state set can
-    take longer than the 30 ms stale-input deadline, docs/reliability.md) its failsafe lands the vehicle safely."""
+    when QEMU cannot keep the 100 Hz period (on 2 cores the session's own processes take about 1.4 of them and
+    QEMU most of the rest, docs/reliability.md) its failsafe lands the vehicle safely."""
     out = tmp_path / "qemu"
     result = subprocess.run([sys.executable, "-m", "netcatch.cli", "gs", "run", "--target", "qemu", "--episodes", "1",
                              "--evader", "hover", "--no-render", "--out", str(out)], cwd=REPO, capture_output=True,

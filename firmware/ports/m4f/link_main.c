@@ -1,19 +1,21 @@
-/* Cortex-M4F port of the CAN link (QEMU mps2-an386): the runtime and its codec on CMSDK APB UART0
- * (0x40004000) in python-can's `serial` framing, the byte stream of ports/host/nc_fc_link_main.c:
+/* Cortex-M4F port of the CAN link: the runtime and its codec on the board's UART (board.h; QEMU's ast1030-evb)
+ * in python-can's `serial` framing, the byte stream of ports/host/nc_fc_link_main.c:
  *
  *   0xAA, timestamp u32 LE (ms since boot), DLC u8, arbitration id u32 LE, DLC data bytes, 0xBB
  *
  * Same control loop as the host process: a complete state steps the runtime at once and FC_COMMAND, FC_STATUS
- * go out; without a state for 1.5 control periods it steps on its own timer (SysTick, polled as a free-running
- * 24-bit down-counter at the processor clock), then every period; a state within half a period of the last
- * step is taken as input without a step of its own. Polled, no interrupts: the UART's one-byte receive buffer
- * is read whenever it is full (QEMU holds the rest of the stream back until it is read: no overrun), and the
- * transmit side is fed from a ring buffer one byte whenever the UART can take one.
+ * go out; without a state for 1.5 control periods it steps on its own timer, then every period; a state within
+ * half a period of the last step is taken as input without a step of its own.
+ * Interrupt driven, sleeping in WFI between interrupts (a polling loop kept both of QEMU's threads at ~85 % of a
+ * core each and starved the ground station's processes on a 2-core host): the UART's receive interrupt moves
+ * its bytes into a ring the main loop parses; SysTick interrupts at 1 kHz, counting milliseconds (the clock is
+ * that count plus the counter's value) and waking the loop for the timer steps and the transmit ring, which
+ * is fed to the UART whenever it can take a byte.
  *
- * Run (UART0 as a TCP server the ground station connects to with socket://127.0.0.1:PORT):
- *   qemu-system-arm -M mps2-an386 -cpu cortex-m4 -display none -monitor none \
- *     -semihosting-config enable=on,target=native -serial tcp:127.0.0.1:PORT,server=on,wait=off,nodelay=on \
- *     -kernel nc_fc_link.elf
+ * Run (the UART as a TCP server the ground station connects to with socket://127.0.0.1:PORT; the command is
+ * groundstation/session.py qemu_link_command):
+ *   qemu-system-arm -M ast1030-evb -display none -monitor none -semihosting-config enable=on,target=native \
+ *     -serial tcp:127.0.0.1:PORT,server=on,wait=off,nodelay=on -kernel nc_fc_link.elf
  * nodelay=on matters: QEMU writes the UART's bytes to the socket one at a time, and with Nagle's algorithm
  * each reply would wait for the ground's delayed acknowledgement (~40 ms measured).
  * Without -icount QEMU's SysTick runs on the host's clock, which is what a real-time link needs. The boot
@@ -24,6 +26,7 @@
 #include <stdio.h>
 #include <string.h>
 
+#include "board.h"
 #include "nc_can.h"
 #include "nc_fc.h"
 #include "nc_link.h"
@@ -32,43 +35,64 @@
 
 extern void initialise_monitor_handles(void);
 
-/* mps2-an386: 25 MHz system clock (SysTick's processor clock and the UART's PCLK). */
-#define NC_M4F_CLOCK_HZ 25000000u
-#define NC_TICKS_PER_PERIOD ((uint64_t)(NC_FIRMWARE_CONTROL_PERIOD_S * NC_M4F_CLOCK_HZ + 0.5))
-
 #define SYST_CSR (*(volatile uint32_t *)0xE000E010u)
 #define SYST_RVR (*(volatile uint32_t *)0xE000E014u)
 #define SYST_CVR (*(volatile uint32_t *)0xE000E018u)
 
-#define UART0_DATA (*(volatile uint32_t *)0x40004000u)
-#define UART0_STATE (*(volatile uint32_t *)0x40004004u)
-#define UART0_CTRL (*(volatile uint32_t *)0x40004008u)
-#define UART0_BAUDDIV (*(volatile uint32_t *)0x40004010u)
-#define UART_STATE_TXFULL 0x1u
-#define UART_STATE_RXFULL 0x2u
-#define UART_CTRL_TX_EN 0x1u
-#define UART_CTRL_RX_EN 0x2u
-/* 25 MHz / 27 = 926 kbaud: the link needs ~10 kB/s from the ground (five state frames per period). */
-#define UART_BAUDDIV 27u
-
-#define NC_TX_SIZE 512u /* a power of two */
-#ifndef NC_IDLE_LOOPS
-#define NC_IDLE_LOOPS "200"
-#endif
+#define NC_TX_SIZE 512u /* powers of two */
+#define NC_RX_SIZE 512u
+#define NVIC_ISER0 (*(volatile uint32_t *)0xE000E100u)
 
 static nc_fc nc_the_fc;
 static nc_can_rx nc_the_rx;
 
-/* A 64-bit tick clock from the 24-bit SysTick counter, polled far more often than its 0.67 s wrap. */
-static uint64_t nc_ticks;
-static uint32_t nc_last_cvr;
+/* The clock in processor ticks: SysTick counts down from nc_ticks_per_ms - 1 and interrupts at every reload.
+ * A reload whose interrupt has not been taken yet (QEMU raises it from its I/O thread, a little after the
+ * counter has wrapped) reads as time going back; it is counted as the millisecond it is. */
+static volatile uint32_t nc_ms;
+static uint32_t nc_ticks_per_ms;
+static uint64_t nc_last_now;
+
+void nc_systick_handler(void)
+{
+    nc_ms++;
+}
 
 static uint64_t nc_now(void)
 {
-    uint32_t cvr = SYST_CVR;
-    nc_ticks += (nc_last_cvr - cvr) & 0x00FFFFFFu; /* counts down */
-    nc_last_cvr = cvr;
-    return nc_ticks;
+    uint32_t ms, cvr;
+    do {
+        ms = nc_ms;
+        cvr = SYST_CVR;
+    } while (ms != nc_ms);
+    uint64_t now = (uint64_t)ms * nc_ticks_per_ms + (nc_ticks_per_ms - 1u - cvr);
+    if (now < nc_last_now) now += nc_ticks_per_ms;
+    nc_last_now = now;
+    return now;
+}
+
+/* Receive ring, filled by the UART's interrupt, emptied by the main loop. Bytes that find it full are counted
+ * (the parser then drops the broken frame, counted by the link). */
+static uint8_t nc_rx[NC_RX_SIZE];
+static volatile uint32_t nc_rx_head, nc_rx_tail, nc_rx_overflows;
+
+static void nc_rx_drain(void)
+{
+    while (nc_board_uart_readable()) {
+        uint8_t byte = nc_board_uart_read();
+        if (nc_rx_head - nc_rx_tail == NC_RX_SIZE) {
+            nc_rx_overflows++;
+            continue;
+        }
+        nc_rx[nc_rx_head % NC_RX_SIZE] = byte;
+        nc_rx_head++;
+    }
+}
+
+void nc_irq_handler(void)
+{
+    nc_board_uart_irq_acknowledge();
+    nc_rx_drain();
 }
 
 /* Transmit ring: whole frames in, one byte out whenever the UART's buffer is free. */
@@ -77,8 +101,8 @@ static uint32_t nc_tx_head, nc_tx_tail, nc_tx_dropped;
 
 static void nc_tx_pump(void)
 {
-    while (nc_tx_tail != nc_tx_head && !(UART0_STATE & UART_STATE_TXFULL)) {
-        UART0_DATA = nc_tx[nc_tx_tail % NC_TX_SIZE];
+    while (nc_tx_tail != nc_tx_head && nc_board_uart_writable()) {
+        nc_board_uart_write(nc_tx[nc_tx_tail % NC_TX_SIZE]);
         nc_tx_tail++;
     }
 }
@@ -86,7 +110,7 @@ static void nc_tx_pump(void)
 static void nc_queue(const nc_can_frame *f, uint64_t now)
 {
     uint8_t b[NC_LINK_MAX_FRAME];
-    uint32_t size = nc_link_encode(f, (uint32_t)(now / (NC_M4F_CLOCK_HZ / 1000u)), b);
+    uint32_t size = nc_link_encode(f, (uint32_t)(now / (nc_board_clock_hz / 1000u)), b);
     if (NC_TX_SIZE - (nc_tx_head - nc_tx_tail) < size) {
         nc_tx_dropped++;
         return;
@@ -97,7 +121,7 @@ static void nc_queue(const nc_can_frame *f, uint64_t now)
 
 static nc_link_parser nc_parser;
 
-static uint64_t nc_last_step, nc_deadline;
+static uint64_t nc_ticks_per_period, nc_last_step, nc_deadline;
 static uint8_t nc_command_counter, nc_status_counter;
 
 static void nc_step(uint64_t now)
@@ -112,38 +136,44 @@ static void nc_step(uint64_t now)
     nc_last_step = now;
 }
 
-/* Every byte the UART holds, each frame acted on in stream order. */
+/* Every byte received so far, each frame acted on in stream order. */
 static void nc_receive(void)
 {
-    while (UART0_STATE & UART_STATE_RXFULL) {
-        uint8_t byte = (uint8_t)UART0_DATA;
+    while (nc_rx_tail != nc_rx_head) {
+        uint8_t byte = nc_rx[nc_rx_tail % NC_RX_SIZE];
+        nc_rx_tail++;
         nc_can_frame f;
         if (!nc_link_parser_push(&nc_parser, byte, &f)) continue;
-        /* No RNG on this board: arrival times in 40 ns ticks are what make the arm token new. The clock is a
-         * device read (costly under QEMU), so it is read where a token may be drawn next (the link's first
-         * valid frame, a request) and, below, at every complete state. */
+        /* No RNG on these boards: arrival times in processor clock ticks are what make the arm token new. The
+         * clock is a device read (costly under QEMU), so it is read where a token may be drawn next (the link's
+         * first valid frame, a request) and, below, at every complete state. */
         if (nc_the_rx.arm_token == 0 || f.id == NC_CAN_GS_CONTROL_ID) nc_can_rx_stir(&nc_the_rx, (uint32_t)nc_now());
         uint32_t before = nc_the_rx.states_completed;
         nc_can_receive(&nc_the_rx, &nc_the_fc, &f);
         if (nc_the_rx.states_completed == before) continue;
         uint64_t now = nc_now();
         nc_can_rx_stir(&nc_the_rx, (uint32_t)now);
-        if (now - nc_last_step >= NC_TICKS_PER_PERIOD / 2) nc_step(now); /* else: input without a step */
-        nc_deadline = now + NC_TICKS_PER_PERIOD + NC_TICKS_PER_PERIOD / 2;
+        if (now - nc_last_step >= nc_ticks_per_period / 2) nc_step(now); /* else: input without a step */
+        nc_deadline = now + nc_ticks_per_period + nc_ticks_per_period / 2;
     }
 }
 
-/* A pause between polls with no device access: every UART or SysTick register read is an emulated device
- * access under QEMU's global lock, which the thread that moves the TCP stream into the UART needs too
- * (measured: state -> command ~2 ms with the pause, ~4 ms without). */
-static void nc_idle(void)
+/* Sleeps until the next interrupt unless one has already brought bytes: with interrupts masked, a receive
+ * interrupt that came after the ring was last emptied still wakes WFI, and is taken after it. */
+static void nc_sleep(void)
 {
-    __asm__ volatile("mov r0, #" NC_IDLE_LOOPS "\n1:\n\tsubs r0, r0, #1\n\tbne 1b" ::: "r0", "cc");
+    __asm__ volatile("cpsid i" ::: "memory");
+    nc_rx_drain(); /* bytes below the FIFO's trigger level raise no interrupt until its timeout */
+    if (nc_rx_tail == nc_rx_head) __asm__ volatile("dsb\n\twfi" ::: "memory");
+    __asm__ volatile("cpsie i\n\tisb" ::: "memory");
 }
 
 int main(void)
 {
     initialise_monitor_handles();
+    /* The UART first: the ground may write as soon as the boot line is out, and switching a 16550's FIFO on
+     * empties it (bytes received before would be lost). Its interrupt waits for the NVIC, below. */
+    nc_board_uart_init();
     SYST_RVR = 0x00FFFFFFu;
     SYST_CVR = 0;
     SYST_CSR = 5u; /* enabled, processor clock, no interrupt */
@@ -155,25 +185,26 @@ int main(void)
     /* The token's seed: SysTick after the self-test and the semihosting print (it varies under QEMU, hardly on a
      * board); the first token is drawn only at the ground's first valid frame, its arrival time stirred in. */
     nc_can_rx_init(&nc_the_rx, SYST_CVR);
-    nc_last_cvr = SYST_CVR;
-    UART0_BAUDDIV = UART_BAUDDIV;
-    UART0_CTRL = UART_CTRL_TX_EN | UART_CTRL_RX_EN;
+    nc_ticks_per_ms = nc_board_clock_hz / 1000u;
+    nc_ticks_per_period = (uint64_t)(NC_FIRMWARE_CONTROL_PERIOD_S * nc_board_clock_hz + 0.5);
+    SYST_CSR = 0;
+    SYST_RVR = nc_ticks_per_ms - 1u;
+    SYST_CVR = 0;
+    SYST_CSR = 7u; /* enabled, interrupt, processor clock */
+    NVIC_ISER0 = 1u << nc_board_uart_irq;
 
     uint64_t now = nc_now();
-    nc_last_step = now - NC_TICKS_PER_PERIOD;
-    nc_deadline = now + NC_TICKS_PER_PERIOD;
+    nc_last_step = now - nc_ticks_per_period;
+    nc_deadline = now + nc_ticks_per_period;
     for (;;) {
-        nc_receive();
-        nc_tx_pump();
-        nc_idle();
-        if (nc_now() >= nc_deadline) {
-            nc_receive(); /* a state already there is never overtaken by a timer step */
-            now = nc_now();
-            if (now >= nc_deadline) {
-                nc_step(now);
-                nc_deadline += NC_TICKS_PER_PERIOD;
-                if (nc_deadline <= now) nc_deadline = now + NC_TICKS_PER_PERIOD;
-            }
+        nc_receive(); /* a state already there is never overtaken by a timer step */
+        now = nc_now();
+        if (now >= nc_deadline) {
+            nc_step(now);
+            nc_deadline += nc_ticks_per_period;
+            if (nc_deadline <= now) nc_deadline = now + nc_ticks_per_period;
         }
+        nc_tx_pump();
+        nc_sleep();
     }
 }

@@ -1,4 +1,4 @@
-/* Cortex-M4F start-up for the mps2-an386 board: vector table, .data/.bss set-up, FPU enable, main. */
+/* Cortex-M4F start-up (every board of ports/m4f): vector table, .data/.bss set-up, FPU enable, main. */
 #include <stdint.h>
 #include <stdlib.h>
 
@@ -6,11 +6,23 @@ extern uint32_t _stack_top, _data_load, _data_start, _data_end, _bss_start, _bss
 int main(void);
 void nc_reset_handler(void);
 void nc_fault_handler(void);
+/* A port that enables interrupts defines these (link_main.c: the 1 kHz SysTick, the UART's receive interrupt,
+ * the only external interrupt it enables); without them they are faults. */
+void nc_systick_handler(void) __attribute__((weak, alias("nc_fault_handler")));
+void nc_irq_handler(void) __attribute__((weak, alias("nc_fault_handler")));
 
-/* Initial stack pointer, reset, then NMI, HardFault, MemManage, BusFault and UsageFault. */
-__attribute__((section(".vectors"), used)) static const uintptr_t nc_vectors[16] = {
+/* 32 external interrupts, all to nc_irq_handler (ast1030's UART5 is IRQ 8). */
+#define NC_EXTERNAL_IRQS 32
+#define NC_IRQ_4 (uintptr_t)nc_irq_handler, (uintptr_t)nc_irq_handler, (uintptr_t)nc_irq_handler, \
+    (uintptr_t)nc_irq_handler
+#define NC_IRQ_32 NC_IRQ_4, NC_IRQ_4, NC_IRQ_4, NC_IRQ_4, NC_IRQ_4, NC_IRQ_4, NC_IRQ_4, NC_IRQ_4
+
+/* Initial stack pointer, reset, NMI, HardFault, MemManage, BusFault, UsageFault, reserved, SVCall, debug monitor,
+ * reserved, PendSV, SysTick, then the external interrupts. */
+__attribute__((section(".vectors"), used)) static const uintptr_t nc_vectors[16 + NC_EXTERNAL_IRQS] = {
     (uintptr_t)&_stack_top, (uintptr_t)nc_reset_handler, (uintptr_t)nc_fault_handler, (uintptr_t)nc_fault_handler,
     (uintptr_t)nc_fault_handler, (uintptr_t)nc_fault_handler, (uintptr_t)nc_fault_handler,
+    [15] = (uintptr_t)nc_systick_handler, NC_IRQ_32,
 };
 
 void nc_fault_handler(void)
