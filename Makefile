@@ -64,7 +64,7 @@ train: bootstrap
 # The shipped policy (pursuer and evader of the small arena), exported as C and built into the firmware
 # for the host (plain and sanitised) and for Cortex-M4F.
 POLICY := policies/small.ckpt
-EXPORT_DEPS := $(POLICY) $(wildcard export/*.py) $(wildcard firmware/policy/*) params.toml
+EXPORT_DEPS := $(POLICY) $(wildcard export/*.py) $(wildcard export/calibration_sets/*) $(wildcard firmware/policy/*) params.toml
 build/export/%/nc_model.h: $(EXPORT_DEPS)
 	$(NETCATCH) export --checkpoint $(POLICY) --variant $* --out build/export/$*
 
@@ -74,7 +74,7 @@ build/export/evader_float/nc_model.h: $(EXPORT_DEPS)
 
 # The large arena's shipped policy (`netcatch gs run --arena large` builds these and its firmware itself).
 LARGE_POLICY := policies/large.ckpt
-LARGE_EXPORT_DEPS := $(LARGE_POLICY) $(wildcard export/*.py) $(wildcard firmware/policy/*) params.toml
+LARGE_EXPORT_DEPS := $(LARGE_POLICY) $(wildcard export/*.py) $(wildcard export/calibration_sets/*) $(wildcard firmware/policy/*) params.toml
 build/export/large_%/nc_model.h: $(LARGE_EXPORT_DEPS)
 	$(NETCATCH) export --checkpoint $(LARGE_POLICY) --variant $* --out build/export/large_$*
 build/export/large_evader_float/nc_model.h: $(LARGE_EXPORT_DEPS)

@@ -11,7 +11,6 @@ from __future__ import annotations
 
 import argparse
 import os
-import platform
 import re
 import subprocess
 import sys
@@ -21,29 +20,10 @@ from pathlib import Path
 import numpy as np
 
 from netcatch.export import exporter, target
+from netcatch.machine import cpu_info, cpu_name
 
 REPO = Path(__file__).resolve().parents[1]
 M4F_HZ = 168e6
-
-
-def cpu_name() -> str:
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                return line.split(":", 1)[1].strip()
-    except OSError:
-        pass
-    return platform.processor() or "unknown"
-
-
-def cpu_mhz() -> float | None:
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("cpu MHz"):
-                return float(line.split(":", 1)[1])
-    except (OSError, ValueError):
-        pass
-    return None
 
 
 def host_latency(firmware_dir: str) -> dict[str, float]:
@@ -121,7 +101,7 @@ def main(argv: list[str] | None = None) -> int:
           f"{rows['int8']['median_ns'] / 1000:12.2f} {ort_text}")
     print(f"{'host MAC/s (G)':34s}{macs / rows['float']['median_ns']:12.2f}{macs / rows['int8']['median_ns']:12.2f}"
           + (f" {macs / ort_ns:13.2f}" if ort_ns else ""))
-    mhz = cpu_mhz()
+    mhz = cpu_info().mhz
     if mhz:
         roof = 2 * 8 * mhz / 1e3  # GMAC/s: two 8-wide FP32 FMA pipes per cycle (AVX2), one core
         print(f"roof: one core's FP32 FMA peak ~{roof:.0f} GMAC/s (2 x 8-wide FMA at {mhz:.0f} MHz); float C reaches "

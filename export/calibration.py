@@ -26,7 +26,6 @@ import argparse
 import hashlib
 import json
 import os
-import platform
 import sys
 import typing
 from pathlib import Path
@@ -36,6 +35,7 @@ import numpy as np
 from netcatch import params as params_mod
 from netcatch.codegen import params_fingerprint, write_atomic
 from netcatch.export import exporter
+from netcatch.machine import cpu_name
 
 STORE = Path(__file__).resolve().parent / "calibration_sets"
 FORMAT = "netcatch calibration set 1"
@@ -50,16 +50,6 @@ class CalibrationError(exporter.ExportError):
 
 def _sha256(obs: np.ndarray) -> str:
     return hashlib.sha256(np.ascontiguousarray(obs, "<f4").tobytes()).hexdigest()
-
-
-def _cpu_name() -> str:
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                return line.split(":", 1)[1].strip()
-    except OSError:
-        pass
-    return platform.processor() or platform.machine()
 
 
 def find(checkpoint_sha256: str, role: str, episodes: int, seed: int, store: Path | None = None) -> Path | None:
@@ -135,7 +125,7 @@ def record(checkpoint_path: Path, role: str, p: params_mod.Params, episodes: int
     meta = {"format": FORMAT, **provenance, "checkpoint": checkpoint_path.name,
             "checkpoint_sha256": actor.source["sha256"], "sha256": _sha256(obs),
             "recorded": {"jax_version": jax.__version__, "xla_flags": os.environ.get("XLA_FLAGS", ""),
-                         "cpu": _cpu_name(), "params_fingerprint": params_fingerprint(p)}}
+                         "cpu": cpu_name(), "params_fingerprint": params_fingerprint(p)}}
     store.mkdir(parents=True, exist_ok=True)
     meta_path = store / f"{checkpoint_path.stem}_{role}.json"
     tmp = meta_path.with_name(f".{meta_path.stem}.f32.tmp")

@@ -12,7 +12,7 @@ import time
 import numpy as np
 
 from netcatch import params as params_mod
-from netcatch.export.bench_policy import cpu_name
+from netcatch.machine import cpu_name
 from netcatch.sim_c import sil
 
 REPO = sil.REPO

@@ -26,6 +26,7 @@ from pathlib import Path
 import numpy as np
 
 from netcatch import params as params_mod
+from netcatch.machine import cpu_info
 
 DEFAULT_ENVS = (1, 64, 1024, 8192)
 ARITHMETIC = {"add", "sub", "mul", "div", "neg", "abs", "max", "min", "sign", "square",
@@ -72,21 +73,8 @@ def state_bytes_per_drone(params: params_mod.Params, itemsize: int) -> int:
 def machine_description() -> dict[str, typing.Any]:
     import jax
 
-    cpu = platform.processor() or "unknown"
-    mhz = None
-    flags: set[str] = set()
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            key, _, value = line.partition(":")
-            key = key.strip()
-            if key == "model name":
-                cpu = value.strip()
-            elif key == "cpu MHz" and mhz is None:
-                mhz = float(value)
-            elif key == "flags" and not flags:
-                flags = set(value.split())
-    except OSError:
-        pass
+    info = cpu_info()
+    cpu, mhz, flags = info.name, info.mhz, info.flags
     cores = os.cpu_count() or 1
     lanes_f32 = 16 if "avx512f" in flags else 8 if "avx2" in flags or "avx" in flags else 4
     fma = 2 if "fma" in flags else 1
