@@ -2,8 +2,8 @@
 process (build/firmware/<variant>/host/nc_fc_link), driven through python-can exactly as fc_link drives it.
 
 One injection: arm, stream states at 100 Hz, then send nothing for --drop-s (100 ms) while reading the
-firmware's status; record how many of its own control periods (commands without a new state) and how many
-milliseconds after the last state it reported FAILSAFE_LAND; resume the states and check it stays in failsafe
+firmware's status; record how many of its own control periods (from the one that flew on the last state, by its
+step count) and how many milliseconds after the last state it reported FAILSAFE_LAND; resume the states and check it stays in failsafe
 (no re-arm without a request) and that no command was ever non-finite or had motors enabled outside ACTIVE;
 then re-arm explicitly for the next one. Prints the distribution and writes it as JSON (--json).
 """
@@ -145,7 +145,15 @@ def run(count: int, variant: str, drop_s: float, seed: int = 0, realtime_priorit
                     raise RuntimeError(f"injection {i}: no failsafe report within 2 s: {silent}")
                 silent += more
             failsafe = next(k for k, (_, _, st) in enumerate(silent) if int(st["MODE"]) == ss.FC_FAILSAFE_LAND)
-            periods.append(failsafe + 1)  # timer steps up to and including the first failsafe report
+            # The firmware's control periods from the one that flew on the last state (its INPUT_COUNTER) up to and
+            # including the first failsafe report, by its own step count (HEARTBEAT): the runtime's
+            # periods_since_input, which a reply arriving late on a loaded machine does not change.
+            last_counter = (link.counters["GS_OWN_POSITION"] - 1) % 128
+            replies = got + silent[:failsafe + 1]
+            took = next((k for k, (_, _, st) in enumerate(replies) if int(st["INPUT_COUNTER"]) == last_counter), None)
+            if took is None:
+                raise RuntimeError(f"injection {i}: no reply flew on the last state (counter {last_counter})")
+            periods.append((int(replies[-1][2]["HEARTBEAT"]) - int(replies[took][2]["HEARTBEAT"])) % 256 + 1)
             latencies_ms.append((silent[failsafe][0] - last_state_s) * 1e3)
             after = stream(link, 0.03, period, rng)  # the link is back
             stayed_failsafe += all(int(st["MODE"]) != ss.FC_ACTIVE for _, _, st in after)
