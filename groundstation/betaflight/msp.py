@@ -1,0 +1,138 @@
+"""MSP v1, the MultiWii Serial Protocol Betaflight's configurator speaks (on the SITL: TCP 5761, its UART1).
+
+A frame is `$M<` (request) or `$M>` (reply) or `$M!` (the command is not supported), then the payload size (u8),
+the command (u8), the payload, and the XOR of size, command and payload. Only what the ground station uses is
+here; the command numbers are Betaflight's (src/main/msp/msp_protocol.h).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import socket
+import struct
+import time
+
+MSP_API_VERSION = 1
+MSP_FC_VARIANT = 2
+MSP_FC_VERSION = 3
+MSP_STATUS_EX = 150
+
+_PREAMBLE = b"$M"
+_REQUEST, _REPLY, _ERROR = ord("<"), ord(">"), ord("!")
+
+
+class MspError(RuntimeError):
+    """No valid reply: a timeout, a closed connection, or `$M!` (the command is not supported)."""
+
+
+def encode(command: int, payload: bytes = b"", direction: int = _REQUEST) -> bytes:
+    """One MSP v1 frame; `payload` of at most 255 bytes."""
+    if not 0 <= command <= 255 or len(payload) > 255:
+        raise ValueError(f"MSP v1 carries commands 0-255 and payloads up to 255 bytes (got {command}, {len(payload)})")
+    checksum = len(payload) ^ command
+    for b in payload:
+        checksum ^= b
+    return _PREAMBLE + bytes((direction, len(payload), command)) + payload + bytes((checksum,))
+
+
+@dataclasses.dataclass
+class Frame:
+    direction: int  # ord('<'), ord('>') or ord('!')
+    command: int
+    payload: bytes
+
+
+class Parser:
+    """Bytes in, whole frames out; a frame with a bad checksum is counted and dropped, and the parser looks for
+    the next `$M`."""
+
+    def __init__(self) -> None:
+        self._buffer = bytearray()
+        self.bad_checksums = 0
+        self.skipped_bytes = 0
+
+    def feed(self, data: bytes) -> list[Frame]:
+        self._buffer += data
+        frames = []
+        while True:
+            start = self._buffer.find(_PREAMBLE)
+            if start < 0:
+                keep = 1 if self._buffer.endswith(b"$") else 0
+                self.skipped_bytes += len(self._buffer) - keep
+                del self._buffer[:len(self._buffer) - keep]
+                return frames
+            self.skipped_bytes += start
+            del self._buffer[:start]
+            if len(self._buffer) < 5:
+                return frames
+            direction, size, command = self._buffer[2], self._buffer[3], self._buffer[4]
+            if direction not in (_REQUEST, _REPLY, _ERROR):
+                self.skipped_bytes += 1
+                del self._buffer[:1]
+                continue
+            if len(self._buffer) < 6 + size:
+                return frames
+            payload = bytes(self._buffer[5:5 + size])
+            checksum = size ^ command
+            for b in payload:
+                checksum ^= b
+            if checksum != self._buffer[5 + size]:
+                self.bad_checksums += 1
+                del self._buffer[:1]
+                continue
+            del self._buffer[:6 + size]
+            frames.append(Frame(direction, command, payload))
+
+
+class MspClient:
+    """Requests and their replies over TCP (the SITL) one at a time."""
+
+    def __init__(self, host: str, port: int, timeout_s: float = 2.0) -> None:
+        self._sock = socket.create_connection((host, port), timeout=timeout_s)
+        self._sock.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
+        self._parser = Parser()
+        self._pending: list[Frame] = []
+        self.timeout_s = timeout_s
+
+    def close(self) -> None:
+        self._sock.close()
+
+    def __enter__(self) -> MspClient:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    def request(self, command: int, payload: bytes = b"") -> bytes:
+        """The reply's payload to `command`; MspError on `$M!`, a timeout or a closed connection."""
+        self._sock.sendall(encode(command, payload))
+        deadline = time.monotonic() + self.timeout_s
+        while True:
+            for frame in self._pending:
+                if frame.command == command and frame.direction in (_REPLY, _ERROR):
+                    self._pending.remove(frame)
+                    if frame.direction == _ERROR:
+                        raise MspError(f"MSP command {command} is not supported")
+                    return frame.payload
+            left = deadline - time.monotonic()
+            if left <= 0:
+                raise MspError(f"no reply to MSP command {command} within {self.timeout_s} s")
+            self._sock.settimeout(left)
+            try:
+                data = self._sock.recv(4096)
+            except TimeoutError:
+                continue
+            if not data:
+                raise MspError("the MSP connection was closed")
+            self._pending += self._parser.feed(data)
+
+    def api_version(self) -> tuple[int, int, int]:
+        """(MSP protocol version, API major, API minor)."""
+        protocol, major, minor = struct.unpack_from("<BBB", self.request(MSP_API_VERSION))
+        return protocol, major, minor
+
+    def fc_variant(self) -> str:
+        return self.request(MSP_FC_VARIANT)[:4].decode("ascii", "replace")
+
+    def fc_version(self) -> str:
+        return "{}.{}.{}".format(*struct.unpack_from("<BBB", self.request(MSP_FC_VERSION)))
