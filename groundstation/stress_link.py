@@ -3,9 +3,9 @@ process (build/firmware/<variant>/host/nc_fc_link), driven through python-can ex
 
 One injection: arm, stream states at 100 Hz, then send nothing for --drop-s (100 ms) while reading the
 firmware's status; record how many of its own control periods (from the one that flew on the last state, by its
-step count) and how many milliseconds after the last state it reported FAILSAFE_LAND; resume the states and check it stays in failsafe
-(no re-arm without a request) and that no command was ever non-finite or had motors enabled outside ACTIVE;
-then re-arm explicitly for the next one. Prints the distribution and writes it as JSON (--json).
+step count) and how many milliseconds after the last state it reported FAILSAFE_LAND; resume the states and check
+it stays in failsafe (no re-arm without a request) and that no command was ever non-finite or had motors enabled
+outside ACTIVE; then re-arm explicitly for the next one. Prints the distribution and writes it as JSON (--json).
 """
 
 from __future__ import annotations
