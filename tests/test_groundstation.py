@@ -81,16 +81,18 @@ int main(int argc, char **argv) {
 
 # Malformed input into the running session: random bytes, a truncated message and a wrong fingerprint on every
 # channel, a few times a second. The processes must count and drop them and carry on.
+# Publishes until the session has ended (the file argv[3] exists; 10 min at most): a fixed duration ran out
+# before the processes had started when a clean checkout's first session took longer to set up.
 GARBAGE_PY = textwrap.dedent("""
-    import sys, time, random, lcm
+    import os, sys, time, random, lcm
     sys.path.insert(0, sys.argv[2])
     from netcatch.groundstation import messages
     lc = lcm.LCM(sys.argv[1])
     rng = random.Random(1)
     good = messages.types().heartbeat_t().encode()
-    end = time.time() + float(sys.argv[3])
+    end = time.time() + 600
     sent = 0
-    while time.time() < end:
+    while time.time() < end and not os.path.exists(sys.argv[3]):
         for ch in messages.CHANNELS:
             bad = [bytes(rng.getrandbits(8) for _ in range(rng.randint(1, 64))), good[: len(good) // 2],
                    b"\\x00" * 8 + good[8:]]
@@ -138,7 +140,8 @@ def session(built, subscriber, tmp_path_factory):
           f"--realtime-priority 0")
     script = (f"ip link set lo up && ip route add 224.0.0.0/4 dev lo && "
               f"({subscriber} '{url}' 45 > {out}.sub.json &) && "
-              f"({py} {garbage} '{url}' {REPO} 8 > {out}.garbage.txt &) && {gs}")
+              f"({py} {garbage} '{url}' {REPO} {out}.ended > {out}.garbage.txt &) && {gs}; rc=$?; "
+              f"touch {out}.ended; sleep 1; exit $rc")
     result = subprocess.run(["unshare", "-n", "sh", "-c", script], cwd=REPO, capture_output=True, text=True,
                             timeout=600)
     print(result.stdout[-3000:])
