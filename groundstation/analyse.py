@@ -340,6 +340,49 @@ def latency_and_jitter(log: dict[str, list[tuple[int, typing.Any]]], episodes: l
             "loop_period_ms": percentiles(periods), "loop_jitter_ms": percentiles(jitter)}
 
 
+def host_stalls(log: dict[str, list[tuple[int, typing.Any]]], episodes: list[dict[str, typing.Any]],
+                g: params_mod.GroundstationParams) -> dict[str, typing.Any]:
+    """The machine's stalls (nc_stallmon's NC_HOST_STALL), and the aborted episodes they explain. An abort is put
+    down to the ground-station machine, not to the flight code, when just before it one CPU was not given to us:
+    a late wake-up of at least host_stall_blame_s overlapping the host_stall_window_s before the abort (sets
+    `machine_stall_ms`), or the hypervisor took at least host_steal_blame_fraction of one CPU over the
+    host_steal_window_s before it (`machine_steal_percent`). Either starves some process of the chain: the link's
+    states stop and the firmware fails safe, as it must. `machine_stall_cpu`: the CPU."""
+    stalls = [m for _, m in log.get("NC_HOST_STALL", [])]
+    late = [m for m in stalls if m.source == 0]
+    steal = [m for m in stalls if m.source == 1]
+    blame_us, window_us = g.host_stall_blame_s * 1e6, g.host_stall_window_s * 1e6
+    steal_window_us = g.host_steal_window_s * 1e6
+    for rec in episodes:
+        if rec.get("outcome") != "aborted":
+            continue
+        t = rec["end_utime"]
+        near = [m for m in late if m.lost_us >= blame_us and m.utime - m.lost_us <= t and m.utime >= t - window_us]
+        if near:
+            worst = max(near, key=lambda m: m.lost_us)
+            rec["machine_stall_ms"], rec["machine_stall_cpu"] = round(worst.lost_us * 1e-3, 1), worst.cpu
+            continue
+        taken: dict[int, float] = {}  # the spans that ended in the window (the last may reach past the abort)
+        for m in steal:
+            if t - steal_window_us < m.utime <= t + m.over_us:
+                taken[m.cpu] = taken.get(m.cpu, 0.0) + m.lost_us
+        if taken:
+            cpu = max(taken, key=lambda c: taken[c])
+            share = taken[cpu] / (steal_window_us + max(m.over_us for m in steal))
+            if share >= g.host_steal_blame_fraction:
+                rec["machine_steal_percent"], rec["machine_stall_cpu"] = round(100.0 * share, 1), cpu
+    by_cpu: dict[str, int] = {}
+    for m in late:
+        by_cpu[str(m.cpu)] = by_cpu.get(str(m.cpu), 0) + 1
+    return {"stalls": len(late), "at_least_blame": sum(m.lost_us >= blame_us for m in late),
+            "max_ms": round(max((m.lost_us for m in late), default=0) * 1e-3, 1), "by_cpu": by_cpu,
+            "steal_reports": len(steal), "steal_ms": round(sum(m.lost_us for m in steal) * 1e-3, 1),
+            "priority": stalls[0].priority if stalls else None, "report_ms": g.host_stall_report_s * 1e3,
+            "blame_ms": g.host_stall_blame_s * 1e3,
+            "aborts_explained": [r["episode"] for r in episodes
+                                 if "machine_stall_ms" in r or "machine_steal_percent" in r]}
+
+
 def trajectories(log: dict[str, list[tuple[int, typing.Any]]], episodes: list[dict[str, typing.Any]]
                  ) -> dict[int, np.ndarray]:
     """Per episode: rows [t, pursuer p v q, evader p v q] at the vehicle's 200 Hz while it flew."""
@@ -471,7 +514,9 @@ def analyse_session(out: Path, params: params_mod.Params, arena: str | None, ren
     summary: dict[str, typing.Any] = {"log": str(log_path), "arena": arena, "note": note,
                                       "log_integrity": integrity.as_dict()}
     finished = [e for e in episodes if "outcome" in e]
-    summary["episodes"] = [{k: e[k] for k in ("episode", "outcome", "time_s", "detail", "spawns") if k in e}
+    summary["host_stalls"] = host_stalls(log, episodes, params.groundstation)
+    summary["episodes"] = [{k: e[k] for k in ("episode", "outcome", "time_s", "detail", "machine_stall_ms",
+                                              "machine_steal_percent", "machine_stall_cpu", "spawns") if k in e}
                            for e in episodes]
     summary["catch_rate"] = (sum(e["outcome"] == "catch" for e in finished) / len(finished)) if finished else None
     catches = [e["time_s"] for e in finished if e["outcome"] == "catch"]
@@ -519,8 +564,19 @@ def report(s: dict[str, typing.Any]) -> str:
               f"of {sum('outcome' in e for e in s['episodes'])} finished episodes.", "",
               "| episode | outcome | time (s) | detail |", "|---:|---|---:|---|"]
     for e in s["episodes"]:
+        stall = (f" (after a {e['machine_stall_ms']} ms stall of CPU {e['machine_stall_cpu']} of the ground-station "
+                 f"machine)" if "machine_stall_ms" in e else
+                 f" (the hypervisor took {e['machine_steal_percent']} % of CPU {e['machine_stall_cpu']} just before)"
+                 if "machine_steal_percent" in e else "")
         lines.append(f"| {e['episode']} | {e.get('outcome', 'unfinished')} | {e.get('time_s', '-')} | "
-                     f"{e.get('detail', '')} |")
+                     f"{e.get('detail', '')}{stall} |")
+    h = s.get("host_stalls")
+    steal = (s.get("processes") or {}).get("steal_percent", "-")
+    if h:
+        lines += ["", f"Machine stalls (a top-priority thread woke >= {h['report_ms']:g} ms late on one CPU, "
+                  f"nc_stallmon): {h['stalls']}, of which {h['at_least_blame']} >= {h['blame_ms']:g} ms; longest "
+                  f"{h['max_ms']} ms. Aborts put down to them: {h['aborts_explained'] or 'none'}. CPU time taken by "
+                  f"the hypervisor (steal) during the session: {steal} %."]
     t = s["timing"]
     lines += ["", "## Latency and jitter (loopback, this machine)", "",
               f"Mocap frame to command applied at the vehicle, beyond the modelled mocap latency of "
@@ -590,9 +646,15 @@ def console_summary(s: dict[str, typing.Any]) -> str:
     outcomes = ", ".join(f"{e['episode']}: {e.get('outcome', 'unfinished')} ({e.get('time_s', '-')} s)"
                          for e in s["episodes"])
     lost = sum(c["lost"] for c in s["channels"].values())
+    h = s.get("host_stalls") or {}
+    steal = (s.get("processes") or {}).get("steal_percent")
+    stalls = (f"\nthe machine stalled >= {h['blame_ms']:g} ms {h['at_least_blame']} times (longest {h['max_ms']} ms)"
+              + (f"; aborts put down to it: episodes {h['aborts_explained']}" if h["aborts_explained"] else "")
+              if h.get("at_least_blame") else "")
     return (f"episodes: {outcomes}\n"
             f"mocap -> command beyond the modelled latency: median {_fmt(lat, 'median')} ms, p99 {_fmt(lat, 'p99')} ms;"
-            f" loop jitter p99 {_fmt(jit, 'p99')} ms; messages lost {lost}")
+            f" loop jitter p99 {_fmt(jit, 'p99')} ms; messages lost {lost}{stalls}"
+            + (f"; the hypervisor took {steal:g} % of the CPUs (steal)" if steal else ""))
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -30,7 +30,10 @@ CHANNELS: dict[str, str] = {
     "NC_SUPERVISOR_STATE": "supervisor_state_t",
     "NC_SUPERVISOR_EVENT": "supervisor_event_t",
     "NC_EPISODE": "episode_reset_t",
+    "NC_HOST_STALL": "host_stall_t",
 }
+# Channels with messages only when something happened (a session on a machine that kept time has none).
+ON_OCCASION = frozenset({"NC_HOST_STALL"})
 
 
 def types() -> typing.Any:

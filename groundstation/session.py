@@ -41,6 +41,7 @@ from pathlib import Path
 
 import numpy as np
 
+from netcatch import machine
 from netcatch import params as params_mod
 from netcatch.codegen import write_atomic
 from netcatch.groundstation import messages
@@ -95,7 +96,7 @@ def prepare(args: argparse.Namespace) -> dict[str, Path]:
                              cwd=REPO, capture_output=True, text=True, timeout=900)
         if out.returncode != 0:
             raise SessionError(f"building the firmware for {paths['pursuer']} failed:\n{out.stdout}{out.stderr}")
-    for name in ("firmware_m4f" if args.target == "qemu" else "firmware", "estimator"):
+    for name in ("firmware_m4f" if args.target == "qemu" else "firmware", "estimator", "stallmon"):
         if not paths[name].exists():
             raise SessionError(f"{name} binary {paths[name]} missing after the build")
     if args.target == "qemu" and shutil.which("qemu-system-arm") is None:
@@ -123,6 +124,9 @@ def process_commands(args: argparse.Namespace, paths: dict[str, Path], out: Path
     mocap = python_module("mocap") + common + ["--seed", str(args.seed), "--dropout-s", str(args.mocap_dropout_s)]
     return [
         ("logger", [str(logger), f"--lcm-url={url}", "-f", "--flush-interval=50", str(out / "session.lcmlog")]),
+        # The machine's witness: CPU stalls (NC_HOST_STALL) that analyse.py puts aborted episodes down to.
+        ("stallmon", [str(paths["stallmon"]), "--lcm-url", url, "--report-us",
+                      str(round(g.host_stall_report_s * 1e6))]),
         ("firmware", firmware_command(args, paths, out)),
         ("estimator", [str(paths["estimator"]), "--lcm-url", url, "--rate-hz", str(g.mocap_rate_hz),
                        "--coast-timeout-s", str(g.estimator_coast_timeout_s),
@@ -385,6 +389,7 @@ def run_processes(args: argparse.Namespace, commands: list[tuple[str, list[str]]
         started.setdefault(name, time.monotonic())
         print(f"gs: started {name} (pid {procs[name].pid})", flush=True)
 
+    steal_before = machine.cpu_jiffies()
     for name, _ in commands:
         start(name)
         time.sleep(0.05)
@@ -467,6 +472,8 @@ def run_processes(args: argparse.Namespace, commands: list[tuple[str, list[str]]
             last_report = time.monotonic()
             print(f"gs: {time.monotonic() - started['logger']:.0f} s{watch.progress()}", flush=True)
         watch.wait(0.05)
+    for signum in signals:  # came as the supervisor finished: still the user's word on how the session ended
+        failure = failure or f"stopped by {signal.Signals(signum).name} as the session ended"
     ended: dict[str, float] = {}
     # Stop in reverse start order; the logger last, after the others' final messages. Signals go to each
     # process group, so that nothing a process started outlives it.
@@ -506,8 +513,9 @@ def run_processes(args: argparse.Namespace, commands: list[tuple[str, list[str]]
     lost = [d for d in deaths if not d["restarted"]]
     if lost and not failure:
         failure = "process " + ", ".join(f"{d['name']} died (exit {d['exit_code']})" for d in lost)
+    steal = machine.steal_percent(steal_before, machine.cpu_jiffies())
     write_atomic(logs / "processes.json", json.dumps({"failure": failure, "injected": injected, "deaths": deaths,
-                                                     "processes": states}, indent=1))
+                                                     "processes": states, "steal_percent": steal}, indent=1))
     if failure:
         print(f"gs: {failure}", file=sys.stderr)
     return 1 if failure or supervisor.returncode != 0 else 0
@@ -641,6 +649,12 @@ def main(argv: list[str] | None = None) -> int:
         summary = analyse.analyse_session(partial, params, args.arena, render=not args.no_render)
         publish_folder(partial, out)
         partial = None
+        flown = sum("outcome" in e for e in summary["episodes"])
+        if code == 0 and flown < args.episodes:  # the supervisor ended it early (no arm, no heartbeats)
+            ended = [e for e in summary["events"] if e["kind"] in ("arm_failed", "startup_failed", "watchdog")]
+            why = f"{ended[-1]['kind']}: {ended[-1]['detail']}" if ended else "the supervisor stopped"
+            print(f"netcatch gs run: {flown} of {args.episodes} episodes were flown ({why})", file=sys.stderr)
+            code = 1
     except (SessionError, params_mod.ParamsError, ValueError, OSError) as exc:
         print(f"netcatch gs run: {exc}", file=sys.stderr)
         return 1
@@ -666,7 +680,8 @@ def prepare_paths(args: argparse.Namespace) -> dict[str, Path]:
               else args.evader)
     return {"pursuer": pursuer, "firmware": BUILD / "firmware" / pursuer.name / "host" / "nc_fc_link",
             "firmware_m4f": BUILD / "firmware" / pursuer.name / "m4f" / "nc_fc_link.elf",
-            "estimator": BUILD / "groundstation" / "nc_estimator", "evader": Path(evader)}
+            "estimator": BUILD / "groundstation" / "nc_estimator", "stallmon": BUILD / "groundstation" / "nc_stallmon",
+            "evader": Path(evader)}
 
 
 if __name__ == "__main__":

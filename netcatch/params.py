@@ -211,6 +211,15 @@ class GroundstationParams:
                            positive=True)
     airframe_mismatch_scale: float = _doc("randomised airframe: the randomisation ranges widened by this factor",
                                           positive=True)
+    host_stall_report_s: float = _doc("nc_stallmon: a top-priority wake-up on one CPU this late is a stall of the "
+                                      "machine (NC_HOST_STALL)", positive=True)
+    host_stall_blame_s: float = _doc("an aborted episode is put down to the machine when a stall at least this long "
+                                     "ended within host_stall_window_s before the abort", positive=True)
+    host_stall_window_s: float = _doc("how far before an abort a stall is looked for", positive=True)
+    host_steal_window_s: float = _doc("how far before an abort the hypervisor's steal is summed", positive=True)
+    host_steal_blame_fraction: float = _doc("an aborted episode is put down to the machine when the hypervisor took "
+                                            "at least this share of one CPU over host_steal_window_s before it",
+                                            positive=True)
 
 
 @dataclass(frozen=True)

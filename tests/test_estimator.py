@@ -358,7 +358,13 @@ def test_process_jumps_live(build, tmp_path, variant):
     reset_k, glitch_k, jump_k = r["reset_k"], r["glitch_k"], r["jump_k"]
     # The reset: an invalid estimate at once (before the next frame's), then the stale frame and the jump frame both
     # (re)initialise the settling; valid from the settle_frames-th frame at the spawn.
-    after_reset = [e for e in estimates if e["received_at"] >= r["reset_at"]]
+    # (Not an estimate that was in flight when the reset went out: one corrected with an earlier frame, or one
+    # coasting that was stamped before it; a stall of the receiving side delivers those after reset_at.)
+    def in_flight(e: dict) -> bool:
+        on = e["utime"] == e["last_mocap_utime"]
+        return k_of(e) < reset_k if on else e["utime"] < r["reset_at"] * 1e6
+
+    after_reset = [e for e in estimates if e["received_at"] >= r["reset_at"] and not in_flight(e)]
     assert not after_reset[0]["valid"] and after_reset[0]["utime"] != after_reset[0]["last_mocap_utime"]
     settle_end = reset_k + SETTLE_FRAMES  # the stale frame at reset_k, then SETTLE_FRAMES frames from reset_k + 1
     assert all(not by_k[k]["valid"] and by_k[k]["settling"] for k in range(reset_k, settle_end))

@@ -45,6 +45,7 @@ from netcatch.groundstation import session
 from netcatch.groundstation.can import frames
 from netcatch.training import quadrotor, task
 
+from . import realtime
 from .conftest import REPO
 
 FIRMWARE = REPO / "build" / "firmware"
@@ -442,28 +443,54 @@ def run_clean(fc_factory, db, period, states, reference, label):
     on time, the last included; else it is repeated in a fresh process: a sender that could not keep the
     control period says nothing about the firmware."""
     expected = reference(db, states)
+    stalls: list[str] = []  # per failed attempt: how the machine failed to keep time, if it did
     for attempt in range(ATTEMPTS):
         fc = fc_factory()
         ground = fc.connect(db)
-        try:
-            result = judge(stream(ground, states, period, arm_first=True), expected, period)
-            on_time = check_stream(result, label)
-            judged = len(states) - 2  # state 0 arms, state 1 follows a reply that is not yet ACTIVE
-            if on_time >= judged - max(2, judged // 10) and result.slots[-1].on_time:
-                rtt = result.rtt_ms()
-                print(f"{label}: {on_time} of {judged} judged states (of {len(states)}) on time, one command each, "
-                      f"equal to the reference; state->command round trip median {np.median(rtt):.3f} ms, max "
-                      f"{rtt.max():.3f} ms (attempt {attempt + 1})")
-                return fc, ground, result
-            print(f"{label}: the sender kept the period for {on_time} of {judged} states (attempt {attempt + 1}): "
-                  f"{result.summary(period)}")
-        except BaseException:
-            ground.close()
-            fc.kill()
-            raise
+        with realtime.StallWitness() as witness:
+            try:
+                result = judge(stream(ground, states, period, arm_first=True), expected, period)
+                on_time = check_stream(result, label)
+            except BaseException:
+                ground.close()
+                fc.kill()
+                raise
+        judged = len(states) - 2  # state 0 arms, state 1 follows a reply that is not yet ACTIVE
+        if on_time >= judged - max(2, judged // 10) and result.slots[-1].on_time:
+            rtt = result.rtt_ms()
+            print(f"{label}: {on_time} of {judged} judged states (of {len(states)}) on time, one command each, "
+                  f"equal to the reference; state->command round trip median {np.median(rtt):.3f} ms, max "
+                  f"{rtt.max():.3f} ms (attempt {attempt + 1})")
+            return fc, ground, result
+        stalls.append(witness.disturbance(period * 1e3))
+        print(f"{label}: the sender kept the period for {on_time} of {judged} states (attempt {attempt + 1}; "
+              f"the machine: {stalls[-1] or 'kept time'}): {result.summary(period)}")
         ground.close()
         fc.kill()
+    if all(stalls):
+        pytest.skip(f"{label}: in each of {ATTEMPTS} attempts the machine did not keep time ({stalls}) and the "
+                    "sender could not keep the period: the stream was not judged")
     pytest.fail(f"{label}: the sender could not keep the control period in {ATTEMPTS} attempts")
+
+
+def fly_armed(ground, db, states, period, reference, label):
+    """Arm and stream `states`: each one's command equals the reference and every state after the arm's flies
+    ACTIVE. A stream that fell out of ACTIVE while the machine stalled for a control period or more (the sender
+    fell silent: the firmware failed safe, as it must) is armed and flown again; with no such stall it fails."""
+    stalls: list[str] = []
+    for attempt in range(ATTEMPTS):
+        with realtime.StallWitness() as witness:
+            result = judge(stream(ground, states, period, arm_first=True), reference(db, states), period)
+        check_stream(result, label)
+        if all(slot.pair.status["MODE"] == MODE_ACTIVE for slot in result.slots[1:]):
+            return result
+        stalls.append(witness.disturbance(period * 1e3))
+        modes = [slot.pair.status["MODE"] for slot in result.slots]
+        assert stalls[-1], f"{label}: out of ACTIVE while the machine kept time: modes {modes}"
+        print(f"{label}: out of ACTIVE (modes {modes}) while the machine did not keep time ({stalls[-1]}, attempt "
+              f"{attempt + 1}): armed again")
+    pytest.skip(f"{label}: in each of {ATTEMPTS} attempts the machine did not keep time ({stalls}) and the stream "
+                "fell out of ACTIVE: not judged")
 
 
 @pytest.fixture
@@ -517,9 +544,7 @@ def test_every_state_gets_its_command_then_stale_input_fails_safe(db, params, pe
         assert command_vector(p)[1:].tolist() == [0, 0, 0]
     # An explicit arm flies the policy again.
     again = random_states(np.random.default_rng(12), 20)
-    result = judge(stream(ground, again, period, arm_first=True), reference_float(db, again), period)
-    check_stream(result, "re-armed")
-    assert all(slot.pair.status["MODE"] == MODE_ACTIVE for slot in result.slots[1:])
+    result = fly_armed(ground, db, again, period, reference_float, "re-armed")
     assert ground.stats.dropped == 0
     ground.close()
     rc, stats, from_file = fc.stop()
@@ -686,9 +711,7 @@ def test_a_replayed_arm_after_a_disarm_does_not_rearm(db, period, reference_floa
         assert p.status["MODE"] == MODE_DISARMED and p.command["MOTORS_ENABLED"] == 0, p.status
     assert later.slots[-1].pair.status["RX_DROPPED"] == 3 and ground.token == t2
     again = random_states(np.random.default_rng(92), 10)
-    result = judge(stream(ground, again, period, arm_first=True), reference_float(db, again), period)
-    check_stream(result, "armed again")
-    assert all(slot.pair.status["MODE"] == MODE_ACTIVE for slot in result.slots[1:])
+    fly_armed(ground, db, again, period, reference_float, "armed again")
     ground.close()
     rc, stats, _ = fc.stop()
     assert rc == 0
@@ -761,9 +784,7 @@ def test_disconnect_and_reconnect(db, period, reference_float, fc_san):
     assert first.status["ARM_TOKEN"] == 0
     ground.counter = counter - 1  # the old stream's last counter again: a new stream, not a repeat
     again = random_states(np.random.default_rng(41), 20)
-    result = judge(stream(ground, again, period, arm_first=True), reference_float(db, again), period)
-    check_stream(result, "after reconnect")
-    assert all(slot.pair.status["MODE"] == MODE_ACTIVE for slot in result.slots[1:])
+    result = fly_armed(ground, db, again, period, reference_float, "after reconnect")
     assert result.slots[0].pair.status["ARM_TOKEN"] not in (0, old_token)
     ground.close()
     rc, stats, _ = fc.stop()

@@ -22,6 +22,8 @@ from netcatch.groundstation import analyse, fc_link, messages, supervisor
 from netcatch.groundstation.can import frames
 from netcatch.sim_c import bindings
 
+from . import realtime
+
 REPO = Path(__file__).resolve().parents[1]
 NAMESPACE = shutil.which("unshare") is not None and os.geteuid() == 0
 
@@ -40,6 +42,7 @@ SUBSCRIBER_CPP = r"""
 #include "nclcm/supervisor_state_t.hpp"
 #include "nclcm/supervisor_event_t.hpp"
 #include "nclcm/episode_reset_t.hpp"
+#include "nclcm/host_stall_t.hpp"
 
 // Counts the messages of every channel that decode with the C++ bindings (and those that do not).
 struct Counter {
@@ -66,6 +69,7 @@ int main(int argc, char **argv) {
     SUB("NC_SUPERVISOR_STATE", supervisor_state_t);
     SUB("NC_SUPERVISOR_EVENT", supervisor_event_t);
     SUB("NC_EPISODE", episode_reset_t);
+    SUB("NC_HOST_STALL", host_stall_t);
     auto end = std::chrono::steady_clock::now() + std::chrono::duration<double>(seconds);
     while (std::chrono::steady_clock::now() < end) lc.handleTimeout(50);
     printf("{");
@@ -128,32 +132,41 @@ def subscriber(built, tmp_path_factory):
 @pytest.fixture(scope="module")
 def session(built, subscriber, tmp_path_factory):
     """One episode of the shipped pursuer (float firmware, host) against Hover, run with --host-network inside a
-    namespace this test makes, so that the C++ subscriber and the garbage publisher share its multicast."""
+    namespace this test makes, so that the C++ subscriber and the garbage publisher share its multicast. Flown again
+    (up to realtime.ATTEMPTS) when a stall of the machine aborted it (tests/realtime.py)."""
     if not NAMESPACE:
         pytest.skip("needs root and unshare for the private network namespace")
-    out = tmp_path_factory.mktemp("gs") / "session"
-    garbage = out.parent / "garbage.py"
-    garbage.write_text(GARBAGE_PY)
-    url = messages.SESSION_URL
-    py = sys.executable
-    gs = (f"{py} -m netcatch.cli gs run --host-network --episodes 1 --evader hover --out {out} "
-          f"--realtime-priority 0")
-    script = (f"ip link set lo up && ip route add 224.0.0.0/4 dev lo && "
-              f"({subscriber} '{url}' 45 > {out}.sub.json &) && "
-              f"({py} {garbage} '{url}' {REPO} {out}.ended > {out}.garbage.txt &) && {gs}; rc=$?; "
-              f"touch {out}.ended; sleep 1; exit $rc")
-    result = subprocess.run(["unshare", "-n", "sh", "-c", script], cwd=REPO, capture_output=True, text=True,
-                            timeout=600)
-    print(result.stdout[-3000:])
+    for attempt in range(realtime.ATTEMPTS):
+        out = tmp_path_factory.mktemp("gs") / "session"
+        garbage = out.parent / "garbage.py"
+        garbage.write_text(GARBAGE_PY)
+        url = messages.SESSION_URL
+        py = sys.executable
+        gs = (f"{py} -m netcatch.cli gs run --host-network --episodes 1 --evader hover --out {out} "
+              f"--realtime-priority 0")
+        script = (f"ip link set lo up && ip route add 224.0.0.0/4 dev lo && "
+                  f"({subscriber} '{url}' 45 > {out}.sub.json &) && "
+                  f"({py} {garbage} '{url}' {REPO} {out}.ended > {out}.garbage.txt &) && {gs}; rc=$?; "
+                  f"touch {out}.ended; sleep 1; exit $rc")
+        result = subprocess.run(["unshare", "-n", "sh", "-c", script], cwd=REPO, capture_output=True, text=True,
+                                timeout=600)
+        print(result.stdout[-3000:])
+        stalled = (out / "summary.json").exists() and realtime.machine_aborts(
+            json.loads((out / "summary.json").read_text()))
+        if not stalled:
+            break
+        print(f"session attempt {attempt + 1}: the machine stalled before the abort {stalled}: flying it again")
     return out, result
 
 
 def test_session_finishes_with_a_recorded_outcome(session):
     out, result = session
-    assert result.returncode == 0, result.stdout[-3000:] + result.stderr[-3000:]
     summary = json.loads((out / "summary.json").read_text())
     assert len(summary["episodes"]) == 1
     episode = summary["episodes"][0]
+    if realtime.machine_aborts(summary):
+        pytest.skip(f"in each of {realtime.ATTEMPTS} attempts a stall of the machine aborted the episode: {episode}")
+    assert result.returncode == 0, result.stdout[-3000:] + result.stderr[-3000:]
     assert episode["outcome"] in analyse.OUTCOMES and episode["outcome"] != "aborted", episode
     assert 0.0 < episode["time_s"] <= params_mod.load().task.episode_s + 0.05
     processes = summary["processes"]
@@ -167,7 +180,7 @@ def test_log_holds_every_channel_at_its_rate(session):
     out, _ = session
     summary = json.loads((out / "summary.json").read_text())
     channels = summary["channels"]
-    for channel in messages.CHANNELS:
+    for channel in set(messages.CHANNELS) - messages.ON_OCCASION:
         assert channels[channel]["messages"] > 0, channel
     for channel, hz in analyse.EXPECTED_HZ.items():
         rate = channels[channel]["rate_hz"]
@@ -186,7 +199,7 @@ def test_log_holds_every_channel_at_its_rate(session):
 def test_independent_subscriber_decodes_live_traffic(session):
     out, _ = session
     counts = json.loads(Path(f"{out}.sub.json").read_text())
-    for channel in messages.CHANNELS:
+    for channel in set(messages.CHANNELS) - messages.ON_OCCASION:
         assert counts[channel][0] > 0, (channel, counts)
     assert counts["NC_VEHICLE_TRUTH"][0] > 200
     # the garbage publisher's messages are the ones the C++ decoders refuse
@@ -429,25 +442,37 @@ def test_qemu_target_flies_an_episode(built, tmp_path):
     is the flight computer of a whole episode: it boots, arms through the token, flies on states it is sent, and
     when QEMU cannot keep the 100 Hz period (on 2 cores the session's own processes take about 1.4 of them and
     QEMU most of the rest, docs/reliability.md) its failsafe lands the vehicle safely."""
-    out = tmp_path / "qemu"
-    result = subprocess.run([sys.executable, "-m", "netcatch.cli", "gs", "run", "--target", "qemu", "--episodes", "1",
-                             "--evader", "hover", "--no-render", "--out", str(out)], cwd=REPO, capture_output=True,
-                            text=True, timeout=600)
-    assert result.returncode == 0, result.stdout[-3000:] + result.stderr[-3000:]
-    summary = json.loads((out / "summary.json").read_text())
-    assert summary["episodes"][0]["outcome"] in analyse.OUTCOMES
-    assert summary["processes"]["processes"]["firmware"]["exit_code"] == 0
-    assert "m4f" in (out / "processes" / "firmware.log").read_text()  # the M4F build's boot line (semihosting)
-    assert summary["channels"]["NC_POLICY_IO"]["messages"] > 100
-    print("qemu session:", analyse.console_summary(summary), summary["landings"])
-    if "outcome" not in summary["episodes"][0]:  # never armed: QEMU kept no state fresh for the arm to take
-        assert any(e["kind"] == "arm_failed" for e in summary["events"]), summary["events"]
+    def fly(attempt: int) -> dict:
+        out = tmp_path / f"qemu-{attempt + 1}"
+        result = subprocess.run([sys.executable, "-m", "netcatch.cli", "gs", "run", "--target", "qemu", "--episodes",
+                                 "1", "--evader", "hover", "--no-render", "--out", str(out)], cwd=REPO,
+                                capture_output=True, text=True, timeout=600)
+        assert (out / "summary.json").exists(), result.stdout[-3000:] + result.stderr[-3000:]
+        summary = json.loads((out / "summary.json").read_text())
+        return {**summary, "test": {"code": result.returncode, "out": out, "output": result.stdout[-3000:]
+                                    + result.stderr[-3000:]}}
+
+    def check(summary: dict) -> None:
+        out = summary["test"]["out"]
+        assert summary["processes"]["processes"]["firmware"]["exit_code"] == 0
+        assert "m4f" in (out / "processes" / "firmware.log").read_text()  # the M4F build's boot line (semihosting)
+        assert summary["channels"]["NC_POLICY_IO"]["messages"] > 100
+        print("qemu session:", analyse.console_summary(summary), summary["landings"])
+        if "outcome" not in summary["episodes"][0]:  # never armed: QEMU kept no state fresh for the arm to take
+            assert any(e["kind"] == "arm_failed" for e in summary["events"]), summary["events"]
+            assert summary["test"]["code"] == 1  # fewer episodes flown than asked for
+            return
+        assert summary["test"]["code"] == 0, summary["test"]["output"]
+        assert summary["episodes"][0]["outcome"] in analyse.OUTCOMES
+        # Any outcome of flight: the shipped pursuer was not trained for QEMU's extra delay (it crashed in 2 of 4
+        # episodes, docs/reliability.md). What must hold: an aborted episode failed safe, and every failsafe landed.
+        if summary["episodes"][0]["outcome"] == "aborted":
+            assert summary["landings"], summary["events"]
+        assert all(r["ok"] for r in summary["landings"]), summary["landings"]
+
+    summary = realtime.judge_flights(fly, check, "QEMU session")
+    if "outcome" not in summary["episodes"][0]:
         pytest.skip("QEMU could not keep the firmware's input fresh enough to arm on this machine")
-    # Any outcome of flight: the shipped pursuer was not trained for QEMU's extra delay (it crashed in 2 of 4
-    # episodes, docs/reliability.md). What must hold: an aborted episode failed safe, and every failsafe landed.
-    if summary["episodes"][0]["outcome"] == "aborted":
-        assert summary["landings"], summary["events"]
-    assert all(r["ok"] for r in summary["landings"]), summary["landings"]
 
 
 @pytest.mark.skipif(not NAMESPACE, reason="needs root and unshare")
@@ -456,18 +481,25 @@ def test_natnet_mocap_source_flies_an_episode(built, tmp_path):
     239.255.42.99:1511 and the NatNet client publishes them as NC_MOCAP; the episodes fly on them. Two episodes, of
     which one must fly to its end: on a loaded 2-core machine a stall of the extra hop can leave the estimate
     coasting past `flight_coast_max_s`, a failsafe (one CI run aborted at 0.13 s), which must then land."""
-    out = tmp_path / "natnet"
-    result = subprocess.run([sys.executable, "-m", "netcatch.cli", "gs", "run", "--mocap", "natnet", "--episodes", "2",
-                             "--evader", "hover", "--no-render", "--out", str(out)], cwd=REPO, capture_output=True,
-                            text=True, timeout=600)
-    assert result.returncode == 0, result.stdout[-3000:] + result.stderr[-3000:]
-    summary = json.loads((out / "summary.json").read_text())
-    outcomes = [e["outcome"] for e in summary["episodes"]]
-    assert len(outcomes) == 2 and set(outcomes) <= set(analyse.OUTCOMES), summary["episodes"]
-    assert any(o != "aborted" for o in outcomes), summary["episodes"]
-    assert all(r["ok"] for r in summary["landings"]), summary["landings"]
-    processes = summary["processes"]["processes"]
-    assert {"natnet_sim", "mocap"} <= set(processes) and all(p["exit_code"] == 0 for p in processes.values())
-    client = processes["mocap"]["final_stats"]  # the NatNet client stood in for the source
-    assert client["natnet_version"] and client["frames_published"] > 100
-    assert summary["channels"]["NC_MOCAP"]["rate_hz"] > 150
+    def fly(attempt: int) -> dict:
+        out = tmp_path / f"natnet-{attempt + 1}"
+        result = subprocess.run([sys.executable, "-m", "netcatch.cli", "gs", "run", "--mocap", "natnet", "--episodes",
+                                 "2", "--evader", "hover", "--no-render", "--out", str(out)], cwd=REPO,
+                                capture_output=True, text=True, timeout=600)
+        assert (out / "summary.json").exists(), result.stdout[-3000:] + result.stderr[-3000:]
+        summary = json.loads((out / "summary.json").read_text())
+        return {**summary, "test": {"code": result.returncode, "output": result.stdout[-3000:] + result.stderr[-3000:]}}
+
+    def check(summary: dict) -> None:
+        assert summary["test"]["code"] == 0, summary["test"]["output"]
+        outcomes = [e["outcome"] for e in summary["episodes"]]
+        assert len(outcomes) == 2 and set(outcomes) <= set(analyse.OUTCOMES), summary["episodes"]
+        assert any(o != "aborted" for o in outcomes), summary["episodes"]
+        assert all(r["ok"] for r in summary["landings"]), summary["landings"]
+        processes = summary["processes"]["processes"]
+        assert {"natnet_sim", "mocap"} <= set(processes) and all(p["exit_code"] == 0 for p in processes.values())
+        client = processes["mocap"]["final_stats"]  # the NatNet client stood in for the source
+        assert client["natnet_version"] and client["frames_published"] > 100
+        assert summary["channels"]["NC_MOCAP"]["rate_hz"] > 150
+
+    realtime.judge_flights(fly, check, "NatNet session")

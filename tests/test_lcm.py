@@ -45,6 +45,8 @@ def sample(nclcm, channel: str, seq: int = 7):
         msg.episode, msg.pursuer_spawn, msg.evader_spawn = 2, [0.5, -1.0, 1.5, 0.25], [-1.0, 2.0, 2.5, -3.0]
     elif channel == "NC_EVADER":
         msg.policy, msg.position_m = "apf", [1.0, 2.0, 3.0]
+    elif channel == "NC_HOST_STALL":
+        msg.cpu, msg.source, msg.lost_us, msg.over_us, msg.priority = 1, 1, 31_250, 100_000, 99
     return msg
 
 
