@@ -11,6 +11,13 @@ import subprocess
 import sys
 from pathlib import Path
 
+# Every train() call traces its programs anew, so the tests compile the same XLA programs many times; JAX's
+# persistent cache (in build/, ignored: a clean checkout starts empty) turns the repeats into loads. Set before
+# JAX is imported; the CLI runs the tests start inherit it.
+os.environ.setdefault("JAX_COMPILATION_CACHE_DIR", str(Path(__file__).resolve().parents[1] / "build" / "jax_cache"))
+os.environ.setdefault("JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS", "0")
+os.environ.setdefault("JAX_PERSISTENT_CACHE_MIN_ENTRY_SIZE_BYTES", "0")
+
 import jax
 import pytest
 
