@@ -357,7 +357,10 @@ def host_stalls(log: dict[str, list[tuple[int, typing.Any]]], episodes: list[dic
         if rec.get("outcome") != "aborted":
             continue
         t = rec["end_utime"]
-        near = [m for m in late if m.lost_us >= blame_us and m.utime - m.lost_us <= t and m.utime >= t - window_us]
+        # (a late wake-up proves a stall of the machine only at real-time priority: at ordinary priority the
+        # session's own load delays it too)
+        near = [m for m in late if m.priority > 0 and m.lost_us >= blame_us and m.utime - m.lost_us <= t
+                and m.utime >= t - window_us]
         if near:
             worst = max(near, key=lambda m: m.lost_us)
             rec["machine_stall_ms"], rec["machine_stall_cpu"] = round(worst.lost_us * 1e-3, 1), worst.cpu

@@ -225,7 +225,7 @@ FAULTS = {"mocap-dropout": ("mocap", signal.SIGUSR2), "link-drop": ("fc_link", s
           "kill-switch": ("supervisor", signal.SIGUSR1)}
 # Restarted by the launcher when they die (they hold no link state); any other death ends the session after the
 # supervisor has landed the episode.
-RESTARTABLE = ("mocap", "estimator", "evader", "natnet_sim")
+RESTARTABLE = ("mocap", "estimator", "evader", "natnet_sim", "stallmon")
 MAX_RESTARTS = 100
 # What a session writes into its folder: a folder holding nothing else is an earlier session's (replaceable).
 SESSION_MARKER = ".netcatch-session"

@@ -26,6 +26,7 @@ PARAMS_ENV_VAR = "NETCATCH_PARAMS"
 
 ARENAS = ("small", "large")
 Vec3 = tuple[float, float, float]
+IntVec3 = tuple[int, int, int]
 Range = tuple[float, float]
 
 
@@ -223,6 +224,20 @@ class GroundstationParams:
 
 
 @dataclass(frozen=True)
+class BetaflightParams:
+    rate_max_deg_s: IntVec3 = _doc("Betaflight ACTUAL rates: roll, pitch, yaw rate at full stick (*_srate x 10; "
+                                   "steps of 10)", positive=True)
+    rate_centre_deg_s: IntVec3 = _doc("ACTUAL rates' centre sensitivity (*_rc_rate x 10; steps of 10)", positive=True)
+    rate_limit_deg_s: IntVec3 = _doc("Betaflight's *_rate_limit", positive=True)
+    arm_aux_channel: int = _doc("ARM is on this AUX channel (1 = AUX1, the fifth RC channel)", positive=True)
+    arm_range_us: tuple[int, int] = _doc("the AUX channel arms between these values (steps of 25)", positive=True)
+    airmode: bool = _doc("Betaflight's AIRMODE feature (full authority at zero throttle)")
+    failsafe_delay_s: float = _doc("Betaflight's RX-loss failsafe stage 1 (failsafe_delay; steps of 0.1 s)",
+                                   positive=True)
+    failsafe_drop: bool = _doc("stage 2 DROP (disarm) rather than AUTO-LAND")
+
+
+@dataclass(frozen=True)
 class Params:
     sim: SimParams
     vehicle: VehicleParams
@@ -240,6 +255,7 @@ class Params:
     firmware: FirmwareParams
     flight_controller: FlightControllerParams
     groundstation: GroundstationParams
+    betaflight: BetaflightParams
 
     def arena(self, name: str) -> ArenaParams:
         """The named arena configuration: "small" or "large"."""
@@ -391,7 +407,33 @@ def from_dict(data: dict[str, typing.Any], source: str = "<dict>") -> Params:
         raise ParamsError(f"{source}: {err}") from None
 
 
+def _check_betaflight(p: Params) -> None:
+    b = p.betaflight
+    for k in range(3):
+        for name in ("rate_max_deg_s", "rate_centre_deg_s"):
+            value = getattr(b, name)[k]
+            if value % 10 or not 10 <= value <= 2550:
+                raise ParamsError(f"'betaflight.{name}[{k}]' = {value}: Betaflight takes 10 to 2550 deg/s in steps "
+                                  "of 10")
+        if not 200 <= b.rate_limit_deg_s[k] <= 1998:
+            raise ParamsError(f"'betaflight.rate_limit_deg_s[{k}]' = {b.rate_limit_deg_s[k]}: Betaflight takes 200 "
+                              "to 1998")
+        need = math.degrees(p.action.body_rate_max_rad_s[k])
+        if min(b.rate_max_deg_s[k], b.rate_limit_deg_s[k]) < need:
+            raise ParamsError(f"'betaflight.rate_max_deg_s[{k}]' and 'rate_limit_deg_s[{k}]' must reach the policy's "
+                              f"{need:.1f} deg/s ('action.body_rate_max_rad_s[{k}]')")
+    lo, hi = b.arm_range_us
+    if not (900 <= lo < hi <= 2100 and lo % 25 == 0 and hi % 25 == 0):
+        raise ParamsError(f"'betaflight.arm_range_us' = {[lo, hi]}: two values 900 <= lo < hi <= 2100 in steps of 25")
+    if not 1 <= b.arm_aux_channel <= 14:
+        raise ParamsError(f"'betaflight.arm_aux_channel' = {b.arm_aux_channel}: AUX1 to AUX14")
+    tenths = b.failsafe_delay_s * 10
+    if abs(tenths - round(tenths)) > 1e-9 or not 1 <= round(tenths) <= 200:
+        raise ParamsError(f"'betaflight.failsafe_delay_s' = {b.failsafe_delay_s}: 0.1 to 20 s in steps of 0.1")
+
+
 def _check_consistency(p: Params) -> None:
+    _check_betaflight(p)
     if p.motor.speed_min_rad_s >= p.motor.speed_max_rad_s:
         raise ParamsError("'motor.speed_min_rad_s' must be below 'motor.speed_max_rad_s'")
     if p.thrust_min_per_rotor_n >= p.motor.thrust_max_per_rotor_n:

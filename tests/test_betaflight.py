@@ -99,3 +99,44 @@ def test_sitl_starts_and_reports_its_version_to_two_msp_clients(tmp_path):
     assert result["ours"] == {"msp_protocol": 0, "api_version": "1.47", "fc_variant": "BTFL", "fc_version": "4.6.0"}
     assert result["yamspy"] == {"api_version": "1.47.0", "fc_variant": "BTFL"}
     assert (tmp_path / "bf").is_dir()  # its working directory, where eeprom.bin goes: ours, not the package's
+
+
+CONFIG_SCRIPT = textwrap.dedent("""
+    import dataclasses, json, sys
+    from pathlib import Path
+    from netcatch import params as params_mod
+    from netcatch.groundstation.betaflight import fc_config, sitl
+    p = params_mod.load()
+    result = fc_config.configure(Path(sys.argv[1]), p)  # read back from the SITL started on the eeprom.bin written
+    sitl.stop(result.pop("process"))
+    # Betaflight configured from other parameters, read back and judged against ours: the refusal names each one
+    other = dataclasses.replace(p, betaflight=dataclasses.replace(p.betaflight, rate_max_deg_s=(360, 350, 230),
+                                                                  airmode=False, failsafe_delay_s=0.5))
+    second = fc_config.configure(Path(sys.argv[2]), other)
+    sitl.stop(second.pop("process"))
+    print(json.dumps({"ours": result, "wanted": fc_config.settings(p),
+                      "refused": fc_config.mismatches(p, second["settings"], second["aux"], second["features"])}))
+""")
+
+
+@pytest.mark.skipif(not NAMESPACE, reason="needs root and unshare (the SITL's ports are fixed)")
+def test_configuration_is_written_through_the_cli_read_back_and_a_mismatch_refused(tmp_path):
+    """params.toml [betaflight] written through Betaflight's CLI, saved (the SITL exits), started again and read
+    back: every setting as asked, ARM on AUX1, airmode on. A SITL configured otherwise is refused, naming each
+    setting that differs."""
+    script = tmp_path / "config.py"
+    script.write_text(CONFIG_SCRIPT)
+    command = f"ip link set lo up && {sys.executable} {script} {tmp_path / 'a'} {tmp_path / 'b'}"
+    out = subprocess.run(["unshare", "-n", "sh", "-c", command], capture_output=True, text=True, timeout=180, cwd=REPO)
+    assert out.returncode == 0, out.stdout[-3000:] + out.stderr[-3000:]
+    r = json.loads(out.stdout.strip().splitlines()[-1])
+    print("read back:", r["ours"]["settings"], "\nrefused:", r["refused"])
+    assert r["ours"]["settings"] == r["wanted"] and r["wanted"]["roll_srate"] == "35"
+    assert r["ours"]["arm_switch"] in [line.strip() for line in r["ours"]["aux"].splitlines()]
+    enabled = next(line for line in r["ours"]["features"].splitlines() if line.strip().startswith("Enabled:"))
+    assert "AIRMODE" in enabled.split()
+    refused = "\n".join(r["refused"])
+    assert "roll_srate: wanted 35, Betaflight has 36" in refused
+    assert "failsafe_delay: wanted 15, Betaflight has 5" in refused and "airmode" in refused
+    assert "pitch_srate" not in refused and len(r["refused"]) == 3
+    assert (tmp_path / "a" / "eeprom.bin").is_file()

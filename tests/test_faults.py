@@ -173,6 +173,7 @@ def test_repeated_link_losses_all_fail_safe_and_wait_for_a_rearm(built):
 def test_sighup_lands_the_episode_writes_the_summary_and_leaves_no_process(built, tmp_path):
     """A closed terminal (SIGHUP to the launcher's process group) mid-episode: the episode is aborted and landed
     (not killed), the session folder with its summary is written, and no process of the session is left."""
+    import re
     import signal
     import time
 
@@ -182,9 +183,12 @@ def test_sighup_lands_the_episode_writes_the_summary_and_leaves_no_process(built
                                      "--no-render", "--out", str(out)], cwd=REPO, stdout=subprocess.PIPE,
                                     stderr=subprocess.STDOUT, text=True, start_new_session=True)
         assert launcher.stdout is not None
-        for line in launcher.stdout:  # the first episode is running
-            if "episode 1/3 (" in line and "(0.0 s)" not in line:
+        running = False
+        for line in launcher.stdout:  # an episode is running (the progress line comes every 5 s)
+            if re.search(r"episode [12]/3 \((?!0\.0 s)", line):
+                running = True
                 break
+        assert running, "the session ended before its progress line showed a running episode"
         os.killpg(launcher.pid, signal.SIGHUP)
         rest = launcher.stdout.read()
         code = launcher.wait(timeout=120)
@@ -243,7 +247,7 @@ def test_the_machines_stalls_are_named_as_the_cause_of_the_aborts_they_cause(bui
         started = re.match(r"gs: started firmware \(pid (\d+)\)", line)
         if started:  # the flight computer on a CPU of its own (it and its threads)
             subprocess.run(["taskset", "-a", "-p", "-c", "1", started.group(1)], check=True, capture_output=True)
-        if stall is None and "episode 1/3 (" in line:
+        if stall is None and re.search(r"episode [12]/3 \((?!0\.0 s)", line):  # one is flying
             stall = subprocess.Popen([sys.executable, "-c", STALL_CPU0_PY, "40"])
     assert launcher.wait(timeout=60) in (0, 1), "".join(lines[-40:])
     if stall is not None:
@@ -252,7 +256,8 @@ def test_the_machines_stalls_are_named_as_the_cause_of_the_aborts_they_cause(bui
     s = json.loads((out / "summary.json").read_text())
     print(s["episodes"], s["host_stalls"])
     assert stall is not None, "".join(lines[-40:])
-    aborted = [e for e in s["episodes"] if e["outcome"] == "aborted"]
+    # (an episode after the stalls began may never arm: the firmware takes no arm on stale input)
+    aborted = [e for e in s["episodes"] if e.get("outcome") == "aborted"]
     assert aborted, s["episodes"]  # the mechanism is real: a starved chain fails safe
     assert all("machine_stall_ms" in e and e["machine_stall_ms"] >= 35.0 and e["machine_stall_cpu"] == 0
                for e in aborted), aborted

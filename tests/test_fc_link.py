@@ -617,9 +617,9 @@ def test_garbage_and_bad_frames_are_counted_and_survived(db, period, reference_f
     rng = np.random.default_rng(31)
     ground.write(junk_frames(rng, state_payloads(db, states[-1], ground.counter - 1)))
     valid = random_states(np.random.default_rng(32), 10)
-    after = judge(stream(ground, valid, period), reference_float(db, valid), period,
-                  previous=np.stack([s.expected for s in result.slots]))
-    check_stream(after, "after garbage")
+    before = np.stack([s.expected for s in result.slots])
+    after = judge(stream(ground, valid, period), reference_float(db, valid), period, previous=before)
+    check_stream(after, "after garbage", previous=before)  # a step on its own timer flies the last state before
     assert all(p.status["MODE"] == MODE_ACTIVE for p in after.pairs())
     assert after.slots[-1].pair.status["RX_DROPPED"] == 5
     # 20 kB of random bytes (any byte, 0xAA included), then zeros that resolve any half frame.

@@ -100,6 +100,14 @@ def test_bad_values_are_rejected(section, key, value, message):
         ("delay", "command_delay_s", 0.0195, r"not a whole number of 'sim\.dt_inner_s'"),
         ("arena_small", "evader_zone_xy_m", 9.0, "evader zone .* does not fit in the arena"),
         ("firmware", "position_limit_m", 20.0, "inside the large arena"),
+        # Betaflight's own ranges and steps, and rates that reach what the policy commands (343.8 deg/s)
+        ("betaflight", "rate_max_deg_s", [355, 350, 230], r"rate_max_deg_s\[0\]' = 355: .* steps of 10"),
+        ("betaflight", "rate_max_deg_s", [340, 350, 230], r"must reach the policy's 343\.8 deg/s"),
+        ("betaflight", "rate_limit_deg_s", [1998, 300, 1998], r"must reach the policy's 343\.8 deg/s"),
+        ("betaflight", "rate_limit_deg_s", [1998, 1998, 2500], r"rate_limit_deg_s\[2\]' = 2500: Betaflight takes 200"),
+        ("betaflight", "arm_range_us", [1710, 2100], "in steps of 25"),
+        ("betaflight", "arm_aux_channel", 15, "AUX1 to AUX14"),
+        ("betaflight", "failsafe_delay_s", 0.25, "in steps of 0.1"),
     ],
 )
 def test_physically_impossible_values_are_rejected(section, key, value, message):

@@ -129,15 +129,15 @@ def test_an_abort_is_put_down_to_the_machine_only_after_a_long_enough_stall_just
     steal_window_us = int(g.host_steal_window_s * 1e6)
     span_us = 100_000
 
-    def late(end_utime: int, lost_us: int, cpu: int = 1) -> tuple[int, SimpleNamespace]:
+    def late(end_utime: int, lost_us: int, cpu: int = 1, priority: int = 99) -> tuple[int, SimpleNamespace]:
         return end_utime, SimpleNamespace(utime=end_utime, source=0, lost_us=lost_us, over_us=lost_us, cpu=cpu,
-                                          priority=99)
+                                          priority=priority)
 
     def steal(end_utime: int, share: float, cpu: int = 0) -> tuple[int, SimpleNamespace]:
         return end_utime, SimpleNamespace(utime=end_utime, source=1, lost_us=int(share * span_us), over_us=span_us,
                                           cpu=cpu, priority=99)
 
-    outcomes = ["aborted", "aborted", "aborted", "aborted", "catch", "aborted", "aborted", "aborted"]
+    outcomes = ["aborted", "aborted", "aborted", "aborted", "catch", "aborted", "aborted", "aborted", "aborted"]
     episodes = [{"episode": k, "outcome": o, "end_utime": t + k * 10_000_000} for k, o in enumerate(outcomes)]
     e = [rec["end_utime"] for rec in episodes]
     spans = (steal_window_us + span_us) // span_us  # the steal spans that end within the window (and the one after)
@@ -153,6 +153,7 @@ def test_an_abort_is_put_down_to_the_machine_only_after_a_long_enough_stall_just
         *[steal(e[6] - k * span_us, heavy, cpu=1) for k in range(spans)],
         # 7: as much, but all of it before the window: not blamed
         *[steal(e[7] - steal_window_us - (k + 1) * span_us, heavy) for k in range(spans)],
+        late(e[8] - 20_000, 5 * blame_us, priority=0),     # 8: seen at ordinary priority: our own load, not blamed
     ]}
     h = analyse.host_stalls(log, episodes, g)
     assert h["aborts_explained"] == [0, 2, 5, 6]
@@ -162,6 +163,6 @@ def test_an_abort_is_put_down_to_the_machine_only_after_a_long_enough_stall_just
     assert episodes[6]["machine_stall_cpu"] == 1 and "machine_stall_ms" not in episodes[6]
     assert 0.8 * 100 * heavy <= episodes[6]["machine_steal_percent"] <= 100 * heavy  # 5 of the 6 spans
     assert all("machine_stall_ms" not in episodes[k] and "machine_steal_percent" not in episodes[k]
-               for k in (1, 3, 4, 7))
-    assert h["stalls"] == 7 and h["at_least_blame"] == 6 and h["max_ms"] == 50.0
-    assert h["by_cpu"] == {"1": 5, "0": 2} and h["steal_reports"] == 2 * spans
+               for k in (1, 3, 4, 7, 8))
+    assert h["stalls"] == 8 and h["at_least_blame"] == 7 and h["max_ms"] == 50.0
+    assert h["by_cpu"] == {"1": 6, "0": 2} and h["steal_reports"] == 2 * spans

@@ -1,0 +1,180 @@
+"""Betaflight's configuration for the radio path, written through its own CLI and read back.
+
+What the ground station needs Betaflight to be (params.toml [betaflight]): ACTUAL rates with expo 0 and the max
+rates the policy commands (so that rc.ActualRates inverts the stick curve exactly), a linear throttle (thr_mid 50,
+thr_expo 0), no deadbands, ARM on an AUX switch, airmode, no small-angle arming check (the vehicle spawns level,
+but a lab quad is not always), and the RX-loss failsafe's stage-1 time and stage-2 procedure. The CLI is entered
+with '#' on the MSP port; `save` writes eeprom.bin and ends the SITL process, which is then started again and every
+setting is read back with `get` (and `aux`, `feature`): anything that differs is refused, naming it.
+
+    python -m netcatch.groundstation.betaflight.fc_config --workdir DIR   # configure a SITL there, print the read-back
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import re
+import socket
+import sys
+import time
+from pathlib import Path
+
+from netcatch import params as params_mod
+from netcatch.groundstation.betaflight import rc, sitl
+
+PROMPT = b"\r\n# "
+AXES = ("roll", "pitch", "yaw")
+BOX_ARM = 0  # Betaflight's mode id of ARM (fc/rc_modes.h)
+
+
+class ConfigError(RuntimeError):
+    pass
+
+
+def rates(p: params_mod.Params) -> dict[str, rc.ActualRates]:
+    """Each axis's ACTUAL rates from [betaflight] (deg/s in params.toml, tens of deg/s in Betaflight)."""
+    b = p.betaflight
+    return {axis: rc.ActualRates(round(b.rate_centre_deg_s[k] / 10), round(b.rate_max_deg_s[k] / 10),
+                                 b.rate_limit_deg_s[k]) for k, axis in enumerate(AXES)}
+
+
+def settings(p: params_mod.Params) -> dict[str, str]:
+    """`set` name -> value, as Betaflight prints them back."""
+    b = p.betaflight
+    out = {"rates_type": "ACTUAL", "thr_mid": "50", "thr_expo": "0", "deadband": "0", "yaw_deadband": "0",
+           "small_angle": "180", "failsafe_delay": str(round(b.failsafe_delay_s * 10)),
+           "failsafe_procedure": "DROP" if b.failsafe_drop else "AUTO-LAND"}
+    for axis, r in rates(p).items():
+        out |= {f"{axis}_rc_rate": str(r.rc_rate), f"{axis}_srate": str(r.srate), f"{axis}_expo": "0",
+                f"{axis}_rate_limit": str(r.rate_limit_deg_s)}
+    return out
+
+
+def aux_line(p: params_mod.Params) -> str:
+    """ARM on AUX(arm_aux_channel) between its two values (Betaflight's steps of 25 us)."""
+    lo, hi = p.betaflight.arm_range_us
+    return f"aux 0 {BOX_ARM} {p.betaflight.arm_aux_channel - 1} {lo} {hi} 0 0"
+
+
+class Cli:
+    """Betaflight's CLI on its MSP port: '#' enters it; each command's output runs to the next prompt."""
+
+    def __init__(self, port: int = sitl.MSP_PORT, timeout_s: float = 5.0) -> None:
+        self.sock = socket.create_connection(("127.0.0.1", port), timeout=timeout_s)
+        self.sock.sendall(b"#")
+        self._read_to_prompt()
+
+    def close(self) -> None:
+        self.sock.close()
+
+    def __enter__(self) -> Cli:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    def _read_to_prompt(self) -> str:
+        data = b""
+        while not data.endswith(PROMPT):
+            chunk = self.sock.recv(4096)
+            if not chunk:
+                raise ConfigError(f"Betaflight closed its CLI (after {data[-200:]!r})")
+            data += chunk
+        return data[: -len(PROMPT)].decode(errors="replace")
+
+    def command(self, line: str) -> str:
+        self.sock.sendall(line.encode() + b"\n")
+        out = self._read_to_prompt()
+        if "###ERROR" in out:
+            raise ConfigError(f"Betaflight refused `{line}`: {out.strip()}")
+        return out
+
+    def save(self) -> None:
+        """`save`: Betaflight writes eeprom.bin and reboots, which ends the SITL process."""
+        self.sock.sendall(b"save\n")
+        try:
+            while self.sock.recv(4096):
+                pass
+        except OSError:
+            pass
+
+
+def read_back(cli: Cli, names: list[str]) -> dict[str, str]:
+    """name -> value as `get` prints it ("name = value"; `get` matches substrings, so only exact names count)."""
+    values: dict[str, str] = {}
+    for name in names:
+        for line in cli.command(f"get {name}").splitlines():
+            m = re.match(r"^(\w+) = (.*)$", line.strip())
+            if m and m.group(1) == name:
+                values[name] = m.group(2).strip()
+    return values
+
+
+def mismatches(p: params_mod.Params, got: dict[str, str], aux: str, features: str) -> list[str]:
+    """What Betaflight holds that is not what params.toml asks for, one line each."""
+    wanted = settings(p)
+    bad = [f"{name}: wanted {value}, Betaflight has {got.get(name, 'nothing')}"
+           for name, value in wanted.items() if got.get(name) != value]
+    if aux_line(p) not in [line.strip() for line in aux.splitlines()]:
+        bad.append(f"arming switch: wanted `{aux_line(p)}`, Betaflight has `{aux.strip().splitlines()[0:1]}`")
+    enabled = re.search(r"Enabled:(.*)", features)
+    if p.betaflight.airmode and (enabled is None or "AIRMODE" not in enabled.group(1).split()):
+        bad.append("airmode: wanted the AIRMODE feature on, Betaflight has it off")
+    return bad
+
+
+def configure(workdir: Path, p: params_mod.Params, timeout_s: float = 20.0) -> dict[str, object]:
+    """Write the configuration into a SITL in `workdir` (started, saved, which ends it), start it again and read
+    every setting back. Returns the read-back (`aux` and `feature` as printed) and the running SITL's process, its
+    CLI left (a second connection finds the port still in CLI mode: '#' no longer enters it); ConfigError on any
+    mismatch (the SITL is stopped then)."""
+    proc = sitl.start(workdir, timeout_s=timeout_s)
+    try:
+        with Cli() as cli:
+            for name, value in settings(p).items():
+                cli.command(f"set {name} = {value}")
+            cli.command(aux_line(p))
+            cli.command("feature AIRMODE" if p.betaflight.airmode else "feature -AIRMODE")
+            cli.save()
+        proc.wait(timeout=10)
+    except BaseException:
+        sitl.stop(proc)
+        raise
+    proc = sitl.start(workdir, timeout_s=timeout_s)
+    try:
+        with Cli() as cli:
+            got = read_back(cli, list(settings(p)))
+            aux = cli.command("aux")
+            features = cli.command("feature")
+        # (the CLI is left by closing the connection: `exit` would reboot the SITL)
+        bad = mismatches(p, got, aux, features)
+        if bad:
+            raise ConfigError("Betaflight's configuration is not what params.toml asks for; not flying:\n  "
+                              + "\n  ".join(bad))
+    except BaseException:
+        sitl.stop(proc)
+        raise
+    return {"settings": got, "arm_switch": aux_line(p), "aux": aux, "features": features, "process": proc}
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(prog="python -m netcatch.groundstation.betaflight.fc_config",
+                                 description=__doc__.split("\n\n")[0])
+    ap.add_argument("--workdir", type=Path, required=True, help="the SITL's working directory (its eeprom.bin)")
+    ap.add_argument("--params", help="parameter file (default params.toml)")
+    args = ap.parse_args(argv)
+    try:
+        p = params_mod.load(args.params)
+        t0 = time.monotonic()
+        result = configure(args.workdir, p)
+        sitl.stop(result.pop("process"))  # type: ignore[arg-type]
+    except (ConfigError, sitl.SitlError, params_mod.ParamsError, OSError) as exc:
+        print(f"fc_config: {exc}", file=sys.stderr)
+        return 1
+    print(json.dumps({**result, "seconds": round(time.monotonic() - t0, 1)}))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
