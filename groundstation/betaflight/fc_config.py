@@ -124,7 +124,7 @@ def mismatches(p: params_mod.Params, got: dict[str, str], aux: str, features: st
     return bad
 
 
-def configure(workdir: Path, p: params_mod.Params, timeout_s: float = 20.0) -> dict[str, object]:
+def configure(workdir: Path, p: params_mod.Params, timeout_s: float = 30.0) -> dict[str, object]:
     """Write the configuration into a SITL in `workdir` (started, saved, which ends it), start it again and read
     every setting back. Returns the read-back (`aux` and `feature` as printed) and the running SITL's process, its
     CLI left (a second connection finds the port still in CLI mode: '#' no longer enters it); ConfigError on any

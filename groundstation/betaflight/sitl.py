@@ -40,27 +40,30 @@ def executable() -> Path:
     return path
 
 
-def start(workdir: Path, stdout: int | None = subprocess.DEVNULL, timeout_s: float = 20.0) -> subprocess.Popen:
+def start(workdir: Path, stdout: int | None = subprocess.DEVNULL, timeout_s: float = 30.0,
+          attempts: int = 3) -> subprocess.Popen:
     """The SITL running in `workdir` (created if missing; its eeprom.bin is kept there), once it answers MSP (a bare
-    connection is not enough: one made while it starts is reset). SitlError if it exits or does not answer within
-    `timeout_s`."""
+    connection is not enough: one made while it starts is reset). A start that does not answer within
+    `timeout_s / attempts` is killed and started again (one CI run's first start never answered in 20 s, while the
+    next ones in the same run did). SitlError if it exits at start or no attempt answers."""
     workdir.mkdir(parents=True, exist_ok=True)
-    proc = subprocess.Popen([str(executable())], cwd=workdir, stdout=stdout, stderr=subprocess.STDOUT,
-                            stdin=subprocess.DEVNULL)
-    deadline = time.monotonic() + timeout_s
-    while True:
-        if proc.poll() is not None:
-            raise SitlError(f"the Betaflight SITL exited at start (status {proc.returncode})")
-        try:
-            with msp.MspClient("127.0.0.1", MSP_PORT, timeout_s=0.5) as client:
-                client.api_version()
-            return proc
-        except (OSError, msp.MspError):
-            if time.monotonic() > deadline:
-                proc.kill()
-                proc.wait()
-                raise SitlError(f"the Betaflight SITL did not answer MSP on {MSP_PORT} within {timeout_s} s") from None
-            time.sleep(0.1)
+    for _ in range(attempts):
+        proc = subprocess.Popen([str(executable())], cwd=workdir, stdout=stdout, stderr=subprocess.STDOUT,
+                                stdin=subprocess.DEVNULL)
+        deadline = time.monotonic() + timeout_s / attempts
+        while time.monotonic() < deadline:
+            if proc.poll() is not None:
+                raise SitlError(f"the Betaflight SITL exited at start (status {proc.returncode})")
+            try:
+                with msp.MspClient("127.0.0.1", MSP_PORT, timeout_s=0.5) as client:
+                    client.api_version()
+                return proc
+            except (OSError, msp.MspError):
+                time.sleep(0.1)
+        proc.kill()
+        proc.wait()
+    raise SitlError(f"the Betaflight SITL did not answer MSP on {MSP_PORT} in {attempts} starts of "
+                    f"{timeout_s / attempts:.1f} s")
 
 
 def stop(proc: subprocess.Popen) -> None:
