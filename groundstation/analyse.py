@@ -348,11 +348,13 @@ def host_stalls(log: dict[str, list[tuple[int, typing.Any]]], episodes: list[dic
     `machine_stall_ms`), or the hypervisor took at least host_steal_blame_fraction of one CPU over the
     host_steal_window_s before it (`machine_steal_percent`). Either starves some process of the chain: the link's
     states stop and the firmware fails safe, as it must. `machine_stall_cpu`: the CPU."""
+    kind = messages.types().host_stall_t
     stalls = [m for _, m in log.get("NC_HOST_STALL", [])]
-    late = [m for m in stalls if m.source == 0]
-    steal = [m for m in stalls if m.source == 1]
+    late = [m for m in stalls if m.source == kind.LATE_WAKEUP]
+    steal = [m for m in stalls if m.source == kind.STEAL]
     blame_us, window_us = g.host_stall_blame_s * 1e6, g.host_stall_window_s * 1e6
     steal_window_us = g.host_steal_window_s * 1e6
+    span_us = max((m.over_us for m in steal), default=0)
     for rec in episodes:
         if rec.get("outcome") != "aborted":
             continue
@@ -371,7 +373,7 @@ def host_stalls(log: dict[str, list[tuple[int, typing.Any]]], episodes: list[dic
                 taken[m.cpu] = taken.get(m.cpu, 0.0) + m.lost_us
         if taken:
             cpu = max(taken, key=lambda c: taken[c])
-            share = taken[cpu] / (steal_window_us + max(m.over_us for m in steal))
+            share = taken[cpu] / (steal_window_us + span_us)
             if share >= g.host_steal_blame_fraction:
                 rec["machine_steal_percent"], rec["machine_stall_cpu"] = round(100.0 * share, 1), cpu
     by_cpu: dict[str, int] = {}

@@ -425,6 +425,17 @@ def test_bad_inputs_at_the_edges_are_named_and_leave_nothing(tmp_path):
         assert not out.exists(), extra
 
 
+def gs_run(out: Path, *args: str) -> dict:
+    """`netcatch gs run ARGS` against Hover into `out`: its summary, with the exit code, the folder and the output
+    under "test"."""
+    result = subprocess.run([sys.executable, "-m", "netcatch.cli", "gs", "run", *args, "--evader", "hover",
+                             "--no-render", "--out", str(out)], cwd=REPO, capture_output=True, text=True, timeout=600)
+    output = result.stdout[-3000:] + result.stderr[-3000:]
+    assert (out / "summary.json").exists(), output
+    summary = json.loads((out / "summary.json").read_text())
+    return {**summary, "test": {"code": result.returncode, "out": out, "output": output}}
+
+
 @pytest.mark.skipif(not NAMESPACE, reason="needs root and unshare")
 def test_large_arena_session_flies_the_large_shipped_policies(built, tmp_path):
     """`--arena large` builds and flies policies/large.ckpt (its exports, its own firmware build), not the small
@@ -452,14 +463,7 @@ def test_qemu_target_flies_an_episode(built, tmp_path):
     when QEMU cannot keep the 100 Hz period (on 2 cores the session's own processes take about 1.4 of them and
     QEMU most of the rest, docs/reliability.md) its failsafe lands the vehicle safely."""
     def fly(attempt: int) -> dict:
-        out = tmp_path / f"qemu-{attempt + 1}"
-        result = subprocess.run([sys.executable, "-m", "netcatch.cli", "gs", "run", "--target", "qemu", "--episodes",
-                                 "1", "--evader", "hover", "--no-render", "--out", str(out)], cwd=REPO,
-                                capture_output=True, text=True, timeout=600)
-        assert (out / "summary.json").exists(), result.stdout[-3000:] + result.stderr[-3000:]
-        summary = json.loads((out / "summary.json").read_text())
-        return {**summary, "test": {"code": result.returncode, "out": out, "output": result.stdout[-3000:]
-                                    + result.stderr[-3000:]}}
+        return gs_run(tmp_path / f"qemu-{attempt + 1}", "--target", "qemu", "--episodes", "1")
 
     def check(summary: dict) -> None:
         out = summary["test"]["out"]
@@ -491,13 +495,7 @@ def test_natnet_mocap_source_flies_an_episode(built, tmp_path):
     which one must fly to its end: on a loaded 2-core machine a stall of the extra hop can leave the estimate
     coasting past `flight_coast_max_s`, a failsafe (one CI run aborted at 0.13 s), which must then land."""
     def fly(attempt: int) -> dict:
-        out = tmp_path / f"natnet-{attempt + 1}"
-        result = subprocess.run([sys.executable, "-m", "netcatch.cli", "gs", "run", "--mocap", "natnet", "--episodes",
-                                 "2", "--evader", "hover", "--no-render", "--out", str(out)], cwd=REPO,
-                                capture_output=True, text=True, timeout=600)
-        assert (out / "summary.json").exists(), result.stdout[-3000:] + result.stderr[-3000:]
-        summary = json.loads((out / "summary.json").read_text())
-        return {**summary, "test": {"code": result.returncode, "output": result.stdout[-3000:] + result.stderr[-3000:]}}
+        return gs_run(tmp_path / f"natnet-{attempt + 1}", "--mocap", "natnet", "--episodes", "2")
 
     def check(summary: dict) -> None:
         assert summary["test"]["code"] == 0, summary["test"]["output"]
