@@ -468,7 +468,7 @@ def run_processes(args: argparse.Namespace, commands: list[tuple[str, list[str]]
                 kb = rss_kb(pr.pid)
                 if kb is not None:
                     memory.setdefault(n, []).append((round(last_memory - started[n], 1), kb))
-        if time.monotonic() - last_report > 5.0:
+        if time.monotonic() - last_report > args.progress_s:
             last_report = time.monotonic()
             print(f"gs: {time.monotonic() - started['logger']:.0f} s{watch.progress()}", flush=True)
         watch.wait(0.05)
@@ -601,6 +601,8 @@ def parser() -> argparse.ArgumentParser:
     ap.add_argument("--lcm-url", default=None, help=f"LCM URL (default: {messages.SESSION_URL})")
     ap.add_argument("--firmware-port", type=int, default=FIRMWARE_PORT)
     ap.add_argument("--no-render", action="store_true", help="skip the PNGs")
+    ap.add_argument("--progress-s", type=float, default=5.0, metavar="S",
+                    help="seconds between progress lines (default: %(default)s)")
     ap.add_argument("--realtime-priority", type=int, default=20,
                     help="SCHED_FIFO priority of the processes when permitted; 0: ordinary scheduling (default 20)")
     ap.add_argument("--inject", action="append", default=[], metavar="FAULT@T",
@@ -618,6 +620,9 @@ def main(argv: list[str] | None = None) -> int:
     args = parser().parse_args(argv)
     if args.episodes < 1:
         print("netcatch gs run: --episodes must be at least 1", file=sys.stderr)
+        return 2
+    if not args.progress_s > 0:
+        print("netcatch gs run: --progress-s must be a positive number of seconds", file=sys.stderr)
         return 2
     partial: Path | None = None
     try:

@@ -180,11 +180,12 @@ def test_sighup_lands_the_episode_writes_the_summary_and_leaves_no_process(built
     def fly(attempt: int) -> dict:
         out = tmp_path / f"hup-{attempt + 1}"
         launcher = subprocess.Popen([sys.executable, "-m", "netcatch.cli", "gs", "run", "--episodes", "3",
-                                     "--no-render", "--out", str(out)], cwd=REPO, stdout=subprocess.PIPE,
+                                     "--no-render", "--progress-s", "1", "--out", str(out)], cwd=REPO,
+                                    stdout=subprocess.PIPE,
                                     stderr=subprocess.STDOUT, text=True, start_new_session=True)
         assert launcher.stdout is not None
         running = False
-        for line in launcher.stdout:  # an episode is running (the progress line comes every 5 s)
+        for line in launcher.stdout:  # an episode is running (a progress line each second)
             if re.search(r"episode [12]/3 \((?!0\.0 s)", line):
                 running = True
                 break
@@ -237,8 +238,8 @@ def test_the_machines_stalls_are_named_as_the_cause_of_the_aborts_they_cause(bui
 
     out = tmp_path / "stalled"
     launcher = subprocess.Popen(["taskset", "-c", "0", sys.executable, "-m", "netcatch.cli", "gs", "run",
-                                 "--episodes", "3", "--no-render", "--out", str(out)], cwd=REPO,
-                                stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+                                 "--episodes", "3", "--no-render", "--progress-s", "1", "--out", str(out)],
+                                cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
     assert launcher.stdout is not None
     stall = None
     lines = []
