@@ -85,6 +85,7 @@ groundstation: bootstrap header lcm build/export/evader_float/nc_model.h
 	@$(MAKE) --no-print-directory -C groundstation/estimator OUT=../../build/groundstation LCM_CPP=../../build/lcm/cpp
 	@$(MAKE) --no-print-directory -C groundstation/render OUT=../../build/groundstation PARAMS_INCLUDE=../../build/include
 	@$(MAKE) --no-print-directory -C groundstation/stallmon OUT=../../build/groundstation LCM_C=../../build/lcm/c
+	@$(MAKE) --no-print-directory -C groundstation/betaflight OUT=../../build/groundstation PARAMS_INCLUDE=../../build/include
 
 # The C header of the CAN frame set (groundstation/can/netcatch.dbc), for the firmware's codec.
 can: bootstrap build/include/netcatch_can.h

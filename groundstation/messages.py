@@ -31,9 +31,12 @@ CHANNELS: dict[str, str] = {
     "NC_SUPERVISOR_EVENT": "supervisor_event_t",
     "NC_EPISODE": "episode_reset_t",
     "NC_HOST_STALL": "host_stall_t",
+    "NC_RC_FRAME": "rc_frame_t",
 }
 # Channels with messages only when something happened (a session on a machine that kept time has none).
 ON_OCCASION = frozenset({"NC_HOST_STALL"})
+# Channels of a session flown through Betaflight (`gs run --fc betaflight-sitl`) only.
+ONLY_WITH_BETAFLIGHT = frozenset({"NC_RC_FRAME"})
 
 
 def types() -> typing.Any:

@@ -235,6 +235,12 @@ class BetaflightParams:
     failsafe_delay_s: float = _doc("Betaflight's RX-loss failsafe stage 1 (failsafe_delay; steps of 0.1 s)",
                                    positive=True)
     failsafe_drop: bool = _doc("stage 2 DROP (disarm) rather than AUTO-LAND")
+    bridge_reply_timeout_s: float = _doc("the physics bridge waits this long for Betaflight's motor packet before "
+                                         "flying the step on its previous outputs", positive=True)
+    bridge_max_behind_s: float = _doc("a bridge wake-up later than this restarts its schedule (the airframe loses "
+                                      "that time) instead of catching up", positive=True)
+    radio_uart: int = _doc("the UART that takes the radio path's MSP (1 = UART1; the SITL serves UARTn on TCP "
+                           "5760 + n)", positive=True)
 
 
 @dataclass(frozen=True)
@@ -427,6 +433,11 @@ def _check_betaflight(p: Params) -> None:
         raise ParamsError(f"'betaflight.arm_range_us' = {[lo, hi]}: two values 900 <= lo < hi <= 2100 in steps of 25")
     if not 1 <= b.arm_aux_channel <= 14:
         raise ParamsError(f"'betaflight.arm_aux_channel' = {b.arm_aux_channel}: AUX1 to AUX14")
+    if not b.bridge_reply_timeout_s < p.sim.dt_inner_s:
+        raise ParamsError(f"'betaflight.bridge_reply_timeout_s' = {b.bridge_reply_timeout_s}: must be under one model "
+                          f"step ('sim.dt_inner_s' = {p.sim.dt_inner_s})")
+    if not 1 <= b.radio_uart <= 8:
+        raise ParamsError(f"'betaflight.radio_uart' = {b.radio_uart}: UART1 to UART8")
     tenths = b.failsafe_delay_s * 10
     if abs(tenths - round(tenths)) > 1e-9 or not 1 <= round(tenths) <= 200:
         raise ParamsError(f"'betaflight.failsafe_delay_s' = {b.failsafe_delay_s}: 0.1 to 20 s in steps of 0.1")

@@ -125,14 +125,14 @@ static void nc_quat_multiply_exp(nc_real q[4], const nc_real rv[3])
     for (int i = 0; i < 4; i++) q[i] = out[i] * inv_norm;
 }
 
-/* One 1 ms physics step with the applied (delayed) command; all right-hand sides from the step's start. */
-static void nc_quad_physics(nc_quad_state *s, const nc_real command[4])
+/* One 1 ms physics step towards desired motor speeds; all right-hand sides from the step's start. The motor
+ * speeds stay within [speed_min, speed_max] (the rate autopilot's idle, or 0 where the board may stop them). */
+static void nc_quad_dynamics(nc_quad_state *s, const nc_real motor_des[4], nc_real speed_min)
 {
     const nc_quad_plant *plant = &s->plant;
     const nc_real dt = R(NC_SIM_DT_INNER_S), arm = R(NC_VEHICLE_ARM_LENGTH_M), kappa = R(NC_VEHICLE_YAW_MOMENT_COEFF_M);
     const nc_real *w = s->body_rate_rad_s, *motor = s->motor_speed_rad_s, *vel = s->velocity_m_s;
-    nc_real motor_des[4], f[4], motor_accel[4];
-    nc_quad_autopilot(w, command, motor_des);
+    nc_real f[4], motor_accel[4];
     nc_real inv_tau = R(1.0) / plant->motor_time_constant_s;
     for (int i = 0; i < 4; i++) {
         f[i] = plant->thrust_coeff_n_per_rad_s2 * motor[i] * motor[i];
@@ -171,7 +171,22 @@ static void nc_quad_physics(nc_quad_state *s, const nc_real command[4])
     for (int i = 0; i < 3; i++) s->body_rate_rad_s[i] = w[i] + dt * rate_dot[i];
     for (int i = 0; i < 4; i++)
         s->motor_speed_rad_s[i] = nc_clip(motor_des[i] + (motor[i] - motor_des[i]) * plant->motor_lag_decay,
-                                          R(NC_MOTOR_SPEED_MIN_RAD_S), R(NC_MOTOR_SPEED_MAX_RAD_S));
+                                          speed_min, R(NC_MOTOR_SPEED_MAX_RAD_S));
+}
+
+/* The rate autopilot's step with the applied (delayed) command. */
+static void nc_quad_physics(nc_quad_state *s, const nc_real command[4])
+{
+    nc_real motor_des[4];
+    nc_quad_autopilot(s->body_rate_rad_s, command, motor_des);
+    nc_quad_dynamics(s, motor_des, R(NC_MOTOR_SPEED_MIN_RAD_S));
+}
+
+void nc_quad_step_inner_motors(nc_quad_state *s, const nc_real motor_des[4])
+{
+    nc_real clipped[4];
+    for (int i = 0; i < 4; i++) clipped[i] = nc_clip(motor_des[i], R(0.0), R(NC_MOTOR_SPEED_MAX_RAD_S));
+    nc_quad_dynamics(s, clipped, R(0.0));
 }
 
 /* Push an issued command into the delay line; the applied one was issued D inner steps earlier. */

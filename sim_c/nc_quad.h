@@ -48,6 +48,10 @@ void nc_quad_step_inner(nc_quad_state *state, const nc_real command[4]);
 /* One 1 ms inner step with a command computed on board (the land mode of nc_land.h): applied at once, not
  * through the delay line, which it still enters so that the line stays what the rate loop was given. */
 void nc_quad_step_inner_onboard(nc_quad_state *state, const nc_real command[4]);
+/* One 1 ms inner step with desired motor speeds [FR, BL, BR, FL] from another flight controller (Betaflight's
+ * mixer) in place of the rate autopilot: clipped to [0, speed_max] (a disarmed board stops its motors), the motor
+ * lag, forces and integration as in every other step; the delay line is left alone. */
+void nc_quad_step_inner_motors(nc_quad_state *state, const nc_real motor_des[4]);
 /* One 10 ms environment step: the command issued at each of the inner steps. */
 void nc_quad_step(nc_quad_state *state, const nc_real command[4]);
 /* R(q) row-major. */

@@ -111,11 +111,13 @@ CONFIG_SCRIPT = textwrap.dedent("""
     sitl.stop(result.pop("process"))
     # Betaflight configured from other parameters, read back and judged against ours: the refusal names each one
     other = dataclasses.replace(p, betaflight=dataclasses.replace(p.betaflight, rate_max_deg_s=(360, 350, 230),
-                                                                  airmode=False, failsafe_delay_s=0.5))
+                                                                  airmode=False, failsafe_delay_s=0.5,
+                                                                  radio_uart=3))
     second = fc_config.configure(Path(sys.argv[2]), other)
     sitl.stop(second.pop("process"))
     print(json.dumps({"ours": result, "wanted": fc_config.settings(p),
-                      "refused": fc_config.mismatches(p, second["settings"], second["aux"], second["features"])}))
+                      "refused": fc_config.mismatches(p, second["settings"], second["aux"], second["features"],
+                                                       second["serial"])}))
 """)
 
 
@@ -138,5 +140,123 @@ def test_configuration_is_written_through_the_cli_read_back_and_a_mismatch_refus
     refused = "\n".join(r["refused"])
     assert "roll_srate: wanted 35, Betaflight has 36" in refused
     assert "failsafe_delay: wanted 15, Betaflight has 5" in refused and "airmode" in refused
-    assert "pitch_srate" not in refused and len(r["refused"]) == 3
+    assert "radio UART: wanted `serial UART2 1 115200 57600 0 115200`, Betaflight has `serial UART2 0 " in refused
+    assert r["ours"]["radio_uart"] in [line.strip() for line in r["ours"]["serial"].splitlines()]
+    assert "pitch_srate" not in refused and len(r["refused"]) == 4
     assert (tmp_path / "a" / "eeprom.bin").is_file()
+
+
+def _throttle_map() -> rc.ThrottleMap:
+    """Betaflight's throttle path as identified on the SITL (flat at idle to min_check, then linear)."""
+    channels = tuple(range(1000, 2001, 50))
+    outputs = tuple(0.055 if ch <= 1050 else 0.055 + 0.945 * (ch - 1050) / 950 for ch in channels)
+    return rc.ThrottleMap(channels, outputs, speed_full_rad_s=4183.3, thrust_coeff_n_per_rad_s2=2e-7, mass_kg=0.2)
+
+
+def test_throttle_map_inversion_is_exact_on_every_channel():
+    tm = _throttle_map()
+    for ch in range(1051, 2001):  # (below min_check every channel gives idle: the lowest one is chosen)
+        assert tm.channel_for(tm.thrust_m_s2(ch)) == ch
+    assert tm.channel_for(tm.thrust_m_s2(1020)) == 1000
+    hover = tm.hover_channel(9.81)
+    assert all(abs(tm.thrust_m_s2(hover) - 9.81) <= abs(tm.thrust_m_s2(c) - 9.81) for c in (hover - 1, hover + 1))
+    assert tm.channel_for(-5.0) == 1000 and tm.channel_for(1e6) == 2000
+    with pytest.raises(ValueError):
+        tm.channel_for(float("inf"))
+    with pytest.raises(ValueError):
+        rc.ThrottleMap((1000, 2000), (0.5, 0.4), 4183.3, 2e-7, 0.2)  # a falling curve is no identification
+
+
+def test_a_malformed_or_out_of_range_command_never_becomes_a_frame_outside_1000_2000():
+    from netcatch import params as params_mod
+    from netcatch.groundstation.betaflight import fc_config, radio
+
+    p = params_mod.load()
+    enc = radio.encoder(p, _throttle_map())
+    rng = np.random.default_rng(5)
+    for command in [*rng.normal(0.0, 1e3, (500, 4)).tolist(), [1e30, -1e30, 1e30, -1e30], [0.0] * 4]:
+        for armed in (True, False):
+            channels = enc.channels(command, armed)
+            assert all(rc.CHANNEL_MIN <= c <= rc.CHANNEL_MAX for c in channels), (command, channels)
+            rc.raw_rc_payload(channels)  # a frame can be built from it
+            assert channels[4 + p.betaflight.arm_aux_channel - 1] == (enc.arm_us if armed else rc.CHANNEL_MIN)
+            if not armed:
+                assert channels[2] == rc.CHANNEL_MIN  # disarmed: throttle low
+    for bad in ([float("nan"), 0, 0, 0], [9.81, float("inf"), 0, 0], [9.81, 0, 0], [9.81, 0, 0, 0, 0]):
+        with pytest.raises(ValueError):
+            enc.channels(bad, True)
+    # a body rate command comes back from Betaflight's own curve as the rate asked (to the channel's resolution)
+    r = fc_config.rates(p)
+    channels = enc.channels([9.81, 1.0, -2.0, 0.5], True)
+    for axis, ch, want in (("roll", channels[0], 1.0), ("pitch", channels[1], -2.0), ("yaw", channels[3], 0.5)):
+        got = np.radians(r[axis].setpoint_deg_s(ch, negate=axis == "yaw"))
+        assert abs(got - want) < np.radians(r[axis].rc_rate * 10 / 500), (axis, got, want)
+
+
+@pytest.mark.skipif(not NAMESPACE, reason="needs root and unshare (the SITL's ports are fixed)")
+def test_betaflight_flies_the_airframe_levels_holds_and_fails_safe(tmp_path):
+    """Betaflight's SITL in the loop through the physics bridge (tests/betaflight_flight.py): its frames axis by
+    axis, the identified throttle map, an armed hover on the radio path, a rate step on each axis, its motor report
+    against the bridge's motor packets, and its RX-loss failsafe when the radio goes quiet."""
+    from netcatch import params as params_mod
+    from netcatch.groundstation.betaflight import bridge
+
+    p = params_mod.load()
+    command = f"ip link set lo up && {sys.executable} {REPO / 'tests' / 'betaflight_flight.py'} {tmp_path / 'bf'}"
+    out = subprocess.run(["unshare", "-n", "sh", "-c", command], capture_output=True, text=True, timeout=180, cwd=REPO)
+    assert out.returncode == 0, out.stdout[-3000:] + out.stderr[-3000:]
+    r = json.loads(out.stdout.strip().splitlines()[-1])
+    print("betaflight:", {k: r[k] for k in ("throttle", "starts_discarded", "betaflight_clock_rate", "bridge")})
+
+    # 1. Frames: Betaflight's own axes are roll right, nose down, counter-clockwise positive (its heading
+    # clockwise), its accelerometer reads gravity's direction in x forward, y right, z down.
+    frames = {f["pose"]: f for f in r["frames"]}
+    assert frames["roll right 20"]["attitude_deg"] == pytest.approx([20, 0, 0], abs=0.2)
+    assert frames["nose down 20"]["attitude_deg"] == pytest.approx([0, 20, 0], abs=0.2)
+    assert frames["counter-clockwise 30"]["attitude_deg"] == pytest.approx([0, 0, 330], abs=1)
+    for f in r["frames"][:3]:
+        roll, pitch = np.radians(f["attitude_deg"][:2])
+        expected = [np.sin(pitch), np.sin(roll) * np.cos(pitch), np.cos(roll) * np.cos(pitch)]
+        acc = np.array(f["acc"], float)
+        assert np.degrees(np.arccos(np.clip(acc @ expected / np.linalg.norm(acc), -1, 1))) < 1.5, f
+    for k, name in enumerate(("roll rate +1", "pitch rate +1", "yaw rate +1")):
+        gyro = frames[name]["gyro"]  # the SITL's raw units: 16.4 per deg/s
+        assert gyro[k] == pytest.approx(np.degrees(1.0) * 16.4, rel=0.01) and gyro[(k + 1) % 3] == 0, (name, gyro)
+
+    # Betaflight's clock keeps ours: its RTC runs at our rate.
+    assert r["betaflight_clock_rate"] == pytest.approx(1.0, abs=0.02)
+
+    # 2. The identified throttle: idle up to min_check, then rising to full output; hover within a channel.
+    t = r["throttle"]
+    tm = rc.ThrottleMap(tuple(t["channels"]), tuple(t["outputs"]), bridge.speed_full_rad_s(p),
+                        p.vehicle.thrust_coeff_n_per_rad_s2, p.vehicle.mass_kg)
+    assert t["outputs"][0] == t["outputs"][1] > 0.0 and t["outputs"][-1] > 0.99 and t["hover_channel"] == \
+        tm.hover_channel(p.sim.gravity_m_s2)
+
+    # 3. Armed on the switch; the hover holds 2 m; each rate step is flown on its axis, with the sign asked.
+    assert r["armed"], r.get("arm_error")
+    trace = np.array(r["trace"])  # t, phase, p(3) v(3) q(4) w(3), motor outputs (4)
+    hover = trace[(trace[:, 1] == 0) & (trace[:, 0] > 0.5)]
+    assert len(hover) > 100 and np.abs(hover[:, 4] - 2.0).max() < 0.1, hover[:, 4].min()
+    for axis, phase in ((0, 1), (1, 3), (2, 5)):
+        step = trace[trace[:, 1] == phase]
+        rates = step[-3:, 12:15].mean(axis=0)
+        others = [k for k in range(3) if k != axis]
+        assert rates[axis] > 0.7 and np.abs(rates[others]).max() < 0.3, (axis, rates)
+    # Betaflight's motor report (motors 1 rear right, 2 front right, 3 rear left, 4 front left) is the bridge's
+    # motor packet in our rotor order (front right, back left, back right, front left)
+    same = [np.allclose((np.array(bf) - 1000) / 1000, np.array(ours)[[2, 0, 1, 3]], atol=0.0015)
+            for bf, ours in r["motors_while_rolling"]]
+    rolling = [(bf[2] + bf[3]) - (bf[0] + bf[1]) for bf, _ in r["motors_while_rolling"]]
+    assert sum(same) >= len(same) // 2 and max(rolling) > 20, r["motors_while_rolling"]
+
+    # 4. The radio goes quiet: Betaflight idles its motors (stage 1 in DROP), then disarms them at its
+    # failsafe_delay (stage 2), judged by the motors themselves.
+    fs = r["failsafe"]  # seconds since the last frame, armed, flags, motor outputs, height
+    idle_s = next(row[0] for row in fs if max(row[3]) < 0.06)
+    stopped_s = next(row[0] for row in fs if max(row[3]) == 0.0)
+    print(f"failsafe: motors idle {idle_s:.2f} s, stopped {stopped_s:.2f} s after the last frame")
+    assert idle_s < 0.6 and p.betaflight.failsafe_delay_s <= stopped_s < p.betaflight.failsafe_delay_s + 0.3
+    assert all(not row[1] for row in fs if row[0] > stopped_s + 0.05)
+    assert not r["bridge"]["non_finite"] and r["bridge"]["bad_replies"] == 0
+

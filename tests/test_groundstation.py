@@ -43,6 +43,7 @@ SUBSCRIBER_CPP = r"""
 #include "nclcm/supervisor_event_t.hpp"
 #include "nclcm/episode_reset_t.hpp"
 #include "nclcm/host_stall_t.hpp"
+#include "nclcm/rc_frame_t.hpp"
 
 // Counts the messages of every channel that decode with the C++ bindings (and those that do not).
 struct Counter {
@@ -70,6 +71,7 @@ int main(int argc, char **argv) {
     SUB("NC_SUPERVISOR_EVENT", supervisor_event_t);
     SUB("NC_EPISODE", episode_reset_t);
     SUB("NC_HOST_STALL", host_stall_t);
+    SUB("NC_RC_FRAME", rc_frame_t);
     auto end = std::chrono::steady_clock::now() + std::chrono::duration<double>(seconds);
     while (std::chrono::steady_clock::now() < end) lc.handleTimeout(50);
     printf("{");
@@ -180,7 +182,7 @@ def test_log_holds_every_channel_at_its_rate(session):
     out, _ = session
     summary = json.loads((out / "summary.json").read_text())
     channels = summary["channels"]
-    for channel in set(messages.CHANNELS) - messages.ON_OCCASION:
+    for channel in set(messages.CHANNELS) - messages.ON_OCCASION - messages.ONLY_WITH_BETAFLIGHT:
         assert channels[channel]["messages"] > 0, channel
     for channel, hz in analyse.EXPECTED_HZ.items():
         rate = channels[channel]["rate_hz"]
@@ -208,7 +210,7 @@ def test_log_holds_every_channel_at_its_rate(session):
 def test_independent_subscriber_decodes_live_traffic(session):
     out, _ = session
     counts = json.loads(Path(f"{out}.sub.json").read_text())
-    for channel in set(messages.CHANNELS) - messages.ON_OCCASION:
+    for channel in set(messages.CHANNELS) - messages.ON_OCCASION - messages.ONLY_WITH_BETAFLIGHT:
         assert counts[channel][0] > 0, (channel, counts)
     assert counts["NC_VEHICLE_TRUTH"][0] > 200
     # the garbage publisher's messages are the ones the C++ decoders refuse

@@ -3,9 +3,10 @@
 What the ground station needs Betaflight to be (params.toml [betaflight]): ACTUAL rates with expo 0 and the max
 rates the policy commands (so that rc.ActualRates inverts the stick curve exactly), a linear throttle (thr_mid 50,
 thr_expo 0), no deadbands, ARM on an AUX switch, airmode, no small-angle arming check (the vehicle spawns level,
-but a lab quad is not always), and the RX-loss failsafe's stage-1 time and stage-2 procedure. The CLI is entered
-with '#' on the MSP port; `save` writes eeprom.bin and ends the SITL process, which is then started again and every
-setting is read back with `get` (and `aux`, `feature`): anything that differs is refused, naming it.
+but a lab quad is not always), the RX-loss failsafe's stage-1 time and stage-2 procedure, and MSP on the radio
+UART. The CLI is entered with '#' on the MSP port; `save` writes eeprom.bin and ends the SITL process, which is then
+started again and every setting is read back with `get` (and `aux`, `feature`, `serial`): anything that differs is
+refused, naming it. The CLI is left with `exit` (a reboot: the process ends and is started a third time).
 
     python -m netcatch.groundstation.betaflight.fc_config --workdir DIR   # configure a SITL there, print the read-back
 """
@@ -16,8 +17,10 @@ import argparse
 import json
 import re
 import socket
+import subprocess
 import sys
 import time
+import typing
 from pathlib import Path
 
 from netcatch import params as params_mod
@@ -49,6 +52,16 @@ def settings(p: params_mod.Params) -> dict[str, str]:
         out |= {f"{axis}_rc_rate": str(r.rc_rate), f"{axis}_srate": str(r.srate), f"{axis}_expo": "0",
                 f"{axis}_rate_limit": str(r.rate_limit_deg_s)}
     return out
+
+
+def serial_line(p: params_mod.Params) -> str:
+    """MSP on the radio UART (function 1; Betaflight's default bauds, which the SITL's TCP ports ignore)."""
+    return f"serial UART{p.betaflight.radio_uart} 1 115200 57600 0 115200"
+
+
+def radio_port(p: params_mod.Params) -> int:
+    """The SITL's TCP port of the radio UART."""
+    return sitl.MSP_PORT - 1 + p.betaflight.radio_uart
 
 
 def aux_line(p: params_mod.Params) -> str:
@@ -90,9 +103,10 @@ class Cli:
             raise ConfigError(f"Betaflight refused `{line}`: {out.strip()}")
         return out
 
-    def save(self) -> None:
-        """`save`: Betaflight writes eeprom.bin and reboots, which ends the SITL process."""
-        self.sock.sendall(b"save\n")
+    def leave(self, line: str) -> None:
+        """`save` (write eeprom.bin and reboot) or `exit` (reboot): either ends the SITL process, and the
+        connection with it."""
+        self.sock.sendall(line.encode() + b"\n")
         try:
             while self.sock.recv(4096):
                 pass
@@ -100,22 +114,27 @@ class Cli:
             pass
 
 
-def read_back(cli: Cli, names: list[str]) -> dict[str, str]:
-    """name -> value as `get` prints it ("name = value"; `get` matches substrings, so only exact names count)."""
+def read_back(outputs: dict[str, str], names: list[str]) -> dict[str, str]:
+    """name -> value from the outputs of `get NAME` ("name = value"; `get` matches substrings, so only exact names
+    count)."""
     values: dict[str, str] = {}
     for name in names:
-        for line in cli.command(f"get {name}").splitlines():
+        for line in outputs[f"get {name}"].splitlines():
             m = re.match(r"^(\w+) = (.*)$", line.strip())
             if m and m.group(1) == name:
                 values[name] = m.group(2).strip()
     return values
 
 
-def mismatches(p: params_mod.Params, got: dict[str, str], aux: str, features: str) -> list[str]:
+def mismatches(p: params_mod.Params, got: dict[str, str], aux: str, features: str, serial: str) -> list[str]:
     """What Betaflight holds that is not what params.toml asks for, one line each."""
     wanted = settings(p)
     bad = [f"{name}: wanted {value}, Betaflight has {got.get(name, 'nothing')}"
            for name, value in wanted.items() if got.get(name) != value]
+    uart = f"serial UART{p.betaflight.radio_uart} "
+    have = next((line.strip() for line in serial.splitlines() if line.strip().startswith(uart)), "nothing")
+    if have != serial_line(p):
+        bad.append(f"radio UART: wanted `{serial_line(p)}`, Betaflight has `{have}`")
     if aux_line(p) not in [line.strip() for line in aux.splitlines()]:
         bad.append(f"arming switch: wanted `{aux_line(p)}`, Betaflight has `{aux.strip().splitlines()[0:1]}`")
     enabled = re.search(r"Enabled:(.*)", features)
@@ -124,38 +143,38 @@ def mismatches(p: params_mod.Params, got: dict[str, str], aux: str, features: st
     return bad
 
 
-def configure(workdir: Path, p: params_mod.Params, timeout_s: float = 30.0) -> dict[str, object]:
-    """Write the configuration into a SITL in `workdir` (started, saved, which ends it), start it again and read
-    every setting back. Returns the read-back (`aux` and `feature` as printed) and the running SITL's process, its
-    CLI left (a second connection finds the port still in CLI mode: '#' no longer enters it); ConfigError on any
-    mismatch (the SITL is stopped then)."""
-    proc = sitl.start(workdir, timeout_s=timeout_s)
-    try:
-        with Cli() as cli:
-            for name, value in settings(p).items():
-                cli.command(f"set {name} = {value}")
-            cli.command(aux_line(p))
-            cli.command("feature AIRMODE" if p.betaflight.airmode else "feature -AIRMODE")
-            cli.save()
-        proc.wait(timeout=10)
-    except BaseException:
-        sitl.stop(proc)
-        raise
-    proc = sitl.start(workdir, timeout_s=timeout_s)
-    try:
-        with Cli() as cli:
-            got = read_back(cli, list(settings(p)))
-            aux = cli.command("aux")
-            features = cli.command("feature")
-        # (the CLI is left by closing the connection: `exit` would reboot the SITL)
-        bad = mismatches(p, got, aux, features)
-        if bad:
-            raise ConfigError("Betaflight's configuration is not what params.toml asks for; not flying:\n  "
-                              + "\n  ".join(bad))
-    except BaseException:
-        sitl.stop(proc)
-        raise
-    return {"settings": got, "arm_switch": aux_line(p), "aux": aux, "features": features, "process": proc}
+def configure(workdir: Path, p: params_mod.Params, timeout_s: float = 30.0,
+              stdout: int | typing.IO | None = subprocess.DEVNULL) -> dict[str, object]:
+    """Write the configuration into a SITL in `workdir` (started, saved, which ends it), start it again, read every
+    setting back and leave the CLI (`exit` reboots, which ends the SITL too: while a port is in CLI mode Betaflight
+    refuses to arm, and closing the connection does not leave it), then start it a third time, and once more should
+    its boot grace not end (sitl.start_armable; its output to `stdout`). Returns the read-back (`aux`, `feature` and
+    `serial` as printed), the starts thrown away and the running SITL's process; ConfigError on any mismatch."""
+    def session(lines: list[str], last: str) -> dict[str, str]:
+        """Run CLI lines, then `last` (save or exit: both end the process); each line's output."""
+        proc = sitl.start(workdir, timeout_s=timeout_s)
+        try:
+            with Cli() as cli:
+                outputs = {line: cli.command(line) for line in lines}
+                cli.leave(last)
+            proc.wait(timeout=10)
+        except BaseException:
+            sitl.stop(proc)
+            raise
+        return outputs
+
+    session([f"set {name} = {value}" for name, value in settings(p).items()]
+            + [aux_line(p), "feature AIRMODE" if p.betaflight.airmode else "feature -AIRMODE", serial_line(p)], "save")
+    names = list(settings(p))
+    out = session([f"get {name}" for name in names] + ["aux", "feature", "serial"], "exit")
+    got = read_back(out, names)
+    bad = mismatches(p, got, out["aux"], out["feature"], out["serial"])
+    if bad:
+        raise ConfigError("Betaflight's configuration is not what params.toml asks for; not flying:\n  "
+                          + "\n  ".join(bad))
+    proc, discarded = sitl.start_armable(workdir, stdout=stdout, timeout_s=timeout_s)
+    return {"settings": got, "arm_switch": aux_line(p), "radio_uart": serial_line(p), "aux": out["aux"],
+            "features": out["feature"], "serial": out["serial"], "starts_discarded": discarded, "process": proc}
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -7,6 +7,7 @@ here; the command numbers are Betaflight's (src/main/msp/msp_protocol.h).
 
 from __future__ import annotations
 
+import calendar
 import dataclasses
 import socket
 import struct
@@ -15,7 +16,20 @@ import time
 MSP_API_VERSION = 1
 MSP_FC_VARIANT = 2
 MSP_FC_VERSION = 3
+MSP_RAW_IMU = 102
+MSP_MOTOR = 104
+MSP_ATTITUDE = 108
 MSP_STATUS_EX = 150
+MSP_SET_RTC = 246
+MSP_RTC = 247
+CLOCK_EPOCH_S = 1767225600  # 2026-01-01: Betaflight takes a date from 2000 on
+MSP_SET_RAW_RC = 200
+
+# Betaflight's arming-disable flags, bit by bit (fc/runtime_config.c armingDisableFlagNames).
+ARMING_DISABLE_FLAGS = ("NOGYRO", "FAILSAFE", "RXLOSS", "NOT_DISARMED", "BOXFAILSAFE", "RUNAWAY", "CRASH", "THROTTLE",
+                        "ANGLE", "BOOTGRACE", "NOPREARM", "LOAD", "CALIB", "CLI", "CMS", "BST", "MSP", "PARALYZE",
+                        "GPS", "RESCUE_SW", "DSHOT_TELEM", "REBOOT_REQD", "DSHOT_BBANG", "NO_ACC_CAL", "MOTOR_PROTO",
+                        "FLIP_SWITCH", "ALT_HOLD_SW", "POS_HOLD_SW", "ARM_SWITCH")
 
 _PREAMBLE = b"$M"
 _REQUEST, _REPLY, _ERROR = ord("<"), ord(">"), ord("!")
@@ -136,3 +150,52 @@ class MspClient:
 
     def fc_version(self) -> str:
         return "{}.{}.{}".format(*struct.unpack_from("<BBB", self.request(MSP_FC_VERSION)))
+
+    def status(self) -> Status:
+        """MSP_STATUS_EX: the PID loop's period, whether ARM is on, the arming-disable flags by name."""
+        data = self.request(MSP_STATUS_EX)
+        cycle_us, _, _, modes = struct.unpack_from("<HHHI", data)
+        extra = data[15] & 0x0F  # flight-mode flag bytes beyond the first 32 bits
+        count = data[16 + extra]
+        (flags,) = struct.unpack_from("<I", data, 17 + extra)
+        names = [ARMING_DISABLE_FLAGS[k] if k < len(ARMING_DISABLE_FLAGS) else f"bit{k}"
+                 for k in range(min(count, 32)) if flags >> k & 1]
+        return Status(cycle_us, bool(modes & 1), names)
+
+    def attitude_deg(self) -> tuple[float, float, float]:
+        """MSP_ATTITUDE: Betaflight's roll, pitch (0.1 deg) and heading (deg)."""
+        roll, pitch, yaw = struct.unpack_from("<hhh", self.request(MSP_ATTITUDE))
+        return roll / 10.0, pitch / 10.0, float(yaw)
+
+    def raw_imu(self) -> tuple[tuple[int, int, int], tuple[int, int, int]]:
+        """MSP_RAW_IMU: the accelerometer (Betaflight's units, 1 g = acc_1G) and the gyro (deg/s), its axes."""
+        values = struct.unpack_from("<6h", self.request(MSP_RAW_IMU))
+        return (values[0], values[1], values[2]), (values[3], values[4], values[5])
+
+    def motors(self) -> tuple[int, ...]:
+        """MSP_MOTOR: the first four motor outputs in Betaflight's own units and motor order (1..4)."""
+        return struct.unpack_from("<4H", self.request(MSP_MOTOR))
+
+    def set_clock(self, seconds: int = CLOCK_EPOCH_S) -> None:
+        """MSP_SET_RTC: Betaflight's real-time clock (seconds since 1970), which it then runs on its own millis()."""
+        self.request(MSP_SET_RTC, struct.pack("<IH", seconds, 0))
+
+    def clock_s(self) -> float:
+        """MSP_RTC in seconds since 1970: Betaflight's time, to compare its clock's rate with ours (MspError while
+        the clock is not set)."""
+        data = self.request(MSP_RTC)
+        if len(data) < 9:
+            raise MspError("Betaflight's clock is not set (MSP_RTC is empty)")
+        year, month, day, hours, minutes, seconds, millis = struct.unpack_from("<HBBBBBH", data)
+        return calendar.timegm((year, month, day, hours, minutes, seconds)) + millis / 1000.0
+
+    def set_raw_rc(self, payload: bytes) -> None:
+        """MSP_SET_RAW_RC with a payload from rc.raw_rc_payload (Betaflight acknowledges it with an empty reply)."""
+        self.request(MSP_SET_RAW_RC, payload)
+
+
+@dataclasses.dataclass(frozen=True)
+class Status:
+    cycle_us: int
+    armed: bool
+    arming_disabled_by: list[str]

@@ -80,3 +80,75 @@ def raw_rc_payload(channels: Sequence[int]) -> bytes:
         if isinstance(ch, bool) or not isinstance(ch, (int, np.integer)) or not CHANNEL_MIN <= ch <= CHANNEL_MAX:
             raise ValueError(f"channel {k + 1} = {ch!r}: not an integer in [{CHANNEL_MIN}, {CHANNEL_MAX}]")
     return struct.pack(f"<{len(channels)}H", *(int(c) for c in channels))
+
+
+@dataclasses.dataclass(frozen=True)
+class ThrottleMap:
+    """Collective thrust (mass-normalised, m/s^2) <-> throttle channel, identified: `channels` (increasing) and the
+    motor output Betaflight gave at each with no PID correction (`outputs`, 0..1, measured on the held vehicle),
+    joined by our motor model (an output u spins a rotor at u * speed_full_rad_s, whose thrust is k_f speed^2):
+    c = 4 k_f (u speed_full)^2 / m. Between samples the output is interpolated linearly (Betaflight's throttle path is
+    piecewise linear)."""
+
+    channels: tuple[int, ...]
+    outputs: tuple[float, ...]
+    speed_full_rad_s: float
+    thrust_coeff_n_per_rad_s2: float
+    mass_kg: float
+
+    def __post_init__(self) -> None:
+        ch, out = np.asarray(self.channels), np.asarray(self.outputs)
+        if len(ch) < 2 or len(ch) != len(out) or np.any(np.diff(ch) <= 0) or np.any(np.diff(out) < 0):
+            raise ValueError("a throttle map needs increasing channels whose outputs never fall")
+        if not (np.all(np.isfinite(out)) and out.min() >= 0.0 and out.max() <= 1.0):
+            raise ValueError("motor outputs outside 0..1")
+
+    def output(self, channel: float) -> float:
+        return float(np.interp(channel, self.channels, self.outputs))
+
+    def thrust_m_s2(self, channel: float) -> float:
+        """The collective thrust the channel gives, in steady state."""
+        speed = self.output(channel) * self.speed_full_rad_s
+        return 4.0 * self.thrust_coeff_n_per_rad_s2 * speed * speed / self.mass_kg
+
+    def channel_for(self, thrust_m_s2: float) -> int:
+        """The channel whose thrust is nearest (clamped to what the throttle reaches). ValueError when not finite."""
+        if not math.isfinite(thrust_m_s2):
+            raise ValueError(f"a collective thrust of {thrust_m_s2} m/s^2 is no command")
+        u = math.sqrt(max(0.0, thrust_m_s2) * self.mass_kg / (4.0 * self.thrust_coeff_n_per_rad_s2)) / \
+            self.speed_full_rad_s
+        lo, hi = self.channels[0], self.channels[-1]
+        if u <= self.outputs[0]:  # at or below idle: the lowest channel (Betaflight idles up to min_check)
+            return lo
+        guess = int(np.clip(round(float(np.interp(u, self.outputs, self.channels))), lo, hi))
+        candidates = range(max(lo, guess - 2), min(hi, guess + 2) + 1)
+        return min(candidates, key=lambda ch: (abs(self.thrust_m_s2(ch) - thrust_m_s2), ch))
+
+    def hover_channel(self, gravity_m_s2: float) -> int:
+        return self.channel_for(gravity_m_s2)
+
+
+@dataclasses.dataclass(frozen=True)
+class Encoder:
+    """A (collective thrust, body rates FLU) command and the arming switch -> RC channels, AETR then AUX1...: the
+    sticks Betaflight turns back into the same setpoints. Betaflight's rate axes are ours (roll right, nose down,
+    counter-clockwise positive), its yaw stick negated (rc.ActualRates' `negate`)."""
+
+    roll: ActualRates
+    pitch: ActualRates
+    yaw: ActualRates
+    throttle: ThrottleMap
+    arm_aux_channel: int  # 1 = AUX1
+    arm_us: int           # inside Betaflight's ARM range
+    aux_channels: int = 4
+
+    def channels(self, command: Sequence[float], armed: bool) -> list[int]:
+        """ValueError for a command that is not 4 finite numbers: no frame comes from it."""
+        if len(command) != 4 or not all(math.isfinite(float(x)) for x in command):
+            raise ValueError(f"command {list(command)} is not 4 finite numbers")
+        thrust, wx, wy, wz = (float(x) for x in command)
+        aux = [CHANNEL_MIN] * max(self.aux_channels, self.arm_aux_channel)
+        aux[self.arm_aux_channel - 1] = self.arm_us if armed else CHANNEL_MIN
+        return [self.roll.channel_for(math.degrees(wx)), self.pitch.channel_for(math.degrees(wy)),
+                self.throttle.channel_for(thrust) if armed else CHANNEL_MIN,
+                self.yaw.channel_for(math.degrees(wz), negate=True), *aux]

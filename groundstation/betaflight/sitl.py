@@ -16,6 +16,7 @@ import json
 import subprocess
 import sys
 import time
+import typing
 from pathlib import Path
 
 from netcatch.groundstation.betaflight import msp
@@ -40,7 +41,7 @@ def executable() -> Path:
     return path
 
 
-def start(workdir: Path, stdout: int | None = subprocess.DEVNULL, timeout_s: float = 30.0,
+def start(workdir: Path, stdout: int | typing.IO | None = subprocess.DEVNULL, timeout_s: float = 30.0,
           attempts: int = 3) -> subprocess.Popen:
     """The SITL running in `workdir` (created if missing; its eeprom.bin is kept there), once it answers MSP (a bare
     connection is not enough: one made while it starts is reset). A start that does not answer within
@@ -64,6 +65,36 @@ def start(workdir: Path, stdout: int | None = subprocess.DEVNULL, timeout_s: flo
         proc.wait()
     raise SitlError(f"the Betaflight SITL did not answer MSP on {MSP_PORT} in {attempts} starts of "
                     f"{timeout_s / attempts:.1f} s")
+
+
+BOOT_GRACE_S = 5.0  # Betaflight's power_on_arming_grace_time (its default; we do not set it)
+
+
+def start_armable(workdir: Path, stdout: int | typing.IO | None = subprocess.DEVNULL, timeout_s: float = 30.0,
+                  attempts: int = 3) -> tuple[subprocess.Popen, int]:
+    """`start`, then wait until Betaflight's boot grace is over: (the process, how many starts were thrown away).
+
+    Betaflight 4.6 ends its boot grace only once DShot commands could be sent, which it judges from the time its
+    motors were enabled, and takes a time of 0 for "never" (drivers/dshot_command.c dshotStreamingCommandsAreEnabled):
+    a SITL that enabled its motors in the first millisecond of its clock stays in boot grace for ever (seen in 1 of
+    6 starts here, its clock running as it should). Such a start is stopped and started again."""
+    for attempt in range(attempts):
+        proc = start(workdir, stdout=stdout, timeout_s=timeout_s)
+        try:
+            with msp.MspClient("127.0.0.1", MSP_PORT) as client:
+                client.set_clock()
+                clock_start = client.clock_s()
+                while "BOOTGRACE" in client.status().arming_disabled_by:
+                    if client.clock_s() - clock_start > BOOT_GRACE_S + 1.5:
+                        break
+                    time.sleep(0.05)
+                else:
+                    return proc, attempt
+        except BaseException:
+            stop(proc)
+            raise
+        stop(proc)
+    raise SitlError(f"the Betaflight SITL stayed in its boot grace in {attempts} starts")
 
 
 def stop(proc: subprocess.Popen) -> None:
