@@ -506,6 +506,37 @@ def fault_reactions(log: dict[str, list[tuple[int, typing.Any]]], injected: list
     return out
 
 
+def betaflight_figures(log: dict[str, list[tuple[int, typing.Any]]],
+                       processes: dict[str, typing.Any] | None) -> dict[str, typing.Any] | None:
+    """A session flown through Betaflight (NC_RC_FRAME in the log): the radio path's frames (rate, mocap -> RC frame
+    latency, channels out of range), the physics bridge's step figures and the SITL's CPU (from processes.json);
+    None for a session without Betaflight."""
+    frames = [m for _, m in log.get("NC_RC_FRAME", [])]
+    if not frames:
+        return None
+    latency = [(m.utime - m.input_utime) * 1e-3 for m in frames if m.input_utime > 0]
+    span_s = (frames[-1].utime - frames[0].utime) * 1e-6
+    out: dict[str, typing.Any] = {
+        "rc_frames": len(frames), "rc_rate_hz": round((len(frames) - 1) / span_s, 2) if span_s > 0 else None,
+        "mocap_to_rc_frame_ms": percentiles(latency),
+        "channels_out_of_range": sum(any(not 1000 <= c <= 2000 for c in m.channels) for m in frames),
+        "armed_frames": sum(bool(m.armed) for m in frames)}
+    states = (processes or {}).get("processes") or {}
+    final = {name: (st or {}).get("final_stats") or {} for name, st in states.items()}
+    bridge = final.get("vehicle", {}).get("betaflight_bridge")
+    if bridge:
+        out["bridge"] = bridge
+    sitl = final.get("betaflight", {})
+    wall = states.get("betaflight", {}).get("wall_s")
+    if sitl.get("sitl_cpu_s") is not None and wall:
+        out["sitl_cpu_s"], out["sitl_cpu_percent"] = sitl["sitl_cpu_s"], round(100.0 * sitl["sitl_cpu_s"] / wall, 1)
+    radio = final.get("radio", {})
+    for key in ("hover_channel", "identify_s", "switch_cycles", "land_frames", "refused_commands"):
+        if key in radio:
+            out[key] = radio[key]
+    return out
+
+
 def analyse_session(out: Path, params: params_mod.Params, arena: str | None, render: bool = True,
                     log_path: Path | None = None) -> dict[str, typing.Any]:
     """Analyse a session log into `out`. `arena` None: the arena the log shows; given, it must agree (LogError)."""
@@ -534,6 +565,7 @@ def analyse_session(out: Path, params: params_mod.Params, arena: str | None, ren
     summary["landings"] = landing.landings(log, (processes or {}).get("injected", []),
                                            0.5 * params.arena(arena).size_xy_m)
     summary["deaths"] = (processes or {}).get("deaths", [])
+    summary["betaflight"] = betaflight_figures(log, processes)
     events = [{"utime": ev.utime, "episode": ev.episode, "kind": ev.kind, "detail": ev.detail[:200]}
               for _, ev in log.get("NC_SUPERVISOR_EVENT", []) if ev.kind not in ("reset",)]
     summary["events"] = events
@@ -593,6 +625,21 @@ def report(s: dict[str, typing.Any]) -> str:
     for name, st in rows:
         lines.append(f"| {name} | {st['n'] if st else 0} | {_fmt(st, 'median')} | {_fmt(st, 'p99')} | "
                      f"{_fmt(st, 'max')} |")
+    bf = s.get("betaflight")
+    if bf:
+        b = bf.get("bridge") or {}
+        lat_rc = bf["mocap_to_rc_frame_ms"]
+        lines += ["", "## Betaflight (the board: its SITL, over the radio path)", "",
+                  f"RC frames: {bf['rc_frames']} at {bf['rc_rate_hz']} Hz, {bf['channels_out_of_range']} with a "
+                  f"channel outside 1000-2000; mocap frame -> RC frame median {_fmt(lat_rc, 'median')} ms, p99 "
+                  f"{_fmt(lat_rc, 'p99')} ms. Hover throttle channel {bf.get('hover_channel', '-')} (identified in "
+                  f"{bf.get('identify_s', '-')} s); ARM switch cycled {bf.get('switch_cycles', '-')} times; "
+                  f"{bf.get('land_frames', 0)} frames of the flight computer's land flown by the ground station.",
+                  "", f"Physics bridge: {b.get('steps', '-')} steps of 1 ms, {100 * b.get('late_share', 0):.2f} % "
+                  f"late (flown on an older gyro reading), {b.get('missed_replies', '-')} of "
+                  f"{b.get('exchanges', '-')} exchanges without Betaflight's reply in time, reply latency mean "
+                  f"{b.get('reply_latency_mean_ms', '-')} ms, schedule restarts {b.get('resyncs', '-')}. SITL CPU "
+                  f"{bf.get('sitl_cpu_percent', '-')} % of one core."]
     lines += ["", "## Channels", "", "| channel | messages | rate (Hz) | expected | lost | malformed |",
               "|---|---:|---:|---:|---:|---:|"]
     for ch, c in s["channels"].items():
@@ -656,6 +703,14 @@ def console_summary(s: dict[str, typing.Any]) -> str:
     stalls = (f"\nthe machine stalled >= {h['blame_ms']:g} ms {h['at_least_blame']} times (longest {h['max_ms']} ms)"
               + (f"; aborts put down to it: episodes {h['aborts_explained']}" if h["aborts_explained"] else "")
               if h.get("at_least_blame") else "")
+    bf = s.get("betaflight")
+    if bf:
+        b = bf.get("bridge") or {}
+        lat_rc = bf["mocap_to_rc_frame_ms"]
+        stalls += (f"\nBetaflight: {bf['rc_frames']} RC frames at {bf['rc_rate_hz']} Hz, mocap -> RC frame median "
+                   f"{_fmt(lat_rc, 'median')} ms, p99 {_fmt(lat_rc, 'p99')} ms; "
+                   f"bridge {b.get('steps', '-')} steps, {100 * b.get('late_share', 0):.2f} % late; SITL CPU "
+                   f"{bf.get('sitl_cpu_percent', '-')} %")
     return (f"episodes: {outcomes}\n"
             f"mocap -> command beyond the modelled latency: median {_fmt(lat, 'median')} ms, p99 {_fmt(lat, 'p99')} ms;"
             f" loop jitter p99 {_fmt(jit, 'p99')} ms; messages lost {lost}{stalls}"

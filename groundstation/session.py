@@ -99,6 +99,15 @@ def prepare(args: argparse.Namespace) -> dict[str, Path]:
     for name in ("firmware_m4f" if args.target == "qemu" else "firmware", "estimator", "stallmon"):
         if not paths[name].exists():
             raise SessionError(f"{name} binary {paths[name]} missing after the build")
+    if args.fc == "betaflight-sitl":
+        from netcatch.groundstation.betaflight import bridge, sitl
+
+        try:
+            sitl.executable()
+        except sitl.SitlError as exc:
+            raise SessionError(str(exc)) from exc
+        if not bridge.LIBRARY.exists():
+            raise SessionError(f"{bridge.LIBRARY} missing after the build")
     if args.target == "qemu" and shutil.which("qemu-system-arm") is None:
         raise SessionError("--target qemu needs qemu-system-arm (scripts/bootstrap.sh installs it)")
     return paths
@@ -122,6 +131,20 @@ def process_commands(args: argparse.Namespace, paths: dict[str, Path], out: Path
     if args.randomise_airframe is not None:
         vehicle += ["--randomise-airframe", str(args.randomise_airframe)]
     mocap = python_module("mocap") + common + ["--seed", str(args.seed), "--dropout-s", str(args.mocap_dropout_s)]
+    supervisor = python_module("supervisor") + common + ["--episodes", str(args.episodes), "--arena", args.arena,
+                                                         "--spawns", str(out / "spawns.json")]
+    # Through Betaflight (--fc betaflight-sitl): its SITL, configured and read back, as the board; the vehicle's
+    # physics in lockstep with it; the radio path from the flight computer's commands into it.
+    betaflight: list[tuple[str, list[str]]] = []
+    radio: list[tuple[str, list[str]]] = []
+    if args.fc == "betaflight-sitl":
+        betaflight = [("betaflight", python_module("betaflight.fc_process") + common
+                       + ["--workdir", str(out / "betaflight")])]
+        vehicle += ["--fc", "betaflight-sitl", "--wait-for", str(out / "betaflight" / "config.json")]
+        radio = [("radio", python_module("betaflight.radio") + common
+                  + ["--throttle-map", str(out / "betaflight" / "throttle_map.json"),
+                     "--wait-for", str(out / "betaflight" / "config.json")])]
+        supervisor += ["--betaflight"]
     return [
         ("logger", [str(logger), f"--lcm-url={url}", "-f", "--flush-interval=50", str(out / "session.lcmlog")]),
         # The machine's witness: CPU stalls (NC_HOST_STALL) that analyse.py puts aborted episodes down to.
@@ -131,6 +154,7 @@ def process_commands(args: argparse.Namespace, paths: dict[str, Path], out: Path
         ("estimator", [str(paths["estimator"]), "--lcm-url", url, "--rate-hz", str(g.mocap_rate_hz),
                        "--coast-timeout-s", str(g.estimator_coast_timeout_s),
                        "--position-noise-m", str(max(g.mocap_position_noise_m, 1e-5))]),
+        *betaflight,
         ("vehicle", vehicle),
         *mocap_commands(args, mocap, common, g),
         ("evader", python_module("evader") + common + ["--evader", str(paths["evader"]) if args.evader not in
@@ -138,8 +162,8 @@ def process_commands(args: argparse.Namespace, paths: dict[str, Path], out: Path
         ("fc_link", python_module("fc_link") + common + ["--can-interface", "serial", "--can-channel",
                                                          f"socket://127.0.0.1:{args.firmware_port}",
                                                          "--link-drop-s", str(args.link_drop_s)]),
-        ("supervisor", python_module("supervisor") + common + ["--episodes", str(args.episodes), "--arena",
-                                                               args.arena, "--spawns", str(out / "spawns.json")]),
+        *radio,
+        ("supervisor", supervisor),
     ]
 
 
@@ -230,7 +254,7 @@ MAX_RESTARTS = 100
 # What a session writes into its folder: a folder holding nothing else is an earlier session's (replaceable).
 SESSION_MARKER = ".netcatch-session"
 SESSION_ENTRIES = (SESSION_MARKER, "session.lcmlog", "summary.json", "report.md", "spawns.json", "processes",
-                   "render")
+                   "render", "betaflight")
 
 
 def parse_injections(specs: list[str]) -> list[tuple[str, float, float]]:
@@ -583,6 +607,9 @@ def parser() -> argparse.ArgumentParser:
     ap.add_argument("--episodes", type=int, default=3, help="episodes to fly (default: %(default)s)")
     ap.add_argument("--arena", default="small", choices=("small", "large"))
     ap.add_argument("--target", default="host", choices=("host", "qemu"), help="firmware build (default: host)")
+    ap.add_argument("--fc", default="model", choices=("model", "betaflight-sitl"),
+                    help="the airframe's board: our model's rate autopilot (default) or Betaflight's SITL, flown over "
+                         "the radio path (groundstation/betaflight/README.md)")
     ap.add_argument("--variant", default="float", choices=("float", "int8"),
                     help="the shipped pursuer's export variant (default: float)")
     ap.add_argument("--pursuer", default=None, help="a pursuer export folder instead of the shipped policy")

@@ -34,6 +34,7 @@ from netcatch.groundstation import supervisor_states as ss
 from netcatch.sim_c import bindings
 
 REQUIRED = ("vehicle", "mocap", "estimator", "evader", "fc_link", "firmware")
+REQUIRED_WITH_BETAFLIGHT = ("betaflight", "radio")  # `gs run --fc betaflight-sitl`: its SITL and the radio path
 # training/task.py DONE_REASONS (sim_c's nc_task.h indices), repeated so that the supervisor does not import JAX;
 # tests/test_groundstation.py holds the two equal.
 DONE_REASONS = ("running", "catch", "pursuer_crash", "evader_crash", "double_crash", "timeout")
@@ -95,12 +96,15 @@ class SupervisorProcess(process.Process):
         self.down_since_s: float | None = None
         self.results: list[dict[str, typing.Any]] = []
         self.last_state_publish = 0.0
-        self.detail = "waiting for " + ", ".join(REQUIRED)
+        self.required = REQUIRED + (REQUIRED_WITH_BETAFLIGHT if args.betaflight else ())
+        self.betaflight, self.betaflight_armed = args.betaflight, False
+        self.detail = "waiting for " + ", ".join(self.required)
         self.on("NC_HEARTBEAT", self.on_heartbeat)
         self.on("NC_VEHICLE_TRUTH", lambda m: setattr(self, "truth", m))
         self.on("NC_EVADER", lambda m: setattr(self, "evader", m))
         self.on("NC_POLICY_IO", self.on_policy_io)
         self.on("NC_ESTIMATE", self.on_estimate)
+        self.on("NC_RC_FRAME", lambda m: setattr(self, "betaflight_armed", bool(m.armed)))
         signal.signal(signal.SIGUSR1, lambda *_: self.kill("kill switch"))
         signal.signal(signal.SIGUSR2, lambda *_: self.request_stop("stop requested"))
 
@@ -202,7 +206,7 @@ class SupervisorProcess(process.Process):
             self.set_state(ss.EPISODE_END, now_s)
 
     def lost_processes(self, now_s: float) -> list[str]:
-        return [name for name in REQUIRED
+        return [name for name in self.required
                 if name not in self.heartbeats or now_s - self.heartbeats[name][0] > self.heartbeat_timeout_s]
 
     def judge(self, now_s: float) -> None:
@@ -240,7 +244,9 @@ class SupervisorProcess(process.Process):
         elif self.state == ss.ARMING:
             ready = self.truth is not None and self.truth.episode == self.episode and self.estimate_valid
             if now_s - self.state_since >= self.settle_s and ready:
-                if self.fc_mode == ss.FC_ACTIVE and self.request == ss.REQUEST_ARM:
+                # (through Betaflight, the episode runs once Betaflight too is armed: the radio reports it)
+                if self.fc_mode == ss.FC_ACTIVE and self.request == ss.REQUEST_ARM and \
+                        (self.betaflight_armed or not self.betaflight):
                     self.event("run")
                     self.episode_start_s = now_s
                     self.set_state(ss.RUNNING, now_s)
@@ -312,6 +318,8 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--spawns", required=True, help="JSON file of [[pursuer x, y, z, yaw], [evader ...]] per "
                                                        "episode (the launcher writes the spawns of netcatch eval)")
     parser.add_argument("--startup-timeout-s", type=float, default=60.0)
+    parser.add_argument("--betaflight", action="store_true",
+                        help="the board is Betaflight: wait for its processes, and for it to arm")
     return process.main_of(SupervisorProcess, parser, argv)
 
 

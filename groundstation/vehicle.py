@@ -6,6 +6,9 @@ commands in rate mode; it enters its failsafe land mode (sim_c/nc_land.h: level,
 flight_controller.descent_speed_m_s on its own estimates) when the flight computer reports FAILSAFE_LAND or when
 no command has come for flight_controller.rx_loss_timeout_s (RX loss: the flight computer or its link died),
 and it stops the motors when the flight computer says so (motors off, kill) and on touchdown.
+`--fc betaflight-sitl`: Betaflight's SITL is the board. The airframe's physics run in lockstep with it in a thread
+(betaflight/nc_bf_bridge.c) on Betaflight's motor outputs; the commands reach Betaflight over the radio path
+(betaflight/radio.py), so this process takes none, and Betaflight's own failsafe and disarm are the board's.
 `--randomise-airframe SEED` flies a plant drawn from the training randomisation ranges (widened by
 groundstation.airframe_mismatch_scale) to stand in for a real airframe's mismatch with the model.
 """
@@ -15,11 +18,13 @@ from __future__ import annotations
 import argparse
 import time
 import typing
+from pathlib import Path
 
 import numpy as np
 
 from netcatch import params as params_mod
 from netcatch.groundstation import process
+from netcatch.groundstation.betaflight import bridge as bf_bridge
 from netcatch.groundstation.supervisor_states import FC_FAILSAFE_LAND, HOLD, KILLED, LAND, RUNNING
 from netcatch.sim_c import bindings
 
@@ -57,6 +62,19 @@ class VehicleProcess(process.Process):
                              f"{p.sim.dt_inner_s} s model steps")
         self.plant = None if args.randomise_airframe is None else randomised_plant(p, args.randomise_airframe)
         self.vehicle = bindings.Vehicle([0.0, 0.0, 1.0, 0.0], plant=self.plant)
+        self.bridge: bf_bridge.Bridge | None = None
+        if args.fc == "betaflight-sitl":
+            # Not before the SITL is configured and started for good: a SITL that gets state packets while it
+            # starts can crash (seen: SIGSEGV at start), and configuring it starts it three times.
+            deadline = time.monotonic() + 60.0
+            while args.wait_for and not Path(args.wait_for).exists():
+                if time.monotonic() > deadline:
+                    raise ValueError(f"{args.wait_for} did not appear in 60 s")
+                time.sleep(0.1)
+            b = p.betaflight
+            self.bridge = bf_bridge.Bridge([0.0, 0.0, 1.0, 0.0], b.bridge_reply_timeout_s, b.bridge_max_behind_s,
+                                           plant=None if self.plant is None else bindings.plant_values(self.plant))
+            self.bridge.start()
         self.hover = p.sim.gravity_m_s2
         self.command = np.array([self.hover, 0.0, 0.0, 0.0])
         self.command_input_utime = self.command_received_utime = 0
@@ -78,6 +96,8 @@ class VehicleProcess(process.Process):
         if msg.episode == self.episode:
             return
         self.vehicle.reset(spawn)
+        if self.bridge is not None:
+            self.bridge.reset(spawn)
         self.episode, self.pinned, self.failed = msg.episode, True, False
         self.command = np.array([self.hover, 0.0, 0.0, 0.0])
         self.board_mode, self.board_reason, self.last_command_s = BOARD_RATE, "", None
@@ -88,10 +108,14 @@ class VehicleProcess(process.Process):
             return
         if msg.state == RUNNING and self.pinned and self.board_mode == BOARD_RATE:
             self.pinned = False
+            if self.bridge is not None:
+                self.bridge.fly()
             self.last_command_s = time.monotonic()  # RX loss counts from the start of the flight
             self.detail = f"episode {self.episode}: flying"
         elif not self.pinned and msg.state not in FLYING_STATES:
             self.pinned = True
+            if self.bridge is not None:
+                self.bridge.hold()
             self.detail = f"episode {self.episode}: ended, holding"
 
     def on_command(self, msg: typing.Any) -> None:
@@ -116,8 +140,22 @@ class VehicleProcess(process.Process):
         self.land_entries += mode == BOARD_LAND
         self.detail = f"episode {self.episode}: board {('rate', 'land', 'motors off')[mode]} ({reason})"
 
+    def tick_betaflight(self, bridge: bf_bridge.Bridge) -> None:
+        """Betaflight flies the airframe in the bridge's thread: here its state is read, and held on the floor."""
+        state = bridge.read()
+        if bridge.stats.non_finite and not self.failed:
+            self.failed, self.health = True, process.HEALTH_FAILED
+            self.detail = f"episode {self.episode}: the model state became non-finite"
+        elif not self.pinned and state[2] < 0.0:
+            bridge.hold()
+            self.pinned = True
+            self.detail = f"episode {self.episode}: on the ground"
+        self.vehicle.load(state)
+
     def tick(self, now_s: float) -> None:
-        if not self.pinned and not self.failed:
+        if self.bridge is not None:
+            self.tick_betaflight(self.bridge)
+        elif not self.pinned and not self.failed:
             if self.last_command_s is not None and time.monotonic() - self.last_command_s > self.rx_loss_timeout_s:
                 self.set_board(BOARD_LAND, "RX loss")
             if self.board_mode == BOARD_LAND:
@@ -151,11 +189,20 @@ class VehicleProcess(process.Process):
         self.publish("NC_VEHICLE_TRUTH", truth)
 
     def stats(self) -> dict[str, typing.Any]:
-        return {"commands_applied": self.commands_applied, "land_mode_entries": self.land_entries, "plant": self.plant}
+        out = {"commands_applied": self.commands_applied, "land_mode_entries": self.land_entries, "plant": self.plant}
+        if self.bridge is not None:
+            self.bridge.read()
+            out["betaflight_bridge"] = self.bridge.stats.as_dict()
+            self.bridge.close()
+        return out
 
 
 def main(argv: list[str] | None = None) -> int:
     parser = process.base_parser(__doc__.splitlines()[0])
+    parser.add_argument("--fc", default="model", choices=("model", "betaflight-sitl"),
+                        help="the board: our model's rate autopilot (default) or Betaflight's SITL")
+    parser.add_argument("--wait-for", default=None, help="with --fc betaflight-sitl: start the bridge once this file "
+                                                         "exists (the SITL's configuration)")
     parser.add_argument("--randomise-airframe", type=int, default=None, metavar="SEED",
                         help="fly a plant drawn from the randomisation ranges with this seed")
     return process.main_of(VehicleProcess, parser, argv)

@@ -235,6 +235,12 @@ class BetaflightParams:
     failsafe_delay_s: float = _doc("Betaflight's RX-loss failsafe stage 1 (failsafe_delay; steps of 0.1 s)",
                                    positive=True)
     failsafe_drop: bool = _doc("stage 2 DROP (disarm) rather than AUTO-LAND")
+    pid_roll: tuple[int, int, int, int] = _doc("Betaflight's roll P, I, D, F (p_roll, i_roll, d_roll, f_roll)",
+                                                positive=True)
+    pid_pitch: tuple[int, int, int, int] = _doc("pitch P, I, D, F", positive=True)
+    pid_yaw: tuple[int, int, int, int] = _doc("yaw P, I, D, F")
+    d_max_roll_pitch: tuple[int, int] = _doc("Betaflight's d_max_roll, d_max_pitch (D's ceiling on quick moves)",
+                                             positive=True)
     bridge_reply_timeout_s: float = _doc("the physics bridge waits this long for Betaflight's motor packet before "
                                          "flying the step on its previous outputs", positive=True)
     bridge_max_behind_s: float = _doc("a bridge wake-up later than this restarts its schedule (the airframe loses "
@@ -433,6 +439,9 @@ def _check_betaflight(p: Params) -> None:
         raise ParamsError(f"'betaflight.arm_range_us' = {[lo, hi]}: two values 900 <= lo < hi <= 2100 in steps of 25")
     if not 1 <= b.arm_aux_channel <= 14:
         raise ParamsError(f"'betaflight.arm_aux_channel' = {b.arm_aux_channel}: AUX1 to AUX14")
+    for name in ("pid_roll", "pid_pitch", "pid_yaw", "d_max_roll_pitch"):
+        if any(not 0 <= int(v) <= 250 or int(v) != v for v in getattr(b, name)):
+            raise ParamsError(f"'betaflight.{name}' = {list(getattr(b, name))}: Betaflight takes integers 0 to 250")
     if not b.bridge_reply_timeout_s < p.sim.dt_inner_s:
         raise ParamsError(f"'betaflight.bridge_reply_timeout_s' = {b.bridge_reply_timeout_s}: must be under one model "
                           f"step ('sim.dt_inner_s' = {p.sim.dt_inner_s})")

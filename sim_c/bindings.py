@@ -61,6 +61,8 @@ def load(float32: bool = False) -> ctypes.CDLL:
     lib.nc_sim_vehicle_load.restype = ctypes.c_int
     lib.nc_sim_vehicle_step_land.argtypes = [ctypes.c_void_p, ctypes.c_int, double_p]
     lib.nc_sim_vehicle_step_land.restype = ctypes.c_int
+    lib.nc_sim_land_command.argtypes = [double_p, double_p]
+    lib.nc_sim_land_command.restype = None
     lib.nc_sim_judge.argtypes = [ctypes.c_int, double_p, double_p, ctypes.c_int, double_p]
     lib.nc_sim_judge.restype = ctypes.c_int
     return lib
@@ -70,7 +72,8 @@ def params_fingerprint(float32: bool = False) -> str:
     return load(float32).nc_sim_params_fingerprint().decode()
 
 
-def _plant_values(plant: dict[str, typing.Any] | None) -> np.ndarray | None:
+def plant_values(plant: dict[str, typing.Any] | None) -> np.ndarray | None:
+    """A plant (keys thrust_coeff, drag (3), mass, motor_time_constant) as the C API's 6 values."""
     if plant is None:
         return None
     return np.ascontiguousarray([plant["thrust_coeff"], *plant["drag"], plant["mass"], plant["motor_time_constant"]],
@@ -85,7 +88,7 @@ class Vehicle:
                  delay_steps: int | None = None, float32: bool = False) -> None:
         self._lib = load(float32)
         self._memory = ctypes.create_string_buffer(self._lib.nc_sim_vehicle_bytes())
-        self._plant = _plant_values(plant)
+        self._plant = plant_values(plant)
         self._delay = -1 if delay_steps is None else int(delay_steps)
         self.state = np.zeros(STATE_SIZE, np.float64)
         self.reset(spawn)
@@ -124,6 +127,15 @@ class Vehicle:
         return self._lib.nc_sim_vehicle_step_land(self._memory, int(inner_steps), self.state.ctypes.data_as(ptr))
 
 
+def land_command(state: typing.Sequence[float]) -> np.ndarray:
+    """The board's failsafe land-mode command [c, wx, wy, wz] (sim_c/nc_land.h) for a state of 17 values."""
+    ptr = ctypes.POINTER(ctypes.c_double)
+    values = np.ascontiguousarray(state, np.float64).reshape(STATE_SIZE)
+    out = np.zeros(4)
+    load().nc_sim_land_command(values.ctypes.data_as(ptr), out.ctypes.data_as(ptr))
+    return out
+
+
 def judge(large_arena: bool, before: np.ndarray, after: np.ndarray, step_count: int = 0) -> tuple[int, float]:
     """The task's done reason (task.DONE_REASONS index) of a move between two (pursuer, evader) pairs of 17-value
     states, and the swept net distance; step_count steps taken so far (a timeout at the episode length)."""
@@ -146,9 +158,9 @@ def rollout(init: np.ndarray, commands: np.ndarray, delay_steps: int | None = No
     commands = np.ascontiguousarray(commands, np.float64).reshape(-1, 4)
     out = np.empty((len(commands) + 1, STATE_SIZE), np.float64)
     ptr = ctypes.POINTER(ctypes.c_double)
-    plant_values = _plant_values(plant)
+    given = plant_values(plant)
     status = lib.nc_sim_rollout_plant(init.ctypes.data_as(ptr), -1 if delay_steps is None else int(delay_steps),
-                                      None if plant_values is None else plant_values.ctypes.data_as(ptr),
+                                      None if given is None else given.ctypes.data_as(ptr),
                                       commands.ctypes.data_as(ptr), len(commands), int(inner_steps),
                                       out.ctypes.data_as(ptr))
     if status == -1:

@@ -105,6 +105,18 @@ int nc_sim_vehicle_step_land(void *vehicle, int inner_steps, double out[NC_SIM_S
     return nc_quad_finite(s) ? 0 : -2;
 }
 
+void nc_sim_land_command(const double state[NC_SIM_STATE_SIZE], double command[4])
+{
+    nc_quad_state s;
+    nc_quad_plant plant;
+    nc_quad_nominal_plant(0, &plant);
+    nc_quad_hover_state(&plant, &s);
+    nc_quad_load(&s, state);
+    nc_real c[4];
+    nc_land_command(&s, c);
+    for (int i = 0; i < 4; i++) command[i] = (double)c[i];
+}
+
 int nc_sim_judge(int large_arena, const double *before, const double *after, int step_count, double *net_distance_m)
 {
     static nc_task task;

@@ -29,6 +29,9 @@ int nc_sim_vehicle_load(void *vehicle, const double state[NC_SIM_STATE_SIZE]);
 /* inner_steps 1 ms steps in the board's failsafe land mode (nc_land.h: level, sink at the land-mode rate); out and
  * the return value as for nc_sim_vehicle_step. */
 int nc_sim_vehicle_step_land(void *vehicle, int inner_steps, double out[NC_SIM_STATE_SIZE]);
+/* The board's failsafe land-mode command (nc_land.h) for a state of 17 values: [c, wx, wy, wz] (for a board that
+ * has no such mode of its own, e.g. Betaflight: the ground station flies it over the radio). */
+void nc_sim_land_command(const double state[NC_SIM_STATE_SIZE], double command[4]);
 /* The task's outcome (nc_task.h reasons) of a move from before (pursuer 17 then evader 17 values) to after, with
  * step_count steps taken (timeout at the episode length); the swept net distance in *net_distance_m. */
 int nc_sim_judge(int large_arena, const double *before, const double *after, int step_count, double *net_distance_m);

@@ -260,3 +260,28 @@ def test_betaflight_flies_the_airframe_levels_holds_and_fails_safe(tmp_path):
     assert all(not row[1] for row in fs if row[0] > stopped_s + 0.05)
     assert not r["bridge"]["non_finite"] and r["bridge"]["bad_replies"] == 0
 
+
+
+@pytest.mark.skipif(not NAMESPACE, reason="needs root and unshare (the SITL's ports are fixed)")
+def test_a_session_through_betaflight_flies_an_episode_to_its_outcome(tmp_path):
+    """`gs run --fc betaflight-sitl`: the SITL configured and read back as a session process, the airframe's
+    physics in lockstep with it, the shipped pursuer's commands over the radio path; one episode flies to an
+    outcome of the task (not an abort), and the session folder holds Betaflight's figures."""
+    from netcatch.groundstation.analyse import OUTCOMES
+
+    out = tmp_path / "bf"
+    run = subprocess.run([sys.executable, "-m", "netcatch.cli", "gs", "run", "--fc", "betaflight-sitl",
+                          "--episodes", "1", "--no-render", "--out", str(out)], cwd=REPO, capture_output=True,
+                         text=True, timeout=300)
+    assert run.returncode == 0, run.stdout[-3000:] + run.stderr[-3000:]
+    s = json.loads((out / "summary.json").read_text())
+    print(s["episodes"], {k: v for k, v in s["betaflight"].items() if k != "bridge"}, s["betaflight"]["bridge"])
+    assert s["episodes"][0]["outcome"] in set(OUTCOMES) - {"aborted"}, s["episodes"]
+    bf = s["betaflight"]
+    assert 90 < bf["rc_rate_hz"] < 110 and bf["channels_out_of_range"] == 0 and bf["armed_frames"] > 50
+    assert not bf["bridge"]["non_finite"] and bf["bridge"]["steps"] > 5000
+    config = json.loads((out / "betaflight" / "config.json").read_text())
+    assert config["settings"]["rates_type"] == "ACTUAL"
+    throttle = json.loads((out / "betaflight" / "throttle_map.json").read_text())
+    assert throttle["hover_channel"] == bf["hover_channel"] and 1100 < throttle["hover_channel"] < 1900
+    assert "## Betaflight" in (out / "report.md").read_text()

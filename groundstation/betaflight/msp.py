@@ -107,6 +107,7 @@ class MspClient:
         self._parser = Parser()
         self._pending: list[Frame] = []
         self.timeout_s = timeout_s
+        self.acks = 0  # MSP_SET_RAW_RC frames Betaflight acknowledged
 
     def close(self) -> None:
         self._sock.close()
@@ -190,8 +191,18 @@ class MspClient:
         return calendar.timegm((year, month, day, hours, minutes, seconds)) + millis / 1000.0
 
     def set_raw_rc(self, payload: bytes) -> None:
-        """MSP_SET_RAW_RC with a payload from rc.raw_rc_payload (Betaflight acknowledges it with an empty reply)."""
-        self.request(MSP_SET_RAW_RC, payload)
+        """MSP_SET_RAW_RC with a payload from rc.raw_rc_payload, as a transmitter sends: without waiting for
+        Betaflight's acknowledgement (an empty reply, which arrives when its serial task next runs); the replies that
+        have come meanwhile are read and dropped."""
+        self._sock.sendall(encode(MSP_SET_RAW_RC, payload))
+        self._sock.setblocking(False)
+        try:
+            while data := self._sock.recv(4096):
+                self.acks += sum(f.command == MSP_SET_RAW_RC for f in self._parser.feed(data))
+        except BlockingIOError:
+            pass
+        finally:
+            self._sock.settimeout(self.timeout_s)
 
 
 @dataclasses.dataclass(frozen=True)

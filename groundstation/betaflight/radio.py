@@ -10,7 +10,8 @@ map is written to --throttle-map (JSON) and used for every command after.
 
 Arming is Betaflight's: the ARM switch (AUX) goes high with the throttle low when the flight computer enables its
 motors and stays high while it does; Betaflight's arming checks decide. The flight computer's kill or motors-off
-is the switch going low: Betaflight disarms.
+is the switch going low: Betaflight disarms. Its FAILSAFE_LAND (a request to the board, which Betaflight has no mode
+for) is flown from here: the board's land law on the mocap estimate, through Betaflight's rate loop.
 """
 
 from __future__ import annotations
@@ -22,10 +23,13 @@ import time
 import typing
 from pathlib import Path
 
+import numpy as np
+
 from netcatch import params as params_mod
 from netcatch.groundstation import process
 from netcatch.groundstation.betaflight import bridge, fc_config, msp, rc, sitl
 from netcatch.groundstation.supervisor_states import FC_ACTIVE, FC_FAILSAFE_LAND
+from netcatch.sim_c import bindings
 
 IDENTIFY_STEP_CHANNELS = 50  # Betaflight's throttle path bends at min_check (1050) and max_check (1900)
 IDENTIFY_SETTLE_S = 0.06
@@ -165,33 +169,70 @@ class RadioProcess(process.Process):
     def __init__(self, args: typing.Any) -> None:
         super().__init__(args.lcm_url)
         p = params_mod.load(args.params)
+        if args.wait_for:  # the SITL configured and read back (its CLI sessions hold the MSP port until then)
+            deadline = time.monotonic() + args.connect_timeout_s
+            while not Path(args.wait_for).exists():
+                if time.monotonic() > deadline:
+                    raise RadioError(f"{args.wait_for} did not appear in {args.connect_timeout_s:.0f} s")
+                time.sleep(0.1)
         self.status_port = connect(sitl.MSP_PORT, args.connect_timeout_s)
         self.radio_port = connect(fc_config.radio_port(p), args.connect_timeout_s)
         t0 = time.monotonic()
         self.throttle = identify_throttle(p, self.status_port, self.radio_port)
         self.identify_s = time.monotonic() - t0
+        self.hover_channel = self.throttle.hover_channel(p.sim.gravity_m_s2)
         if args.throttle_map:
             out = Path(args.throttle_map)
             tmp = out.with_name(f".{out.name}.{os.getpid()}")
             tmp.write_text(json.dumps({"channels": self.throttle.channels, "outputs": self.throttle.outputs,
-                                       "hover_channel": self.throttle.hover_channel(p.sim.gravity_m_s2),
-                                       "identify_s": round(self.identify_s, 2)}, indent=1))
+                                       "hover_channel": self.hover_channel, "identify_s": round(self.identify_s, 2)},
+                                      indent=1))
             tmp.replace(out)
         self.encoder = encoder(p, self.throttle)
         self.status = self.status_port.status()
-        self.frames = self.refused = self.send_errors = 0
-        self.arm_sent_utime = 0
-        self.detail = f"hover at throttle {self.throttle.hover_channel(p.sim.gravity_m_s2)}"
+        self.frames = self.refused = self.send_errors = self.land_frames = self.switch_cycles = 0
+        self.switch_low_until_s = 0.0
+        self.estimate: np.ndarray | None = None
+        self.detail = f"hover at throttle {self.hover_channel}"
         self.on("NC_POLICY_IO", self.on_command)
+        self.on("NC_ESTIMATE", self.on_estimate)
+
+    def on_estimate(self, msg: typing.Any) -> None:
+        if msg.valid:
+            state = np.zeros(17)
+            state[0:3], state[3:6], state[6:10] = msg.position_m, msg.velocity_m_s, msg.quaternion_wxyz
+            state[10:13] = msg.body_rate_rad_s
+            self.estimate = state
+
+    def arm_switch(self, want: bool) -> bool:
+        """The ARM switch as a pilot works it: high while armed or arming, low when not wanted, and low again for
+        SWITCH_LOW_S when Betaflight says it must be seen low first (ARM_SWITCH, NOT_DISARMED)."""
+        now = time.monotonic()
+        if not want or self.status.armed:
+            return want
+        if now < self.switch_low_until_s:
+            return False
+        if SWITCH_CYCLE_FLAGS & set(self.status.arming_disabled_by):
+            self.switch_low_until_s = now + SWITCH_LOW_S
+            self.switch_cycles += 1
+            return False
+        return True
 
     def on_command(self, msg: typing.Any) -> None:
-        arm = bool(msg.motors_enabled) and msg.mode in (FC_ACTIVE, FC_FAILSAFE_LAND)
+        want = bool(msg.motors_enabled) and msg.mode in (FC_ACTIVE, FC_FAILSAFE_LAND)
+        command = list(msg.command)
+        if msg.mode == FC_FAILSAFE_LAND and self.estimate is not None:
+            # The flight computer asks the board to land; Betaflight has no such mode, so the ground station flies
+            # the board's land law (sim_c/nc_land.h: level, sink at the land-mode rate) on the mocap estimate.
+            command = bindings.land_command(self.estimate).tolist()
+            self.land_frames += 1
+        switch = self.arm_switch(want)
         try:
-            channels = self.encoder.channels(list(msg.command), arm)
+            channels = self.encoder.channels(command, switch)
         except ValueError:
             self.refused += 1  # counted; no frame: a silence Betaflight's failsafe deals with
             return
-        if arm and not self.status.armed:
+        if switch and not self.status.armed:
             channels[2] = rc.CHANNEL_MIN  # Betaflight arms only at low throttle
         try:
             self.radio_port.set_raw_rc(rc.raw_rc_payload(channels))
@@ -202,9 +243,9 @@ class RadioProcess(process.Process):
         self.frames += 1
         frame = self.message("NC_RC_FRAME")
         frame.input_utime = msg.input_utime
-        frame.command = list(msg.command)
+        frame.command = command
         frame.channels = (channels + [rc.CHANNEL_MIN] * 8)[:8]
-        frame.arm_requested = arm
+        frame.arm_requested = switch
         frame.armed, frame.cycle_us = self.status.armed, min(self.status.cycle_us, 32767)
         frame.arming_disabled = sum(1 << msp.ARMING_DISABLE_FLAGS.index(f) for f in self.status.arming_disabled_by
                                     if f in msp.ARMING_DISABLE_FLAGS)
@@ -222,13 +263,16 @@ class RadioProcess(process.Process):
 
     def stats(self) -> dict[str, typing.Any]:
         return {"frames": self.frames, "refused_commands": self.refused, "send_errors": self.send_errors,
+                "land_frames": self.land_frames, "switch_cycles": self.switch_cycles,
+                "hover_channel": self.hover_channel,
                 "throttle_map": {"channels": self.throttle.channels, "outputs": self.throttle.outputs},
                 "identify_s": round(self.identify_s, 2)}
 
 
 def main(argv: list[str] | None = None) -> int:
     parser = process.base_parser(__doc__.splitlines()[0])
-    parser.add_argument("--connect-timeout-s", type=float, default=30.0)
+    parser.add_argument("--connect-timeout-s", type=float, default=60.0)
+    parser.add_argument("--wait-for", default=None, help="start once this file exists (the SITL's configuration)")
     parser.add_argument("--throttle-map", default=None, help="write the identified throttle map here (JSON)")
     args = parser.parse_args(argv)
     try:

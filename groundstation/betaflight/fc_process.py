@@ -1,0 +1,89 @@
+"""The flight controller of a `gs run --fc betaflight-sitl` session: Betaflight's SITL, configured from params.toml
+[betaflight] through its CLI and read back (fc_config.configure: a mismatch ends the session before anything
+flies), then kept running as this process's child, its output in WORKDIR/sitl.log and its read-back in
+WORKDIR/config.json. Its heartbeat says whether the SITL is alive; its exit line has the SITL's CPU time.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import typing
+from pathlib import Path
+
+from netcatch import params as params_mod
+from netcatch.groundstation import process
+from netcatch.groundstation.betaflight import fc_config, sitl
+
+
+def cpu_seconds(pid: int) -> float | None:
+    """User + system CPU time of a process (/proc/PID/stat), or None once it is gone."""
+    try:
+        fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+    except OSError:
+        return None
+    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+
+
+class BetaflightProcess(process.Process):
+    name = "betaflight"
+    tick_hz = 10.0
+
+    def __init__(self, args: typing.Any) -> None:
+        super().__init__(args.lcm_url)
+        p = params_mod.load(args.params)
+        workdir = Path(args.workdir)
+        workdir.mkdir(parents=True, exist_ok=True)
+        self.log = (workdir / "sitl.log").open("w")
+        result = fc_config.configure(workdir, p, stdout=self.log)
+        self.sitl: subprocess.Popen = result.pop("process")  # type: ignore[assignment]
+        tmp = workdir / f".config.json.{os.getpid()}"
+        tmp.write_text(json.dumps(result, indent=1))
+        tmp.replace(workdir / "config.json")
+        self.starts_discarded = result["starts_discarded"]
+        # A flight controller runs in real time: the SITL's threads at the session's priority, as the bridge's are
+        # (started before this process took it, the SITL would otherwise answer the bridge late under load).
+        priority = int(os.environ.get("NETCATCH_RT_PRIORITY", "0") or 0)
+        self.sitl_priority = 0
+        if priority > 0:
+            try:
+                for tid in os.listdir(f"/proc/{self.sitl.pid}/task"):
+                    os.sched_setscheduler(int(tid), os.SCHED_FIFO, os.sched_param(priority))
+                self.sitl_priority = priority
+            except OSError:
+                pass
+        self.cpu_s: float | None = 0.0
+        self.detail = f"Betaflight SITL pid {self.sitl.pid}, configured and read back"
+
+    def tick(self, now_s: float) -> None:
+        if self.sitl.poll() is not None:
+            self.health = process.HEALTH_FAILED
+            self.detail = f"the Betaflight SITL exited (status {self.sitl.returncode})"
+            return
+        self.cpu_s = cpu_seconds(self.sitl.pid) or self.cpu_s
+
+    def stats(self) -> dict[str, typing.Any]:
+        return {"sitl_pid": self.sitl.pid, "sitl_cpu_s": self.cpu_s, "starts_discarded": self.starts_discarded,
+                "sitl_priority": self.sitl_priority,
+                "sitl_exit": self.sitl.returncode}
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = process.base_parser(__doc__.splitlines()[0])
+    parser.add_argument("--workdir", required=True, help="the SITL's working directory (eeprom.bin, sitl.log)")
+    args = parser.parse_args(argv)
+    try:
+        proc = BetaflightProcess(args)
+    except (fc_config.ConfigError, sitl.SitlError, OSError) as exc:
+        print(f"betaflight: {exc}", flush=True)
+        return 1
+    try:
+        return proc.run()
+    finally:
+        sitl.stop(proc.sitl)
+        proc.log.close()
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
