@@ -115,8 +115,9 @@ def test_bridge_holds_reads_motor_packets_counts_bad_ones_and_flies(tmp_path, sa
     gravity = params_mod.load().sim.gravity_m_s2  # held at rest: gravity's reaction, up, is -z in FRD
     assert first[4:7] == pytest.approx([0.0, 0.0, -gravity]) and first[7:11] == [1.0, 0.0, 0.0, 0.0]
     assert np.allclose(np.diff(held["stamps"]), 0.025)  # keeps the SITL's clock rate at 1 (nc_bf_bridge.c)
-    assert r["after_bad"]["bad"] == r["stats"]["bad_replies"] >= 4 and \
-        r["after_bad"]["motors"] == pytest.approx([0.1, 0.2, 0.4, 0.3])
+    # (one of the last bad packets may still be queued when after_bad is read)
+    assert r["stats"]["bad_replies"] - 1 <= r["after_bad"]["bad"] <= r["stats"]["bad_replies"] and \
+        r["after_bad"]["bad"] >= 4 and r["after_bad"]["motors"] == pytest.approx([0.1, 0.2, 0.4, 0.3])
     assert r["silent_missed"] > 100
     assert r["full"]["z"] > 5.3 and r["full"]["vz"] > 2.0  # thrust to weight 7: it climbs
     assert r["none"]["vz"] < r["full"]["vz"] - 3.0 and max(r["none"]["motor_speed"]) < 100.0  # stopped, not idling
