@@ -245,6 +245,8 @@ class BetaflightParams:
                                          "flying the step on its previous outputs", positive=True)
     bridge_max_behind_s: float = _doc("a bridge wake-up later than this restarts its schedule (the airframe loses "
                                       "that time) instead of catching up", positive=True)
+    serial_update_rate_hz: int = _doc("Betaflight's serial task rate: it handles one MSP command per port per run, so "
+                                      "the radio's 100 Hz frames need more than its default 100", positive=True)
     radio_uart: int = _doc("the UART that takes the radio path's MSP (1 = UART1; the SITL serves UARTn on TCP "
                            "5760 + n)", positive=True)
 
@@ -445,6 +447,9 @@ def _check_betaflight(p: Params) -> None:
     if not b.bridge_reply_timeout_s < p.sim.dt_inner_s:
         raise ParamsError(f"'betaflight.bridge_reply_timeout_s' = {b.bridge_reply_timeout_s}: must be under one model "
                           f"step ('sim.dt_inner_s' = {p.sim.dt_inner_s})")
+    if not 100 <= b.serial_update_rate_hz <= 2000:
+        raise ParamsError(f"'betaflight.serial_update_rate_hz' = {b.serial_update_rate_hz}: Betaflight takes 100 to "
+                          "2000")
     if not 1 <= b.radio_uart <= 8:
         raise ParamsError(f"'betaflight.radio_uart' = {b.radio_uart}: UART1 to UART8")
     tenths = b.failsafe_delay_s * 10

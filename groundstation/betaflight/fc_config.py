@@ -47,7 +47,8 @@ def settings(p: params_mod.Params) -> dict[str, str]:
     b = p.betaflight
     out = {"rates_type": "ACTUAL", "thr_mid": "50", "thr_expo": "0", "deadband": "0", "yaw_deadband": "0",
            "small_angle": "180", "failsafe_delay": str(round(b.failsafe_delay_s * 10)),
-           "failsafe_procedure": "DROP" if b.failsafe_drop else "AUTO-LAND"}
+           "failsafe_procedure": "DROP" if b.failsafe_drop else "AUTO-LAND",
+           "serial_update_rate_hz": str(b.serial_update_rate_hz)}
     for axis, r in rates(p).items():
         out |= {f"{axis}_rc_rate": str(r.rc_rate), f"{axis}_srate": str(r.srate), f"{axis}_expo": "0",
                 f"{axis}_rate_limit": str(r.rate_limit_deg_s)}
