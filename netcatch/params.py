@@ -241,6 +241,8 @@ class BetaflightParams:
     pid_yaw: tuple[int, int, int, int] = _doc("yaw P, I, D, F")
     d_max_roll_pitch: tuple[int, int] = _doc("Betaflight's d_max_roll, d_max_pitch (D's ceiling on quick moves)",
                                              positive=True)
+    pidsum_limit: tuple[int, int] = _doc("Betaflight's pidsum_limit (roll, pitch) and pidsum_limit_yaw: the PID "
+                                         "output's ceiling, in thousandths of the motor range", positive=True)
     bridge_reply_timeout_s: float = _doc("the physics bridge waits this long for Betaflight's motor packet before "
                                          "flying the step on its previous outputs", positive=True)
     bridge_max_behind_s: float = _doc("a bridge wake-up later than this restarts its schedule (the airframe loses "
@@ -441,6 +443,8 @@ def _check_betaflight(p: Params) -> None:
         raise ParamsError(f"'betaflight.arm_range_us' = {[lo, hi]}: two values 900 <= lo < hi <= 2100 in steps of 25")
     if not 1 <= b.arm_aux_channel <= 14:
         raise ParamsError(f"'betaflight.arm_aux_channel' = {b.arm_aux_channel}: AUX1 to AUX14")
+    if any(not 100 <= v <= 1000 for v in b.pidsum_limit):
+        raise ParamsError(f"'betaflight.pidsum_limit' = {list(b.pidsum_limit)}: Betaflight takes 100 to 1000")
     for name in ("pid_roll", "pid_pitch", "pid_yaw", "d_max_roll_pitch"):
         if any(not 0 <= int(v) <= 250 or int(v) != v for v in getattr(b, name)):
             raise ParamsError(f"'betaflight.{name}' = {list(getattr(b, name))}: Betaflight takes integers 0 to 250")

@@ -53,7 +53,8 @@ def settings(p: params_mod.Params) -> dict[str, str]:
         out |= {f"{axis}_rc_rate": str(r.rc_rate), f"{axis}_srate": str(r.srate), f"{axis}_expo": "0",
                 f"{axis}_rate_limit": str(r.rate_limit_deg_s)}
         out |= {f"{term}_{axis}": str(value) for term, value in zip("pidf", getattr(b, f"pid_{axis}"), strict=True)}
-    out |= {"d_max_roll": str(b.d_max_roll_pitch[0]), "d_max_pitch": str(b.d_max_roll_pitch[1])}
+    out |= {"d_max_roll": str(b.d_max_roll_pitch[0]), "d_max_pitch": str(b.d_max_roll_pitch[1]),
+            "pidsum_limit": str(b.pidsum_limit[0]), "pidsum_limit_yaw": str(b.pidsum_limit[1])}
     return out
 
 

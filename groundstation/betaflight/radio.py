@@ -128,9 +128,11 @@ def identify_throttle(p: params_mod.Params, status_port: msp.MspClient, radio_po
     try:
         for throttle in range(rc.CHANNEL_MIN, rc.CHANNEL_MAX + 1, IDENTIFY_STEP_CHANNELS):
             # settled: Betaflight smooths its RC input, so the outputs are read until two reads 20 ms apart agree
-            values, previous, give_up = (), None, time.monotonic() + 1.0
+            # to a unit (its smoothing follows the frames' arrival, which jitters on a loaded machine)
+            values, previous, give_up = None, None, time.monotonic() + 2.0
             settle = time.monotonic() + IDENTIFY_SETTLE_S
-            while values != previous or time.monotonic() < settle:
+            while previous is None or max(abs(a - b) for a, b in zip(values, previous, strict=True)) > 1 or \
+                    time.monotonic() < settle:
                 for _ in range(2):
                     radio_port.set_raw_rc(rc.raw_rc_payload(frame(throttle, True)))
                     time.sleep(0.01)
