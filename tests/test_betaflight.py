@@ -58,6 +58,24 @@ def test_rate_curve_inversion_is_exact_on_every_channel_and_nearest_elsewhere(ra
         rates.channel_for(float("nan"))
 
 
+def test_rc_frames_are_byte_for_byte_yamspys():
+    """MSP_SET_RAW_RC as YAMSPy (an independent MSP implementation from PyPI) builds it, written to pyserial's
+    loopback port, against ours, for channels across the range."""
+    import serial
+    from yamspy import MSPy
+
+    board = MSPy(device="loop://", logfilename=None, loglevel="WARNING")
+    board.conn = serial.serial_for_url("loop://", timeout=0.2)
+    rng = np.random.default_rng(11)
+    for _ in range(50):
+        channels = rng.integers(rc.CHANNEL_MIN, rc.CHANNEL_MAX + 1, rng.integers(1, rc.MAX_CHANNELS + 1)).tolist()
+        payload = rc.raw_rc_payload(channels)
+        written = board.send_RAW_msg(MSPy.MSPCodes["MSP_SET_RAW_RC"], data=payload)
+        theirs = board.conn.read(written)
+        assert theirs == msp.encode(msp.MSP_SET_RAW_RC, payload), channels
+    board.conn.close()
+
+
 def test_an_out_of_range_channel_never_becomes_a_frame():
     assert rc.raw_rc_payload([1000, 1500, 2000, 1234]) == bytes.fromhex("e803dc05d007d204")
     for bad in ([999], [2001], [1500.0], [True], [np.int64(2001)], [], [1500] * 19):
