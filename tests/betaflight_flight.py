@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import json
 import math
+import os
 import sys
 import threading
 import time
@@ -81,6 +82,11 @@ def main() -> int:
     configured = fc_config.configure(workdir, p)
     proc = configured["process"]
     out["starts_discarded"] = configured["starts_discarded"]
+    # In real time, as in a session: the SITL's threads, this process and so the bridge's thread (started below)
+    # and the radio's, at SCHED_FIFO 20 when permitted (the test machine is loaded by other tests)
+    out["realtime"] = sitl.set_realtime(proc, 20)
+    if out["realtime"]:
+        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(20))
     try:
         with bridge.Bridge([0.0, 0.0, HOVER_Z_M, 0.0], p.betaflight.bridge_reply_timeout_s,
                            p.betaflight.bridge_max_behind_s) as b:

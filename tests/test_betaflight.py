@@ -224,6 +224,7 @@ def test_betaflight_flies_the_airframe_levels_holds_and_fails_safe(tmp_path):
     out = subprocess.run(["unshare", "-n", "sh", "-c", command], capture_output=True, text=True, timeout=180, cwd=REPO)
     assert out.returncode == 0, out.stdout[-3000:] + out.stderr[-3000:]
     r = json.loads(out.stdout.strip().splitlines()[-1])
+    (tmp_path / "flight.json").write_text(json.dumps(r))  # for a post-mortem of a failure
     print("betaflight:", {k: r[k] for k in ("throttle", "starts_discarded", "betaflight_clock_rate", "bridge")})
 
     # 1. Frames: Betaflight's own axes are roll right, nose down, counter-clockwise positive (its heading

@@ -45,14 +45,7 @@ class BetaflightProcess(process.Process):
         # A flight controller runs in real time: the SITL's threads at the session's priority, as the bridge's are
         # (started before this process took it, the SITL would otherwise answer the bridge late under load).
         priority = int(os.environ.get("NETCATCH_RT_PRIORITY", "0") or 0)
-        self.sitl_priority = 0
-        if priority > 0:
-            try:
-                for tid in os.listdir(f"/proc/{self.sitl.pid}/task"):
-                    os.sched_setscheduler(int(tid), os.SCHED_FIFO, os.sched_param(priority))
-                self.sitl_priority = priority
-            except OSError:
-                pass
+        self.sitl_priority = priority if priority > 0 and sitl.set_realtime(self.sitl, priority) else 0
         self.cpu_s: float | None = 0.0
         self.detail = f"Betaflight SITL pid {self.sitl.pid}, configured and read back"
 

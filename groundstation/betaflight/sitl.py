@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import subprocess
 import sys
 import time
@@ -95,6 +96,17 @@ def start_armable(workdir: Path, stdout: int | typing.IO | None = subprocess.DEV
             raise
         stop(proc)
     raise SitlError(f"the Betaflight SITL stayed in its boot grace in {attempts} starts")
+
+
+def set_realtime(proc: subprocess.Popen, priority: int) -> bool:
+    """Every thread of the running SITL at SCHED_FIFO `priority` (a flight controller runs in real time; on a loaded
+    machine an ordinary-priority SITL answers the bridge late). False where that is not permitted."""
+    try:
+        for tid in os.listdir(f"/proc/{proc.pid}/task"):
+            os.sched_setscheduler(int(tid), os.SCHED_FIFO, os.sched_param(priority))
+    except OSError:
+        return False
+    return True
 
 
 def stop(proc: subprocess.Popen) -> None:
