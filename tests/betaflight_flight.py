@@ -134,13 +134,13 @@ def main() -> int:
                     s = b.read().copy()
                     r.command = pilot(s, g, step)
                     trace.append([time.monotonic() - t_fly, phase, *s[:13].tolist(), *b.motor_output.tolist()])
-                    if step == (1.0, 0.0, 0.0):  # Betaflight's own motor report beside the bridge's packet
+                    if step in ((1.0, 0.0, 0.0), (0.0, 1.0, 0.0)):  # Betaflight's own motor report, the packet
                         reported = list(status.motors())
                         b.read()
                         motors.append([reported, b.motor_output.tolist()])
                     time.sleep(0.005)
             out["trace"] = trace
-            out["motors_while_rolling"] = motors
+            out["motors_while_stepping"] = motors
 
             clocks.append((time.monotonic(), status.clock_s()))
             r.sending = False  # the transmitter goes quiet

@@ -263,11 +263,20 @@ def test_betaflight_flies_the_airframe_levels_holds_and_fails_safe(tmp_path):
         others = [k for k in range(3) if k != axis]
         assert rates[axis] > 0.7 and np.abs(rates[others]).max() < 0.3, (axis, rates)
     # Betaflight's motor report (motors 1 rear right, 2 front right, 3 rear left, 4 front left) is the bridge's
-    # motor packet in our rotor order (front right, back left, back right, front left)
-    same = [np.allclose((np.array(bf) - 1000) / 1000, np.array(ours)[[2, 0, 1, 3]], atol=0.0015)
-            for bf, ours in r["motors_while_rolling"]]
-    rolling = [(bf[2] + bf[3]) - (bf[0] + bf[1]) for bf, _ in r["motors_while_rolling"]]
-    assert sum(same) >= len(same) // 2 and max(rolling) > 20, r["motors_while_rolling"]
+    # motor packet in our rotor order (front right, back left, back right, front left): read a moment apart, while
+    # the roll and pitch steps move the motors, their left-right and front-back differences agree in sign, and in
+    # steady moments their values agree.
+    samples = [(np.array(bf, float) - 1000) / 1000 for bf, _ in r["motors_while_stepping"]], \
+        [np.array(ours)[[2, 0, 1, 3]] for _, ours in r["motors_while_stepping"]]
+    agree = moved = 0
+    for bf, ours in zip(*samples, strict=True):
+        for a, b in (([2, 3], [0, 1]), ([0, 2], [1, 3])):  # left - right, rear - front (Betaflight's numbering)
+            d_bf, d_ours = bf[a].sum() - bf[b].sum(), ours[a].sum() - ours[b].sum()
+            if abs(d_bf) > 0.02 and abs(d_ours) > 0.02:
+                moved += 1
+                agree += np.sign(d_bf) == np.sign(d_ours)
+    same = sum(np.allclose(bf, ours, atol=0.0015) for bf, ours in zip(*samples, strict=True))
+    assert moved >= 5 and agree == moved and same >= 3, (moved, agree, same)
 
     # 4. The radio goes quiet: Betaflight idles its motors (stage 1 in DROP), then disarms them at its
     # failsafe_delay (stage 2), judged by the motors themselves.
