@@ -51,7 +51,6 @@ BUILD = REPO / "build"
 NAMESPACE_SETUP = "ip link set lo up && ip route add 224.0.0.0/4 dev lo"
 FIRMWARE_PORT = 29536
 DEFAULT_OUT = "runs/gs/latest"
-CLOCK_TICKS = os.sysconf("SC_CLK_TCK")
 
 
 class SessionError(RuntimeError):
@@ -233,14 +232,6 @@ def firmware_command(args: argparse.Namespace, paths: dict[str, Path], out: Path
         return qemu_link_command(paths["firmware_m4f"], args.firmware_port)
     return [str(paths["firmware"]), "--port", str(args.firmware_port),
             "--stats-file", str(out / "processes" / "firmware_stats.json")]
-
-
-def cpu_seconds(pid: int) -> float | None:
-    try:
-        fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
-    except OSError:
-        return None
-    return (int(fields[11]) + int(fields[12])) / CLOCK_TICKS  # utime + stime
 
 
 FAULTS = {"mocap-dropout": ("mocap", signal.SIGUSR2), "link-drop": ("fc_link", signal.SIGUSR2),
@@ -485,7 +476,7 @@ def run_processes(args: argparse.Namespace, commands: list[tuple[str, list[str]]
             failure += "; the supervisor did not finish after the stop request"
             break
         for n, pr in procs.items():
-            cpu[n] = cpu_seconds(pr.pid) or cpu.get(n)
+            cpu[n] = machine.process_cpu_seconds(pr.pid) or cpu.get(n)
         if time.monotonic() - last_memory > 1.0:  # memory over the session (a soak must not grow)
             last_memory = time.monotonic()
             for n, pr in procs.items():
@@ -503,7 +494,7 @@ def run_processes(args: argparse.Namespace, commands: list[tuple[str, list[str]]
     # process group, so that nothing a process started outlives it.
     for name in reversed([n for n, _ in commands]):
         pr = procs[name]
-        cpu[name] = cpu_seconds(pr.pid) or cpu.get(name)
+        cpu[name] = machine.process_cpu_seconds(pr.pid) or cpu.get(name)
         if pr.poll() is None:
             if name == "logger":  # after the others' last messages; SIGINT: lcm-logger flushes and exits 0
                 time.sleep(0.3)

@@ -14,16 +14,15 @@ import json
 import math
 import os
 import sys
-import threading
 import time
 from pathlib import Path
 
 import numpy as np
 
 from netcatch import params as params_mod
-from netcatch.groundstation.betaflight import bridge, fc_config, msp, radio, rc, sitl
+from netcatch.groundstation.betaflight import bridge, fc_config, radio, sitl, step_response
 
-HOVER_Z_M = 2.0
+HOVER_Z_M = step_response.HOVER_Z_M
 
 
 def held_state(roll_deg: float = 0.0, nose_down_deg: float = 0.0, ccw_deg: float = 0.0,
@@ -39,39 +38,11 @@ def held_state(roll_deg: float = 0.0, nose_down_deg: float = 0.0, ccw_deg: float
 
 
 def pilot(state: np.ndarray, gravity: float, step: tuple[float, float, float] | None) -> list[float]:
-    """Collective thrust holding 2 m and body rates levelling the vehicle (a step replaces them on its axis)."""
-    z, vz = state[2], state[5]
-    w, x, y, zq = state[6:10]
-    thrust = gravity + 6.0 * (HOVER_Z_M - z) - 4.0 * vz
-    # the body's tilt: the world's up in the body frame, (R^T e_z)_x,y, turned into roll/pitch rates that level it
-    up_x, up_y = 2 * (x * zq - w * y), 2 * (y * zq + w * x)
-    rates = [-8.0 * up_y, 8.0 * up_x, 0.0]
+    """step_response's pilot (hold 2 m, level the vehicle); a step replaces its rate on the step's axis."""
+    command = step_response.level_and_hold(state, gravity)
     if step is not None:
-        rates = [s if s else r for s, r in zip(step, rates, strict=True)]
-    return [thrust, *rates]
-
-
-class Radio:
-    """The radio thread: a frame every 10 ms from `command` while `sending`."""
-
-    def __init__(self, port: msp.MspClient, enc: rc.Encoder) -> None:
-        self.port, self.enc = port, enc
-        self.command, self.arm, self.armed, self.sending, self.alive = [9.81, 0.0, 0.0, 0.0], False, False, True, True
-        self.last_sent_s = 0.0
-        self.thread = threading.Thread(target=self.run, daemon=True)
-        self.thread.start()
-
-    def run(self) -> None:
-        due = time.monotonic()
-        while self.alive:
-            if self.sending:
-                channels = self.enc.channels(self.command, self.arm)
-                if self.arm and not self.armed:
-                    channels[2] = rc.CHANNEL_MIN
-                self.port.set_raw_rc(rc.raw_rc_payload(channels))
-                self.last_sent_s = time.monotonic()
-            due += 0.01
-            time.sleep(max(0.0, due - time.monotonic()))
+        command[1:] = [s if s else r for s, r in zip(step, command[1:], strict=True)]
+    return command
 
 
 def main() -> int:
@@ -116,9 +87,9 @@ def main() -> int:
                                "hover_channel": throttle.hover_channel(g), "identify_s": time.monotonic() - t0}
 
             clocks.append((time.monotonic(), status.clock_s()))
-            r = Radio(radio_port, radio.encoder(p, throttle))
+            r = radio.Transmitter(radio_port, radio.encoder(p, throttle))
             try:
-                radio.arm(status, lambda on: setattr(r, "arm", on))
+                radio.arm(status, lambda on: setattr(r, "switch", on))
                 r.armed = True
             except radio.RadioError as exc:
                 out["arm_error"] = str(exc)

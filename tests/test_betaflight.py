@@ -264,8 +264,9 @@ def test_betaflight_flies_the_airframe_levels_holds_and_fails_safe(tmp_path):
         assert rates[axis] > 0.7 and np.abs(rates[others]).max() < 0.3, (axis, rates)
     # Betaflight's motor report (motors 1 rear right, 2 front right, 3 rear left, 4 front left) is the bridge's
     # motor packet in our rotor order (front right, back left, back right, front left): read a moment apart, while
-    # the roll and pitch steps move the motors, their left-right and front-back differences agree in sign, and in
-    # steady moments their values agree.
+    # the roll and pitch steps move the motors, their left-right and front-back differences agree in sign (but where
+    # the motors reverse between the two reads: a wrong order would disagree nearly always), and in steady moments
+    # their values agree.
     samples = [(np.array(bf, float) - 1000) / 1000 for bf, _ in r["motors_while_stepping"]], \
         [np.array(ours)[[2, 0, 1, 3]] for _, ours in r["motors_while_stepping"]]
     agree = moved = 0
@@ -276,7 +277,7 @@ def test_betaflight_flies_the_airframe_levels_holds_and_fails_safe(tmp_path):
                 moved += 1
                 agree += np.sign(d_bf) == np.sign(d_ours)
     same = sum(np.allclose(bf, ours, atol=0.0015) for bf, ours in zip(*samples, strict=True))
-    assert moved >= 5 and agree == moved and same >= 3, (moved, agree, same)
+    assert moved >= 5 and agree >= 0.8 * moved and same >= 3, (moved, agree, same)
 
     # 4. The radio goes quiet: Betaflight idles its motors (stage 1 in DROP), then disarms them at its
     # failsafe_delay (stage 2), judged by the motors themselves.

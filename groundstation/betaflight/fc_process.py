@@ -12,18 +12,10 @@ import subprocess
 import typing
 from pathlib import Path
 
+from netcatch import machine
 from netcatch import params as params_mod
 from netcatch.groundstation import process
 from netcatch.groundstation.betaflight import fc_config, sitl
-
-
-def cpu_seconds(pid: int) -> float | None:
-    """User + system CPU time of a process (/proc/PID/stat), or None once it is gone."""
-    try:
-        fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
-    except OSError:
-        return None
-    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
 
 
 class BetaflightProcess(process.Process):
@@ -54,7 +46,7 @@ class BetaflightProcess(process.Process):
             self.health = process.HEALTH_FAILED
             self.detail = f"the Betaflight SITL exited (status {self.sitl.returncode})"
             return
-        self.cpu_s = cpu_seconds(self.sitl.pid) or self.cpu_s
+        self.cpu_s = machine.process_cpu_seconds(self.sitl.pid) or self.cpu_s
 
     def stats(self) -> dict[str, typing.Any]:
         return {"sitl_pid": self.sitl.pid, "sitl_cpu_s": self.cpu_s, "starts_discarded": self.starts_discarded,

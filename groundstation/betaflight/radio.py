@@ -157,6 +157,30 @@ def identify_throttle(p: params_mod.Params, status_port: msp.MspClient, radio_po
                           thrust_coeff_n_per_rad_s2=p.vehicle.thrust_coeff_n_per_rad_s2, mass_kg=p.vehicle.mass_kg)
 
 
+class Transmitter:
+    """The radio path outside a session (step responses, tests): a thread sending `command` as an RC frame every
+    10 ms while `sending`, the ARM switch as `switch`, the throttle low while the switch is high and Betaflight not
+    yet `armed` (it arms only at low throttle)."""
+
+    def __init__(self, port: msp.MspClient, enc: rc.Encoder) -> None:
+        self.port, self.enc = port, enc
+        self.command, self.switch, self.armed = [9.81, 0.0, 0.0, 0.0], False, False
+        self.sending, self.alive, self.last_sent_s = True, True, 0.0
+        threading.Thread(target=self.run, daemon=True).start()
+
+    def run(self) -> None:
+        due = time.monotonic()
+        while self.alive:
+            if self.sending:
+                channels = self.enc.channels(self.command, self.switch)
+                if self.switch and not self.armed:
+                    channels[2] = rc.CHANNEL_MIN
+                self.port.set_raw_rc(rc.raw_rc_payload(channels))
+                self.last_sent_s = time.monotonic()
+            due += 0.01
+            time.sleep(max(0.0, due - time.monotonic()))
+
+
 def encoder(p: params_mod.Params, throttle: rc.ThrottleMap) -> rc.Encoder:
     r = fc_config.rates(p)
     b = p.betaflight

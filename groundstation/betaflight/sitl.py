@@ -77,8 +77,8 @@ def start_armable(workdir: Path, stdout: int | typing.IO | None = subprocess.DEV
 
     Betaflight 4.6 ends its boot grace only once DShot commands could be sent, which it judges from the time its
     motors were enabled, and takes a time of 0 for "never" (drivers/dshot_command.c dshotStreamingCommandsAreEnabled):
-    a SITL that enabled its motors in the first millisecond of its clock stays in boot grace for ever (seen in 1 of
-    6 starts here, its clock running as it should). Such a start is stopped and started again."""
+    a SITL that enabled its motors in the first millisecond of its clock stays in boot grace for ever (seen in 2 of
+    11 starts in a row here, its clock running as it should). Such a start is stopped and started again."""
     for attempt in range(attempts):
         proc = start(workdir, stdout=stdout, timeout_s=timeout_s)
         try:

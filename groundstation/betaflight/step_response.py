@@ -21,14 +21,13 @@ import shlex
 import subprocess
 import sys
 import tempfile
-import threading
 import time
 from pathlib import Path
 
 import numpy as np
 
 from netcatch import params as params_mod
-from netcatch.groundstation.betaflight import bridge, fc_config, msp, radio, rc, sitl
+from netcatch.groundstation.betaflight import bridge, fc_config, radio, sitl
 from netcatch.sim_c import bindings
 
 HOVER_Z_M = 2.0
@@ -57,25 +56,6 @@ def figures(t_s: np.ndarray, value: np.ndarray, start: float, target: float) -> 
             "end": round(float(value[-5:].mean()), 3)}
 
 
-class Sender:
-    """RC frames every 10 ms from `command` (the radio path, as in a session)."""
-
-    def __init__(self, port: msp.MspClient, enc: rc.Encoder) -> None:
-        self.port, self.enc = port, enc
-        self.command, self.switch, self.armed, self.alive = [9.81, 0.0, 0.0, 0.0], False, False, True
-        threading.Thread(target=self.run, daemon=True).start()
-
-    def run(self) -> None:
-        due = time.monotonic()
-        while self.alive:
-            channels = self.enc.channels(self.command, self.switch)
-            if self.switch and not self.armed:
-                channels[2] = rc.CHANNEL_MIN
-            self.port.set_raw_rc(rc.raw_rc_payload(channels))
-            due += 0.01
-            time.sleep(max(0.0, due - time.monotonic()))
-
-
 def betaflight_steps(p: params_mod.Params, workdir: Path, amplitude: float, step_s: float,
                      repeats: int) -> dict[str, dict]:
     g = p.sim.gravity_m_s2
@@ -87,7 +67,7 @@ def betaflight_steps(p: params_mod.Params, workdir: Path, amplitude: float, step
             b.start()
             status = radio.connect(sitl.MSP_PORT, 10.0)
             port = radio.connect(fc_config.radio_port(p), 10.0)
-            s = Sender(port, radio.encoder(p, radio.identify_throttle(p, status, port)))
+            s = radio.Transmitter(port, radio.encoder(p, radio.identify_throttle(p, status, port)))
             radio.arm(status, lambda on: setattr(s, "switch", on))
             s.armed = True
             b.fly()
