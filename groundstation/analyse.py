@@ -526,6 +526,10 @@ def betaflight_figures(log: dict[str, list[tuple[int, typing.Any]]],
     bridge = final.get("vehicle", {}).get("betaflight_bridge")
     if bridge:
         out["bridge"] = bridge
+    flights = final.get("vehicle", {}).get("betaflight_bridge_episodes")
+    if flights:
+        out["bridge_episodes"] = [{**f, "late_share": round(f["late_steps"] / max(1, f["steps"]), 4)}
+                                  for f in flights]
     sitl = final.get("betaflight", {})
     wall = states.get("betaflight", {}).get("wall_s")
     if sitl.get("sitl_cpu_s") is not None and wall:
@@ -566,6 +570,13 @@ def analyse_session(out: Path, params: params_mod.Params, arena: str | None, ren
                                            0.5 * params.arena(arena).size_xy_m)
     summary["deaths"] = (processes or {}).get("deaths", [])
     summary["betaflight"] = betaflight_figures(log, processes)
+    if summary["betaflight"] is not None:  # beside it, our model with its rate loop fitted to Betaflight's
+        summary["rmse_airframe_betaflight"] = airframe_rmse(params.airframe("betaflight"), log)
+        late = {f["episode"]: f for f in summary["betaflight"].get("bridge_episodes", [])}
+        for e in summary["episodes"]:  # how late the bridge ran while each episode flew, beside its outcome
+            if e["episode"] in late:
+                e["bridge_late_share"] = late[e["episode"]]["late_share"]
+                e["bridge_late_wakeups_5ms"] = late[e["episode"]]["late_wakeups_5ms"]
     events = [{"utime": ev.utime, "episode": ev.episode, "kind": ev.kind, "detail": ev.detail[:200]}
               for _, ev in log.get("NC_SUPERVISOR_EVENT", []) if ev.kind not in ("reset",)]
     summary["events"] = events
@@ -679,13 +690,17 @@ def report(s: dict[str, typing.Any]) -> str:
                          f"{f['start_tilt_deg']} | {f['level_after_s']} | {f['max_tilt_after_0_5_s_deg']} | "
                          f"{f.get('touchdown_vertical_m_s', 'none')} | {f.get('drift_m', '-')} | "
                          f"{f.get('left_arena', '-')} | {f['motors_off_in_air']} | {f['ok']} |")
-    r = s["rmse"]
+    r, fitted = s["rmse"], s.get("rmse_airframe_betaflight") or {}
     if r.get("samples"):
         lines += ["", "## Next-state RMSE of the airframe against the nominal model (10 ms)", "",
-                  f"{r['samples']} samples. Paper (real flights) in the last column.", "",
-                  "| quantity | this session | paper |", "|---|---:|---:|"]
+                  f"{r['samples']} samples. Paper (real flights) in the last column."
+                  + (" Through Betaflight also against our model with its rate loop fitted to Betaflight's "
+                     "(params.toml [airframe_betaflight])." if fitted.get("samples") else ""), "",
+                  "| quantity | this session | " + ("fitted rate loop | " if fitted.get("samples") else "")
+                  + "paper |", "|---|---:|---:|" + ("---:|" if fitted.get("samples") else "")]
         for key, paper in r["paper"].items():
-            lines.append(f"| {key} | {r[key]:.2e} | {paper} |")
+            lines.append(f"| {key} | {r[key]:.2e} | " + (f"{fitted[key]:.2e} | " if fitted.get("samples") else "")
+                         + f"{paper} |")
     if s["images"]:
         combined = [img for img in s["images"] if Path(img).stem.count("_") == 1]  # episode_NNN.png
         lines += ["", "## Trajectories (perspective, top, side)", ""] + [f"![{img}]({img})" for img in combined]
@@ -744,6 +759,10 @@ def main(argv: list[str] | None = None) -> int:
     if r.get("samples"):
         print("next-state RMSE (paper's real flights in brackets): " + ", ".join(
             f"{k} {r[k]:.2e} ({v})" for k, v in r["paper"].items()))
+    fitted = summary.get("rmse_airframe_betaflight") or {}
+    if fitted.get("samples"):
+        print("  with the rate loop fitted to Betaflight's: " + ", ".join(
+            f"{k} {fitted[k]:.2e}" for k in r["paper"]))
     print(f"wrote {out / 'summary.json'} and {out / 'report.md'}")
     return 0
 

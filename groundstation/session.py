@@ -129,6 +129,8 @@ def process_commands(args: argparse.Namespace, paths: dict[str, Path], out: Path
     vehicle = python_module("vehicle") + common
     if args.randomise_airframe is not None:
         vehicle += ["--randomise-airframe", str(args.randomise_airframe)]
+    if args.airframe != "nominal":
+        vehicle += ["--airframe", args.airframe]
     mocap = python_module("mocap") + common + ["--seed", str(args.seed), "--dropout-s", str(args.mocap_dropout_s)]
     supervisor = python_module("supervisor") + common + ["--episodes", str(args.episodes), "--arena", args.arena,
                                                          "--spawns", str(out / "spawns.json")]
@@ -598,7 +600,7 @@ def parser() -> argparse.ArgumentParser:
     ap.add_argument("--episodes", type=int, default=3, help="episodes to fly (default: %(default)s)")
     ap.add_argument("--arena", default="small", choices=("small", "large"))
     ap.add_argument("--target", default="host", choices=("host", "qemu"), help="firmware build (default: host)")
-    ap.add_argument("--fc", default="model", choices=("model", "betaflight-sitl"),
+    ap.add_argument("--fc", default="model", metavar="{model,betaflight-sitl}",
                     help="the airframe's board: our model's rate autopilot (default) or Betaflight's SITL, flown over "
                          "the radio path (groundstation/betaflight/README.md)")
     ap.add_argument("--variant", default="float", choices=("float", "int8"),
@@ -611,6 +613,9 @@ def parser() -> argparse.ArgumentParser:
     ap.add_argument("--seed", type=int, default=0, help="spawn and mocap-noise seed (default: 0)")
     ap.add_argument("--randomise-airframe", type=int, default=None, metavar="SEED",
                     help="fly a randomised airframe (model mismatch for the RMSE analysis)")
+    ap.add_argument("--airframe", choices=params_mod.AIRFRAMES, default="nominal",
+                    help="with --fc model: our rate loop as params.toml has it (nominal, the default) or fitted to "
+                         "Betaflight's ([airframe_betaflight]: the simulation beside a Betaflight session)")
     ap.add_argument("--params", default=None, help="parameter file (default: params.toml)")
     ap.add_argument("--host-network", action="store_true", help="use the machine's network, not a namespace")
     ap.add_argument("--mocap", default="sim", help="mocap source: sim (default), natnet (a NatNet stand-in fed by "
@@ -641,6 +646,19 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     if not args.progress_s > 0:
         print("netcatch gs run: --progress-s must be a positive number of seconds", file=sys.stderr)
+        return 2
+    if args.fc.startswith("betaflight:"):
+        print(f"netcatch gs run: --fc {args.fc}: a board on a serial device flies a real airframe, and a session "
+              "still judges its episodes and measures them on the simulated airframe's state; configure and fly the "
+              "board with `python -m netcatch.groundstation.betaflight.fc_config --board DEVICE` and the radio "
+              "process's --board (groundstation/README.md, \"In a lab\")", file=sys.stderr)
+        return 2
+    if args.fc not in ("model", "betaflight-sitl"):
+        print(f"netcatch gs run: --fc {args.fc!r}: expected model or betaflight-sitl", file=sys.stderr)
+        return 2
+    if args.airframe != "nominal" and args.fc != "model":
+        print("netcatch gs run: --airframe is our model's rate loop (--fc model); through Betaflight its own flies",
+              file=sys.stderr)
         return 2
     partial: Path | None = None
     try:

@@ -61,7 +61,10 @@ class VehicleProcess(process.Process):
             raise ValueError(f"groundstation.mocap_rate_hz {self.tick_hz} is not a whole number of "
                              f"{p.sim.dt_inner_s} s model steps")
         self.plant = None if args.randomise_airframe is None else randomised_plant(p, args.randomise_airframe)
-        self.vehicle = bindings.Vehicle([0.0, 0.0, 1.0, 0.0], plant=self.plant)
+        flown = p.airframe(args.airframe)
+        if args.airframe != "nominal":  # our rate loop as fitted to another board's (params.toml [airframe_*])
+            self.plant = {**(self.plant or {}), "rate_gain": list(flown.autopilot.rate_gain_1_s)}
+        self.vehicle = bindings.Vehicle([0.0, 0.0, 1.0, 0.0], plant=self.plant, delay_steps=flown.command_delay_steps)
         self.bridge: bf_bridge.Bridge | None = None
         if args.fc == "betaflight-sitl":
             # Not before the SITL is configured and started for good: a SITL that gets state packets while it
@@ -75,6 +78,8 @@ class VehicleProcess(process.Process):
             self.bridge = bf_bridge.Bridge([0.0, 0.0, 1.0, 0.0], b.bridge_reply_timeout_s, b.bridge_max_behind_s,
                                            plant=None if self.plant is None else bindings.plant_values(self.plant))
             self.bridge.start()
+        self.flight_bridge_start: dict[str, int] | None = None
+        self.bridge_episodes: list[dict[str, int]] = []  # the bridge's figures over each episode's flight
         self.hover = p.sim.gravity_m_s2
         self.command = np.array([self.hover, 0.0, 0.0, 0.0])
         self.command_input_utime = self.command_received_utime = 0
@@ -110,12 +115,14 @@ class VehicleProcess(process.Process):
             self.pinned = False
             if self.bridge is not None:
                 self.bridge.fly()
+                self.flight_bridge_start = self.bridge_counts(self.bridge)
             self.last_command_s = time.monotonic()  # RX loss counts from the start of the flight
             self.detail = f"episode {self.episode}: flying"
         elif not self.pinned and msg.state not in FLYING_STATES:
             self.pinned = True
             if self.bridge is not None:
                 self.bridge.hold()
+                self.end_bridge_flight(self.bridge)
             self.detail = f"episode {self.episode}: ended, holding"
 
     def on_command(self, msg: typing.Any) -> None:
@@ -140,14 +147,33 @@ class VehicleProcess(process.Process):
         self.land_entries += mode == BOARD_LAND
         self.detail = f"episode {self.episode}: board {('rate', 'land', 'motors off')[mode]} ({reason})"
 
+    @staticmethod
+    def bridge_counts(bridge: bf_bridge.Bridge) -> dict[str, int]:
+        bridge.read()
+        st = bridge.stats
+        return {"steps": st.steps, "late_steps": st.late_steps, "missed_replies": st.missed_replies,
+                "late_wakeups_5ms": st.late_bins[len(bf_bridge.LATE_BIN_EDGES_MS) - 1]
+                + st.late_bins[len(bf_bridge.LATE_BIN_EDGES_MS)]}  # wake-ups 5 ms late or more
+
+    def end_bridge_flight(self, bridge: bf_bridge.Bridge) -> None:
+        """The bridge's figures over the flight that ends (the share of late steps per episode, beside its
+        outcome in the analysis)."""
+        if self.flight_bridge_start is None:
+            return
+        now = self.bridge_counts(bridge)
+        self.bridge_episodes.append({"episode": self.episode,
+                                     **{k: now[k] - self.flight_bridge_start[k] for k in now}})
+        self.flight_bridge_start = None
+
     def tick_betaflight(self, bridge: bf_bridge.Bridge) -> None:
         """Betaflight flies the airframe in the bridge's thread: here its state is read, and held on the floor."""
-        state = bridge.read()
+        state = bridge.read().copy()  # (bridge_counts reads it again, into the same array)
         if bridge.stats.non_finite and not self.failed:
             self.failed, self.health = True, process.HEALTH_FAILED
             self.detail = f"episode {self.episode}: the model state became non-finite"
         elif not self.pinned and state[2] < 0.0:
             bridge.hold()
+            self.end_bridge_flight(bridge)
             self.pinned = True
             self.detail = f"episode {self.episode}: on the ground"
         self.vehicle.load(state)
@@ -193,6 +219,7 @@ class VehicleProcess(process.Process):
         if self.bridge is not None:
             self.bridge.read()
             out["betaflight_bridge"] = self.bridge.stats.as_dict()
+            out["betaflight_bridge_episodes"] = self.bridge_episodes
             self.bridge.close()
         return out
 
@@ -203,6 +230,8 @@ def main(argv: list[str] | None = None) -> int:
                         help="the board: our model's rate autopilot (default) or Betaflight's SITL")
     parser.add_argument("--wait-for", default=None, help="with --fc betaflight-sitl: start the bridge once this file "
                                                          "exists (the SITL's configuration)")
+    parser.add_argument("--airframe", choices=params_mod.AIRFRAMES, default="nominal",
+                        help="our model's rate loop: params.toml's (nominal) or one fitted to a board's")
     parser.add_argument("--randomise-airframe", type=int, default=None, metavar="SEED",
                         help="fly a plant drawn from the randomisation ranges with this seed")
     return process.main_of(VehicleProcess, parser, argv)

@@ -25,6 +25,7 @@ DEFAULT_PARAMS_PATH = REPO_ROOT / "params.toml"
 PARAMS_ENV_VAR = "NETCATCH_PARAMS"
 
 ARENAS = ("small", "large")
+AIRFRAMES = ("nominal", "betaflight")  # nominal: [autopilot] and [delay] as they are; others: [airframe_<name>]
 Vec3 = tuple[float, float, float]
 IntVec3 = tuple[int, int, int]
 Range = tuple[float, float]
@@ -254,6 +255,12 @@ class BetaflightParams:
 
 
 @dataclass(frozen=True)
+class FittedAirframeParams:
+    rate_gain_1_s: Vec3 = _doc("K_w of our rate loop fitted to this board's rate-step responses", positive=True)
+    command_delay_s: float = _doc("the command delay fitted with it (the board's radio path and filters)")
+
+
+@dataclass(frozen=True)
 class Params:
     sim: SimParams
     vehicle: VehicleParams
@@ -272,6 +279,18 @@ class Params:
     flight_controller: FlightControllerParams
     groundstation: GroundstationParams
     betaflight: BetaflightParams
+    airframe_betaflight: FittedAirframeParams
+
+    def airframe(self, name: str) -> Params:
+        """These parameters with the rate loop of the named airframe (AIRFRAMES): "nominal" is [autopilot] and
+        [delay] as they are; "betaflight" our model's rate gains and command delay fitted to Betaflight's."""
+        if name not in AIRFRAMES:
+            raise ValueError(f"unknown airframe {name!r}; expected one of {AIRFRAMES}")
+        if name == "nominal":
+            return self
+        fitted: FittedAirframeParams = getattr(self, f"airframe_{name}")
+        return self.replace(autopilot__rate_gain_1_s=fitted.rate_gain_1_s,
+                            delay__command_delay_s=fitted.command_delay_s)
 
     def arena(self, name: str) -> ArenaParams:
         """The named arena configuration: "small" or "large"."""
@@ -472,6 +491,9 @@ def _check_consistency(p: Params) -> None:
         raise ParamsError("'action.thrust_mass_normalised_min_m_s2' must be below the max")
     if p.delay.command_delay_s > p.delay.max_command_delay_s:
         raise ParamsError("'delay.command_delay_s' exceeds 'delay.max_command_delay_s'")
+    for name in AIRFRAMES[1:]:
+        if getattr(p, f"airframe_{name}").command_delay_s > p.delay.max_command_delay_s:
+            raise ParamsError(f"'airframe_{name}.command_delay_s' exceeds 'delay.max_command_delay_s'")
     if p.randomisation.command_delay_range_s[1] > p.delay.max_command_delay_s:
         raise ParamsError("'randomisation.command_delay_range_s' exceeds 'delay.max_command_delay_s'")
     # Physical sanity: values no quadrotor (or no lab) has are refused, with the bound and why. The bounds are wide

@@ -55,6 +55,8 @@ def load(float32: bool = False) -> ctypes.CDLL:
     lib.nc_sim_vehicle_bytes.restype = ctypes.c_int
     lib.nc_sim_vehicle_reset.argtypes = [ctypes.c_void_p, double_p, ctypes.c_int, double_p]
     lib.nc_sim_vehicle_reset.restype = ctypes.c_int
+    lib.nc_sim_nominal_plant.argtypes = [double_p]
+    lib.nc_sim_nominal_plant.restype = None
     lib.nc_sim_vehicle_step.argtypes = [ctypes.c_void_p, double_p, ctypes.c_int, double_p]
     lib.nc_sim_vehicle_step.restype = ctypes.c_int
     lib.nc_sim_vehicle_load.argtypes = [ctypes.c_void_p, double_p]
@@ -72,12 +74,28 @@ def params_fingerprint(float32: bool = False) -> str:
     return load(float32).nc_sim_params_fingerprint().decode()
 
 
+PLANT_SIZE = 9
+
+
+def nominal_plant() -> dict[str, typing.Any]:
+    """The nominal airframe as the C simulator holds it (keys of `plant_values`)."""
+    out = np.zeros(PLANT_SIZE)
+    load().nc_sim_nominal_plant(out.ctypes.data_as(ctypes.POINTER(ctypes.c_double)))
+    return {"thrust_coeff": out[0], "drag": out[1:4].tolist(), "mass": out[4], "motor_time_constant": out[5],
+            "rate_gain": out[6:9].tolist()}
+
+
 def plant_values(plant: dict[str, typing.Any] | None) -> np.ndarray | None:
-    """A plant (keys thrust_coeff, drag (3), mass, motor_time_constant) as the C API's 6 values."""
+    """A plant (keys thrust_coeff, drag (3), mass, motor_time_constant, rate_gain (3): the board's rate loop; a key
+    left out is the nominal airframe's) as the C API's PLANT_SIZE values."""
     if plant is None:
         return None
-    return np.ascontiguousarray([plant["thrust_coeff"], *plant["drag"], plant["mass"], plant["motor_time_constant"]],
-                                np.float64)
+    unknown = set(plant) - {"thrust_coeff", "drag", "mass", "motor_time_constant", "rate_gain"}
+    if unknown:
+        raise SimError(f"unknown plant keys {sorted(unknown)}")
+    full = {**nominal_plant(), **plant}
+    return np.ascontiguousarray([full["thrust_coeff"], *full["drag"], full["mass"], full["motor_time_constant"],
+                                 *full["rate_gain"]], np.float64)
 
 
 class Vehicle:
@@ -151,8 +169,7 @@ def judge(large_arena: bool, before: np.ndarray, after: np.ndarray, step_count: 
 def rollout(init: np.ndarray, commands: np.ndarray, delay_steps: int | None = None, float32: bool = False,
             inner_steps: int = 10, plant: dict[str, typing.Any] | None = None) -> tuple[np.ndarray, int]:
     """(states (n + 1, 17): initial then after each command held for `inner_steps` 1 ms steps (10: one
-    environment step); status 0 or NON_FINITE). `plant` overrides the nominal plant: keys thrust_coeff,
-    drag (3), mass, motor_time_constant."""
+    environment step); status 0 or NON_FINITE). `plant` overrides the nominal plant (keys of `plant_values`)."""
     lib = load(float32)
     init = np.ascontiguousarray(init, np.float64).reshape(STATE_SIZE)
     commands = np.ascontiguousarray(commands, np.float64).reshape(-1, 4)

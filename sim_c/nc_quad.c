@@ -24,8 +24,6 @@
 
 static const nc_real nc_inertia[3] = {R(NC_VEHICLE_INERTIA_DIAG_KG_M2_0), R(NC_VEHICLE_INERTIA_DIAG_KG_M2_1),
                                       R(NC_VEHICLE_INERTIA_DIAG_KG_M2_2)};
-static const nc_real nc_rate_gain[3] = {R(NC_AUTOPILOT_RATE_GAIN_1_S_0), R(NC_AUTOPILOT_RATE_GAIN_1_S_1),
-                                        R(NC_AUTOPILOT_RATE_GAIN_1_S_2)};
 static const nc_real nc_mixer_inverse[4][4] = {
     {R(NC_DERIVED_MIXER_INVERSE_0_0), R(NC_DERIVED_MIXER_INVERSE_0_1), R(NC_DERIVED_MIXER_INVERSE_0_2),
      R(NC_DERIVED_MIXER_INVERSE_0_3)},
@@ -62,6 +60,9 @@ int nc_quad_nominal_plant(int delay_steps, nc_quad_plant *plant)
     plant->motor_time_constant_s = R(NC_MOTOR_TIME_CONSTANT_S);
     plant->motor_lag_decay = EXP(-R(NC_SIM_DT_INNER_S) / plant->motor_time_constant_s);
     plant->delay_steps = delay_steps;
+    plant->rate_gain_1_s[0] = R(NC_AUTOPILOT_RATE_GAIN_1_S_0);
+    plant->rate_gain_1_s[1] = R(NC_AUTOPILOT_RATE_GAIN_1_S_1);
+    plant->rate_gain_1_s[2] = R(NC_AUTOPILOT_RATE_GAIN_1_S_2);
     return 0;
 }
 
@@ -93,12 +94,12 @@ void nc_quad_rotation(const nc_real q[4], nc_real rot[9])
     rot[8] = 1 - 2 * (x * x + y * y);
 }
 
-void nc_quad_autopilot(const nc_real w[3], const nc_real command[4], nc_real motor_des[4])
+void nc_quad_autopilot(const nc_quad_plant *plant, const nc_real w[3], const nc_real command[4], nc_real motor_des[4])
 {
     nc_real iw[3] = {nc_inertia[0] * w[0], nc_inertia[1] * w[1], nc_inertia[2] * w[2]}, gyro[3];
     nc_cross(w, iw, gyro);
     nc_real wrench[4] = {R(NC_VEHICLE_MASS_KG) * command[0], 0, 0, 0};
-    for (int i = 0; i < 3; i++) wrench[1 + i] = nc_inertia[i] * nc_rate_gain[i] * (command[1 + i] - w[i]) + gyro[i];
+    for (int i = 0; i < 3; i++) wrench[1 + i] = nc_inertia[i] * plant->rate_gain_1_s[i] * (command[1 + i] - w[i]) + gyro[i];
     for (int r = 0; r < 4; r++) {
         nc_real thrust = 0;
         for (int j = 0; j < 4; j++) thrust += nc_mixer_inverse[r][j] * wrench[j];
@@ -178,7 +179,7 @@ static void nc_quad_dynamics(nc_quad_state *s, const nc_real motor_des[4], nc_re
 static void nc_quad_physics(nc_quad_state *s, const nc_real command[4])
 {
     nc_real motor_des[4];
-    nc_quad_autopilot(s->body_rate_rad_s, command, motor_des);
+    nc_quad_autopilot(&s->plant, s->body_rate_rad_s, command, motor_des);
     nc_quad_dynamics(s, motor_des, R(NC_MOTOR_SPEED_MIN_RAD_S));
 }
 

@@ -24,6 +24,7 @@ typedef struct {
     nc_real motor_time_constant_s;
     nc_real motor_lag_decay; /* exp(-dt / tau) */
     int delay_steps;         /* command delay D in inner steps, 0..NC_QUAD_HISTORY */
+    nc_real rate_gain_1_s[3]; /* the board's rate loop K_w (params.toml autopilot, or a fitted airframe's) */
 } nc_quad_plant;
 
 typedef struct {
@@ -41,8 +42,10 @@ int nc_quad_nominal_plant(int delay_steps, nc_quad_plant *plant);
 /* Hover at the origin (level, yaw 0, hover motor speed), delay line full of the hover command. */
 void nc_quad_hover_state(const nc_quad_plant *plant, nc_quad_state *state);
 void nc_quad_clip_command(const nc_real command[4], nc_real clipped[4]);
-/* Body-rate autopilot: measured rates and command -> desired motor speeds (nominal parameters). */
-void nc_quad_autopilot(const nc_real body_rate_rad_s[3], const nc_real command[4], nc_real motor_des[4]);
+/* Body-rate autopilot: measured rates and command -> desired motor speeds (the plant's rate gains, the nominal
+ * mass, inertia and k_f: the board does not know a randomised plant). */
+void nc_quad_autopilot(const nc_quad_plant *plant, const nc_real body_rate_rad_s[3], const nc_real command[4],
+                       nc_real motor_des[4]);
 /* One 1 ms inner step with a command issued at this step (clipped, through the delay line). */
 void nc_quad_step_inner(nc_quad_state *state, const nc_real command[4]);
 /* One 1 ms inner step with a command computed on board (the land mode of nc_land.h): applied at once, not

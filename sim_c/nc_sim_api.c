@@ -51,17 +51,31 @@ int nc_sim_rollout_plant(const double *init, int delay_steps, const double *give
     return status;
 }
 
-/* The plant of `given` ([k_f, drag x3, mass, motor time constant], NULL: nominal) with delay_steps. */
+void nc_sim_nominal_plant(double out[NC_SIM_PLANT_SIZE])
+{
+    nc_quad_plant plant;
+    nc_quad_nominal_plant(0, &plant);
+    out[0] = (double)plant.thrust_coeff_n_per_rad_s2;
+    for (int i = 0; i < 3; i++) out[1 + i] = (double)plant.drag_coeff_n_s2_per_m2[i];
+    out[4] = (double)plant.mass_kg;
+    out[5] = (double)plant.motor_time_constant_s;
+    for (int i = 0; i < 3; i++) out[6 + i] = (double)plant.rate_gain_1_s[i];
+}
+
+/* The plant of `given` (NC_SIM_PLANT_SIZE values, NULL: nominal) with delay_steps. */
 static int nc_sim_plant(int delay_steps, const double *given, nc_quad_plant *plant)
 {
     if (nc_quad_nominal_plant(delay_steps < 0 ? NC_DERIVED_COMMAND_DELAY_STEPS : delay_steps, plant) != 0) return -1;
     if (!given) return 0;
-    if (!(given[4] > 0.0 && given[5] > 0.0)) return -1;
+    for (int i = 0; i < NC_SIM_PLANT_SIZE; i++)
+        if (!isfinite(given[i])) return -1;
+    if (!(given[4] > 0.0 && given[5] > 0.0 && given[6] > 0.0 && given[7] > 0.0 && given[8] > 0.0)) return -1;
     plant->thrust_coeff_n_per_rad_s2 = (nc_real)given[0];
     for (int i = 0; i < 3; i++) plant->drag_coeff_n_s2_per_m2[i] = (nc_real)given[1 + i];
     plant->mass_kg = (nc_real)given[4];
     plant->motor_time_constant_s = (nc_real)given[5];
     plant->motor_lag_decay = (nc_real)exp(-NC_SIM_DT_INNER_S / given[5]);
+    for (int i = 0; i < 3; i++) plant->rate_gain_1_s[i] = (nc_real)given[6 + i];
     return 0;
 }
 

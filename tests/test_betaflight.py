@@ -211,6 +211,28 @@ def test_a_malformed_or_out_of_range_command_never_becomes_a_frame_outside_1000_
         assert abs(got - want) < np.radians(r[axis].rc_rate * 10 / 500), (axis, got, want)
 
 
+def test_the_rate_loop_fit_recovers_a_known_loop_and_refuses_a_file_without_steps(tmp_path):
+    from netcatch import params as params_mod
+    from netcatch.groundstation.betaflight import step_response
+
+    p = params_mod.load()
+    truth = p.replace(delay__command_delay_s=0.012)  # a loop unlike params.toml's (20, 20, 41 1/s, 20 ms)
+    traces = step_response.model_traces(truth, 3.0, 0.4, {"rate_gain": [55.0, 48.0, 90.0]})
+    noise = np.random.default_rng(0)
+    measured = {name: [np.column_stack([tr[:, 0], tr[:, 1] + noise.normal(0.0, 0.02, len(tr))]).tolist()
+                       for _ in range(2)] for name, tr in traces.items()}
+    fit = step_response.fit_rate_loop(p, measured, 3.0, 0.4)
+    assert fit["command_delay_s"] == pytest.approx(0.012)
+    assert fit["rate_gain_1_s"] == pytest.approx([55.0, 48.0, 90.0], rel=0.03)
+    assert all(fit["rms_error_rad_s"][a] < 0.03 < fit["nominal_rms_error_rad_s"][a] for a in step_response.AXES)
+    bad = tmp_path / "steps.json"
+    bad.write_text(json.dumps({"betaflight": {"roll": {}}, "amplitude": 3.0, "step_s": 0.4}))
+    out = subprocess.run([sys.executable, "-m", "netcatch.groundstation.betaflight.step_response", "--from-json",
+                          str(bad)], capture_output=True, text=True, cwd=REPO, timeout=120)
+    assert out.returncode == 2 and "not a step_response --json with traces" in out.stderr
+    assert "Traceback" not in out.stderr and bad.is_file()
+
+
 @pytest.mark.skipif(not NAMESPACE, reason="needs root and unshare (the SITL's ports are fixed)")
 def test_betaflight_flies_the_airframe_levels_holds_and_fails_safe(tmp_path):
     """Betaflight's SITL in the loop through the physics bridge (tests/betaflight_flight.py): its frames axis by
@@ -292,21 +314,55 @@ def test_betaflight_flies_the_airframe_levels_holds_and_fails_safe(tmp_path):
 
 
 @pytest.mark.skipif(not NAMESPACE, reason="needs root and unshare (the SITL's ports are fixed)")
-def test_a_session_through_betaflight_flies_an_episode_to_its_outcome(tmp_path):
+def test_a_board_on_a_serial_device_is_configured_armed_flown_and_fails_safe_through_it_alone(tmp_path):
+    """A lab's board (/dev/ttyACM0): Betaflight whose UART1 is a pseudo-terminal and which reboots on `save` and
+    `exit` (tests/betaflight_board.py). Through the device path alone: the configuration written and read back
+    over its CLI, then one MSP client for status and RC arms it on the AUX switch, holds a hover, and when the
+    frames stop its RX-loss failsafe stops the motors at its stage-2 time."""
+    from netcatch import params as params_mod
+    from netcatch.groundstation.betaflight import fc_config
+
+    p = params_mod.load()
+    command = f"ip link set lo up && {sys.executable} {REPO / 'tests' / 'betaflight_board.py'} {tmp_path / 'bf'}"
+    out = subprocess.run(["unshare", "-n", "sh", "-c", command], capture_output=True, text=True, timeout=240, cwd=REPO)
+    assert out.returncode == 0, out.stdout[-3000:] + out.stderr[-3000:]
+    r = json.loads(out.stdout.strip().splitlines()[-1])
+    print("board:", {k: v for k, v in r.items() if k not in ("settings", "failsafe")})
+    assert "error" not in r, r.get("error")
+    assert r["device"].startswith("/dev/pts/") and r["settings"] == fc_config.settings(p)
+    assert r["starts_after_configure"] >= 3  # first power-up, the reboot `save` makes, and the one `exit` makes
+    assert r["armed"] and r["armed_while_flying"] and r["acks"] > 100
+    assert 1.9 < r["height_m"]["min"] <= r["height_m"]["max"] < 2.1  # the last second of the hover
+    stopped_s = next(t for t, _, motor in r["failsafe"] if motor == 0.0)
+    assert p.betaflight.failsafe_delay_s <= stopped_s < p.betaflight.failsafe_delay_s + 0.3
+    assert all(not armed for t, armed, _ in r["failsafe"] if t > stopped_s + 0.05)
+
+
+@pytest.mark.skipif(not NAMESPACE, reason="needs root and unshare (the SITL's ports are fixed)")
+def test_a_session_through_betaflight_lands_a_failsafe_and_flies_an_episode_to_its_outcome(tmp_path):
     """`gs run --fc betaflight-sitl`: the SITL configured and read back as a session process, the airframe's
-    physics in lockstep with it, the shipped pursuer's commands over the radio path; one episode flies to an
-    outcome of the task (not an abort), and the session folder holds Betaflight's figures."""
+    physics in lockstep with it, the shipped pursuer's commands over the radio path. In the first episode the mocap
+    goes silent: the flight computer's FAILSAFE_LAND is flown through Betaflight from the ground station, judged by
+    the airframe itself (level within 0.5 s, touchdown no faster than 1 m/s, the motors not stopped in the air);
+    the second flies to an outcome of the task (not an abort), and the session folder holds Betaflight's figures."""
     from netcatch.groundstation.analyse import OUTCOMES
 
     out = tmp_path / "bf"
     run = subprocess.run([sys.executable, "-m", "netcatch.cli", "gs", "run", "--fc", "betaflight-sitl",
-                          "--episodes", "1", "--no-render", "--out", str(out)], cwd=REPO, capture_output=True,
-                         text=True, timeout=300)
+                          "--episodes", "2", "--inject", "mocap-dropout@0.4", "--no-render", "--out", str(out)],
+                         cwd=REPO, capture_output=True, text=True, timeout=300)
     assert run.returncode == 0, run.stdout[-3000:] + run.stderr[-3000:]
     s = json.loads((out / "summary.json").read_text())
-    print(s["episodes"], {k: v for k, v in s["betaflight"].items() if k != "bridge"}, s["betaflight"]["bridge"])
-    assert s["episodes"][0]["outcome"] in set(OUTCOMES) - {"aborted"}, s["episodes"]
+    print(s["episodes"], s["landings"], {k: v for k, v in s["betaflight"].items() if k != "bridge"})
+    (landing,) = [row for row in s["landings"] if row["episode"] == 0]
+    assert landing["fault"] == "mocap-dropout" and landing["reason"] == "flight computer FAILSAFE_LAND", landing
+    assert landing["ok"] and not landing["motors_off_in_air"], landing
+    assert 0.2 < landing["touchdown_vertical_m_s"] <= 1.0, landing  # sinking at the land law's rate, measured
+    assert s["episodes"][1]["outcome"] in set(OUTCOMES) - {"aborted"}, s["episodes"]
     bf = s["betaflight"]
+    assert bf["land_frames"] > 10  # the land law's frames, through Betaflight's rate loop
+    assert [f["episode"] for f in bf["bridge_episodes"]] == [0, 1] and all(f["steps"] > 100 for f in
+                                                                          bf["bridge_episodes"])
     assert 90 < bf["rc_rate_hz"] < 110 and bf["channels_out_of_range"] == 0 and bf["armed_frames"] > 50
     assert not bf["bridge"]["non_finite"] and bf["bridge"]["steps"] > 5000
     config = json.loads((out / "betaflight" / "config.json").read_text())

@@ -124,6 +124,24 @@ def test_c_roll_rate_step_response(params):
     assert 0.085 <= t90 <= 0.115 and 0.07 <= rates.max() / 5.0 - 1.0 <= 0.11
 
 
+def test_c_airframe_rate_gain_is_the_plants_and_a_bad_one_is_refused(params):
+    """The board's rate loop belongs to the airframe (a fitted one, params.toml [airframe_*]): the nominal gains
+    reproduce the nominal rollout exactly, a higher roll gain rises faster, a bad plant is refused."""
+    cmd = np.tile([params.sim.gravity_m_s2, 5.0, 0.0, 0.0], (60, 1))
+    init = init_state(params, [0.0, 0.0, 2.0])
+    nominal, _ = bindings.rollout(init, cmd, 0, inner_steps=1)
+    same, _ = bindings.rollout(init, cmd, 0, inner_steps=1, plant={"rate_gain": list(params.autopilot.rate_gain_1_s)})
+    stiff, _ = bindings.rollout(init, cmd, 0, inner_steps=1, plant={"rate_gain": [60.0, 20.0, 41.0]})
+    np.testing.assert_array_equal(nominal, same)
+    assert stiff[40, 10] > nominal[40, 10] + 0.5 and np.abs(stiff[:, 11]).max() < 1e-9
+    with pytest.raises(bindings.SimError):
+        bindings.rollout(init, cmd, 0, plant={"rate_gain": [float("nan"), 20.0, 41.0]})
+    with pytest.raises(bindings.SimError):
+        bindings.rollout(init, cmd, 0, plant={"rate_gain": [0.0, 20.0, 41.0]})
+    with pytest.raises(bindings.SimError):
+        bindings.plant_values({"rate_gains": [20.0, 20.0, 41.0]})
+
+
 @pytest.mark.parametrize("delay_ms", [0, 10, 20, 25])
 def test_c_command_delay_is_exact(params, delay_ms):
     g, issue_at = params.sim.gravity_m_s2, 7

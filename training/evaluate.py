@@ -235,6 +235,9 @@ def main(argv: list[str] | None = None) -> int:
                         help="write PNGs: the first --plot-episodes episodes and a time-to-catch histogram")
     parser.add_argument("--plot-episodes", type=int, default=4, help="episodes drawn with --plot (default 4)")
     parser.add_argument("--params", type=Path, default=None, help="parameter file (default: params.toml)")
+    parser.add_argument("--airframe", choices=params_mod.AIRFRAMES, default="nominal",
+                        help="the rate loop both drones fly: params.toml's [autopilot] and [delay] (nominal, the "
+                             "default) or one fitted to a flight controller's ([airframe_betaflight])")
     parser.add_argument("--quiet", action="store_true", help="no progress bar")
     args = parser.parse_args(argv)
     if args.episodes < 1 or args.chunk < 1:
@@ -250,7 +253,7 @@ def main(argv: list[str] | None = None) -> int:
             if args.plot.exists() and not args.plot.is_dir():
                 raise OutputPathError(f"--plot {args.plot}: is a file; give a folder for the PNGs")
             check_writable_folder(args.plot, args.plot, "--plot")
-        p = params_mod.load(args.params)
+        p = params_mod.load(args.params).airframe(args.airframe)
         metrics = evaluate(p, args.arena, args.pursuer, args.evader, args.episodes, args.seed, args.chunk,
                            show_progress=not args.quiet)
     except (params_mod.ParamsError, policies.PolicyLoadError, OutputPathError) as err:

@@ -13,6 +13,8 @@ from pathlib import Path
 
 import numpy as np
 
+from netcatch.sim_c import bindings
+
 REPO = Path(__file__).resolve().parents[2]
 LIBRARY = REPO / "build" / "groundstation" / "libnc_bf_bridge.so"
 STATE_PORT, MOTOR_PORT = 9003, 9002  # Betaflight's SITL: it listens for the state on 9003, sends motors to 9002
@@ -97,7 +99,7 @@ class Bridge:
         self._lib = load()
         err = ctypes.create_string_buffer(256)
         spawn_values = _doubles(spawn, 4)
-        plant_values = None if plant is None else _doubles(plant, 6)
+        plant_values = None if plant is None else _doubles(plant, bindings.PLANT_SIZE)
         self._handle = self._lib.nc_bf_bridge_open(
             host.encode(), state_port, motor_port, reply_timeout_s, max_behind_s,
             spawn_values.ctypes.data_as(_double_p),

@@ -9,6 +9,7 @@ started again and every setting is read back with `get` (and `aux`, `feature`, `
 refused, naming it. The CLI is left with `exit` (a reboot: the process ends and is started a third time).
 
     python -m netcatch.groundstation.betaflight.fc_config --workdir DIR   # configure a SITL there, print the read-back
+    python -m netcatch.groundstation.betaflight.fc_config --board /dev/ttyACM0   # a board on its USB port
 """
 
 from __future__ import annotations
@@ -16,7 +17,6 @@ from __future__ import annotations
 import argparse
 import json
 import re
-import socket
 import subprocess
 import sys
 import time
@@ -24,7 +24,8 @@ import typing
 from pathlib import Path
 
 from netcatch import params as params_mod
-from netcatch.groundstation.betaflight import rc, sitl
+from netcatch.groundstation.betaflight import link as link_mod
+from netcatch.groundstation.betaflight import msp, rc, sitl
 
 PROMPT = b"\r\n# "
 AXES = ("roll", "pitch", "yaw")
@@ -75,15 +76,17 @@ def aux_line(p: params_mod.Params) -> str:
 
 
 class Cli:
-    """Betaflight's CLI on its MSP port: '#' enters it; each command's output runs to the next prompt."""
+    """Betaflight's CLI on an MSP port (a SITL's TCP port or a board's serial device, link.py): '#' enters it; each
+    command's output runs to the next prompt."""
 
-    def __init__(self, port: int = sitl.MSP_PORT, timeout_s: float = 5.0) -> None:
-        self.sock = socket.create_connection(("127.0.0.1", port), timeout=timeout_s)
-        self.sock.sendall(b"#")
+    def __init__(self, place: str | int = sitl.MSP_PORT, timeout_s: float = 5.0) -> None:
+        self.timeout_s = timeout_s
+        self.link = link_mod.open_link(place, timeout_s)
+        self.link.send(b"#")
         self._read_to_prompt()
 
     def close(self) -> None:
-        self.sock.close()
+        self.link.close()
 
     def __enter__(self) -> Cli:
         return self
@@ -92,28 +95,33 @@ class Cli:
         self.close()
 
     def _read_to_prompt(self) -> str:
-        data = b""
+        data, deadline = b"", time.monotonic() + self.timeout_s
         while not data.endswith(PROMPT):
-            chunk = self.sock.recv(4096)
-            if not chunk:
-                raise ConfigError(f"Betaflight closed its CLI (after {data[-200:]!r})")
-            data += chunk
+            left = deadline - time.monotonic()
+            if left <= 0:
+                raise ConfigError(f"no CLI prompt from Betaflight on {self.link.name} in {self.timeout_s:.0f} s "
+                                  f"(after {data[-200:]!r})")
+            try:
+                data += self.link.recv(left)
+            except link_mod.LinkError as exc:
+                raise ConfigError(f"Betaflight closed its CLI (after {data[-200:]!r})") from exc
         return data[: -len(PROMPT)].decode(errors="replace")
 
     def command(self, line: str) -> str:
-        self.sock.sendall(line.encode() + b"\n")
+        self.link.send(line.encode() + b"\n")
         out = self._read_to_prompt()
         if "###ERROR" in out:
             raise ConfigError(f"Betaflight refused `{line}`: {out.strip()}")
         return out
 
     def leave(self, line: str) -> None:
-        """`save` (write eeprom.bin and reboot) or `exit` (reboot): either ends the SITL process, and the
-        connection with it."""
-        self.sock.sendall(line.encode() + b"\n")
+        """`save` (write the configuration and reboot) or `exit` (reboot): on the SITL either ends the process, and
+        the connection with it; a board's USB port goes away."""
+        self.link.send(line.encode() + b"\n")
+        deadline = time.monotonic() + self.timeout_s
         try:
-            while self.sock.recv(4096):
-                pass
+            while time.monotonic() < deadline:
+                self.link.recv(0.2)
         except OSError:
             pass
 
@@ -147,6 +155,25 @@ def mismatches(p: params_mod.Params, got: dict[str, str], aux: str, features: st
     return bad
 
 
+Session = typing.Callable[[list[str], str], dict[str, str]]
+
+
+def write_and_read_back(p: params_mod.Params, session: Session) -> dict[str, typing.Any]:
+    """Through `session` (CLI lines, then `save` or `exit`, on a Betaflight that restarts after it): write the
+    configuration, read it back; ConfigError naming every mismatch."""
+    session([f"set {name} = {value}" for name, value in settings(p).items()]
+            + [aux_line(p), "feature AIRMODE" if p.betaflight.airmode else "feature -AIRMODE", serial_line(p)], "save")
+    names = list(settings(p))
+    out = session([f"get {name}" for name in names] + ["aux", "feature", "serial"], "exit")
+    got = read_back(out, names)
+    bad = mismatches(p, got, out["aux"], out["feature"], out["serial"])
+    if bad:
+        raise ConfigError("Betaflight's configuration is not what params.toml asks for; not flying:\n  "
+                          + "\n  ".join(bad))
+    return {"settings": got, "arm_switch": aux_line(p), "radio_uart": serial_line(p), "aux": out["aux"],
+            "features": out["feature"], "serial": out["serial"]}
+
+
 def configure(workdir: Path, p: params_mod.Params, timeout_s: float = 30.0,
               stdout: int | typing.IO | None = subprocess.DEVNULL) -> dict[str, object]:
     """Write the configuration into a SITL in `workdir` (started, saved, which ends it), start it again, read every
@@ -167,32 +194,64 @@ def configure(workdir: Path, p: params_mod.Params, timeout_s: float = 30.0,
             raise
         return outputs
 
-    session([f"set {name} = {value}" for name, value in settings(p).items()]
-            + [aux_line(p), "feature AIRMODE" if p.betaflight.airmode else "feature -AIRMODE", serial_line(p)], "save")
-    names = list(settings(p))
-    out = session([f"get {name}" for name in names] + ["aux", "feature", "serial"], "exit")
-    got = read_back(out, names)
-    bad = mismatches(p, got, out["aux"], out["feature"], out["serial"])
-    if bad:
-        raise ConfigError("Betaflight's configuration is not what params.toml asks for; not flying:\n  "
-                          + "\n  ".join(bad))
+    result = write_and_read_back(p, session)
     proc, discarded = sitl.start_armable(workdir, stdout=stdout, timeout_s=timeout_s)
-    return {"settings": got, "arm_switch": aux_line(p), "radio_uart": serial_line(p), "aux": out["aux"],
-            "features": out["feature"], "serial": out["serial"], "starts_discarded": discarded, "process": proc}
+    return {**result, "starts_discarded": discarded, "process": proc}
+
+
+def open_cli(place: str | int, timeout_s: float) -> Cli:
+    """The CLI of a board that may be rebooting (its USB port away for a while): tried until `timeout_s`."""
+    deadline = time.monotonic() + timeout_s
+    while True:
+        kind, where, _ = link_mod.parse_place(place)
+        try:
+            if kind == "serial":
+                link_mod.wait_for_device(str(where), max(0.1, deadline - time.monotonic()))
+            return Cli(place)
+        except (OSError, ConfigError) as exc:
+            if time.monotonic() > deadline:
+                raise ConfigError(f"Betaflight's CLI on {place} did not answer within {timeout_s:.0f} s: {exc}") \
+                    from exc
+            time.sleep(0.5)
+
+
+def configure_board(place: str | int, p: params_mod.Params, reboot_s: float = 20.0) -> dict[str, typing.Any]:
+    """`configure` for a board that is not ours to start (a flight controller on a serial device, or a SITL someone
+    else runs): the same lines through its CLI at `place` (link.py), waiting up to reboot_s for it to come back
+    after `save` and after `exit`, and for MSP to answer again at the end."""
+    def session(lines: list[str], last: str) -> dict[str, str]:
+        with open_cli(place, reboot_s) as cli:
+            outputs = {line: cli.command(line) for line in lines}
+            cli.leave(last)
+        return outputs
+
+    result = write_and_read_back(p, session)
+    try:
+        msp.connect(place, reboot_s).close()  # rebooted (`exit` left the CLI) and answering MSP
+    except msp.MspError as exc:
+        raise ConfigError(str(exc)) from exc
+    return result
 
 
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="python -m netcatch.groundstation.betaflight.fc_config",
                                  description=__doc__.split("\n\n")[0])
-    ap.add_argument("--workdir", type=Path, required=True, help="the SITL's working directory (its eeprom.bin)")
+    where = ap.add_mutually_exclusive_group(required=True)
+    where.add_argument("--workdir", type=Path, help="configure a SITL started in this working directory (its "
+                                                    "eeprom.bin)")
+    where.add_argument("--board", help="configure the board at this place: a serial device (/dev/ttyACM0, "
+                                       "DEVICE@BAUD) or tcp:PORT; it reboots twice (save, exit)")
     ap.add_argument("--params", help="parameter file (default params.toml)")
     args = ap.parse_args(argv)
     try:
         p = params_mod.load(args.params)
         t0 = time.monotonic()
-        result = configure(args.workdir, p)
-        sitl.stop(result.pop("process"))  # type: ignore[arg-type]
-    except (ConfigError, sitl.SitlError, params_mod.ParamsError, OSError) as exc:
+        if args.board:
+            result = configure_board(args.board, p)
+        else:
+            result = configure(args.workdir, p)
+            sitl.stop(result.pop("process"))  # type: ignore[arg-type]
+    except (ConfigError, sitl.SitlError, params_mod.ParamsError, OSError, ValueError) as exc:
         print(f"fc_config: {exc}", file=sys.stderr)
         return 1
     print(json.dumps({**result, "seconds": round(time.monotonic() - t0, 1)}))

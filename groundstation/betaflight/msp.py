@@ -1,4 +1,5 @@
-"""MSP v1, the MultiWii Serial Protocol Betaflight's configurator speaks (on the SITL: TCP 5761, its UART1).
+"""MSP v1, the MultiWii Serial Protocol Betaflight's configurator speaks (on the SITL: TCP 5761, its UART1; on a
+board: its USB port or a UART, link.py).
 
 A frame is `$M<` (request) or `$M>` (reply) or `$M!` (the command is not supported), then the payload size (u8),
 the command (u8), the payload, and the XOR of size, command and payload. Only what the ground station uses is
@@ -9,9 +10,11 @@ from __future__ import annotations
 
 import calendar
 import dataclasses
-import socket
 import struct
+import threading
 import time
+
+from netcatch.groundstation.betaflight import link as link_mod
 
 MSP_API_VERSION = 1
 MSP_FC_VARIANT = 2
@@ -99,18 +102,23 @@ class Parser:
 
 
 class MspClient:
-    """Requests and their replies over TCP (the SITL) one at a time."""
+    """Requests and their replies, one at a time, over a link (a SITL's TCP port or a serial device: link.py)."""
 
-    def __init__(self, host: str, port: int, timeout_s: float = 2.0) -> None:
-        self._sock = socket.create_connection((host, port), timeout=timeout_s)
-        self._sock.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
+    def __init__(self, host: str | None = None, port: int | None = None, timeout_s: float = 2.0,
+                 link: link_mod.Link | None = None) -> None:
+        if link is None:
+            if port is None:
+                raise ValueError("MspClient needs a port or a link")
+            link = link_mod.TcpLink(port, host or "127.0.0.1", timeout_s)
+        self.link = link
+        self._lock = threading.Lock()  # one port may carry a transmitter's frames and status requests (a board's USB)
         self._parser = Parser()
         self._pending: list[Frame] = []
         self.timeout_s = timeout_s
         self.acks = 0  # MSP_SET_RAW_RC frames Betaflight acknowledged
 
     def close(self) -> None:
-        self._sock.close()
+        self.link.close()
 
     def __enter__(self) -> MspClient:
         return self
@@ -120,7 +128,12 @@ class MspClient:
 
     def request(self, command: int, payload: bytes = b"") -> bytes:
         """The reply's payload to `command`; MspError on `$M!`, a timeout or a closed connection."""
-        self._sock.sendall(encode(command, payload))
+        with self._lock:
+            return self._request(command, payload)
+
+    def _request(self, command: int, payload: bytes) -> bytes:
+        self._pending.clear()  # one request at a time: whatever is left answered an earlier one that timed out
+        self.link.send(encode(command, payload))
         deadline = time.monotonic() + self.timeout_s
         while True:
             for frame in self._pending:
@@ -132,14 +145,19 @@ class MspClient:
             left = deadline - time.monotonic()
             if left <= 0:
                 raise MspError(f"no reply to MSP command {command} within {self.timeout_s} s")
-            self._sock.settimeout(left)
             try:
-                data = self._sock.recv(4096)
-            except TimeoutError:
-                continue
-            if not data:
-                raise MspError("the MSP connection was closed")
-            self._pending += self._parser.feed(data)
+                data = self.link.recv(left)
+            except link_mod.LinkError as exc:
+                raise MspError(f"the MSP connection was closed ({exc})") from exc
+            self._take(self._parser.feed(data))
+
+    def _take(self, frames: list[Frame]) -> None:
+        """Replies kept for `request`; the acknowledgements of RC frames (a board's one port carries both) counted."""
+        for frame in frames:
+            if frame.command == MSP_SET_RAW_RC:
+                self.acks += 1
+            else:
+                self._pending.append(frame)
 
     def api_version(self) -> tuple[int, int, int]:
         """(MSP protocol version, API major, API minor)."""
@@ -192,17 +210,29 @@ class MspClient:
 
     def set_raw_rc(self, payload: bytes) -> None:
         """MSP_SET_RAW_RC with a payload from rc.raw_rc_payload, as a transmitter sends: without waiting for
-        Betaflight's acknowledgement (an empty reply, which arrives when its serial task next runs); the replies that
-        have come meanwhile are read and dropped."""
-        self._sock.sendall(encode(MSP_SET_RAW_RC, payload))
-        self._sock.setblocking(False)
+        Betaflight's acknowledgement (an empty reply, which arrives when its serial task next runs); the
+        acknowledgements that have come meanwhile are counted."""
+        with self._lock:
+            self.link.send(encode(MSP_SET_RAW_RC, payload))
+            self._take(self._parser.feed(self.link.recv_now()))
+
+
+def connect(place: str | int, timeout_s: float) -> MspClient:
+    """An MSP client at a place (link.py: a TCP port, or a serial device that may be rebooting) once Betaflight
+    answers on it, tried until `timeout_s`; MspError naming the last failure."""
+    deadline = time.monotonic() + timeout_s
+    while True:
+        client = None
         try:
-            while data := self._sock.recv(4096):
-                self.acks += sum(f.command == MSP_SET_RAW_RC for f in self._parser.feed(data))
-        except BlockingIOError:
-            pass
-        finally:
-            self._sock.settimeout(self.timeout_s)
+            client = MspClient(link=link_mod.open_link(place, 1.0), timeout_s=1.0)
+            client.api_version()
+            return client
+        except (OSError, MspError) as exc:
+            if client is not None:
+                client.close()
+            if time.monotonic() > deadline:
+                raise MspError(f"Betaflight did not answer MSP on {place} in {timeout_s:.0f} s: {exc}") from exc
+            time.sleep(0.2)
 
 
 @dataclasses.dataclass(frozen=True)

@@ -16,6 +16,7 @@ for) is flown from here: the board's land law on the mocap estimate, through Bet
 
 from __future__ import annotations
 
+import itertools
 import json
 import os
 import threading
@@ -33,23 +34,19 @@ from netcatch.sim_c import bindings
 
 IDENTIFY_STEP_CHANNELS = 50  # Betaflight's throttle path bends at min_check (1050) and max_check (1900)
 IDENTIFY_SETTLE_S = 0.06
+IDENTIFY_TOLERANCE = 0.0015  # one unit of Betaflight's motor output (0.001), read a moment apart
 
 
 class RadioError(RuntimeError):
     pass
 
 
-def connect(port: int, timeout_s: float) -> msp.MspClient:
-    deadline = time.monotonic() + timeout_s
-    while True:
-        try:
-            client = msp.MspClient("127.0.0.1", port, timeout_s=1.0)
-            client.api_version()
-            return client
-        except (OSError, msp.MspError) as exc:
-            if time.monotonic() > deadline:
-                raise RadioError(f"Betaflight did not answer MSP on TCP {port} in {timeout_s:.0f} s: {exc}") from exc
-            time.sleep(0.2)
+def connect(place: str | int, timeout_s: float) -> msp.MspClient:
+    """msp.connect, its failure a RadioError."""
+    try:
+        return msp.connect(place, timeout_s)
+    except msp.MspError as exc:
+        raise RadioError(str(exc)) from exc
 
 
 def wait_ready(status_port: msp.MspClient, radio_port: msp.MspClient, frame: typing.Callable[[], list[int]],
@@ -151,8 +148,14 @@ def identify_throttle(p: params_mod.Params, status_port: msp.MspClient, radio_po
             time.sleep(0.01)
             if not status_port.status().armed:
                 break
-    # (equal outputs at the bottom, where Betaflight idles, are kept: the map's inverse takes the first)
-    return rc.ThrottleMap(tuple(channels), tuple(min(1.0, max(0.0, u)) for u in outputs),
+    # (equal outputs at the bottom, where Betaflight idles, are kept: the map's inverse takes the first). A read one
+    # unit below the one before (Betaflight's output moving by a unit between the two reads) is taken as equal to it.
+    measured = [min(1.0, max(0.0, u)) for u in outputs]
+    if any(b < a - IDENTIFY_TOLERANCE for a, b in itertools.pairwise(measured)):
+        pairs = list(zip(channels, measured, strict=True))
+        raise RadioError(f"Betaflight's motor outputs fell as the throttle rose ({pairs}): its PID loop or a mixer "
+                         "setting is acting on the throttle")
+    return rc.ThrottleMap(tuple(channels), tuple(np.maximum.accumulate(measured).tolist()),
                           speed_full_rad_s=bridge.speed_full_rad_s(p),
                           thrust_coeff_n_per_rad_s2=p.vehicle.thrust_coeff_n_per_rad_s2, mass_kg=p.vehicle.mass_kg)
 
@@ -181,6 +184,17 @@ class Transmitter:
             time.sleep(max(0.0, due - time.monotonic()))
 
 
+def load_throttle_map(p: params_mod.Params, path: Path) -> rc.ThrottleMap:
+    """A throttle map as --throttle-map writes it (channels and Betaflight's outputs), with our motor model."""
+    try:
+        data = json.loads(path.read_text())
+        return rc.ThrottleMap(tuple(int(c) for c in data["channels"]), tuple(float(u) for u in data["outputs"]),
+                              speed_full_rad_s=bridge.speed_full_rad_s(p),
+                              thrust_coeff_n_per_rad_s2=p.vehicle.thrust_coeff_n_per_rad_s2, mass_kg=p.vehicle.mass_kg)
+    except (OSError, ValueError, KeyError, TypeError) as exc:
+        raise RadioError(f"{path}: not a throttle map ({exc})") from exc
+
+
 def encoder(p: params_mod.Params, throttle: rc.ThrottleMap) -> rc.Encoder:
     r = fc_config.rates(p)
     b = p.betaflight
@@ -201,10 +215,20 @@ class RadioProcess(process.Process):
                 if time.monotonic() > deadline:
                     raise RadioError(f"{args.wait_for} did not appear in {args.connect_timeout_s:.0f} s")
                 time.sleep(0.1)
-        self.status_port = connect(sitl.MSP_PORT, args.connect_timeout_s)
-        self.radio_port = connect(fc_config.radio_port(p), args.connect_timeout_s)
+        if args.board:  # a board's one MSP port (its USB) carries both, Betaflight's serial task at 500 Hz
+            self.status_port = self.radio_port = connect(args.board, args.connect_timeout_s)
+        else:  # the SITL: status and CLI on UART1, the radio on its own UART
+            self.status_port = connect(sitl.MSP_PORT, args.connect_timeout_s)
+            self.radio_port = connect(fc_config.radio_port(p), args.connect_timeout_s)
         t0 = time.monotonic()
-        self.throttle = identify_throttle(p, self.status_port, self.radio_port)
+        if args.throttle_map_from:
+            self.throttle = load_throttle_map(p, Path(args.throttle_map_from))
+        elif args.board and not args.identify_on_board:
+            raise RadioError("--board needs --throttle-map-from FILE (a map identified before, e.g. a session's "
+                             "betaflight/throttle_map.json or a thrust stand's), or --identify-on-board with the "
+                             "propellers off: identifying arms the board and runs its motors to full throttle")
+        else:
+            self.throttle = identify_throttle(p, self.status_port, self.radio_port)
         self.identify_s = time.monotonic() - t0
         self.hover_channel = self.throttle.hover_channel(p.sim.gravity_m_s2)
         if args.throttle_map:
@@ -299,7 +323,15 @@ def main(argv: list[str] | None = None) -> int:
     parser = process.base_parser(__doc__.splitlines()[0])
     parser.add_argument("--connect-timeout-s", type=float, default=60.0)
     parser.add_argument("--wait-for", default=None, help="start once this file exists (the SITL's configuration)")
-    parser.add_argument("--throttle-map", default=None, help="write the identified throttle map here (JSON)")
+    parser.add_argument("--throttle-map", default=None, help="write the throttle map used here (JSON)")
+    parser.add_argument("--board", default=None,
+                        help="Betaflight on a board: a serial device (/dev/ttyACM0, DEVICE@BAUD) or tcp:PORT, its one "
+                             "MSP port for status and RC (default: the SITL's UART1 and radio UART)")
+    parser.add_argument("--throttle-map-from", default=None,
+                        help="use this throttle map (a --throttle-map file) instead of identifying one")
+    parser.add_argument("--identify-on-board", action="store_true",
+                        help="with --board: identify the throttle map on it (arms it and runs its motors to full: "
+                             "propellers off)")
     args = parser.parse_args(argv)
     try:
         proc = RadioProcess(args)
