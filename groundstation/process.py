@@ -30,9 +30,21 @@ def utime_now() -> int:
     return time.time_ns() // 1000
 
 
+WORLD_PRIORITY_STEP = 10  # the simulated world's processes run this far above the ground station's
+
+
+def realtime_priority(world: bool = False) -> int:
+    """The SCHED_FIFO priority the launcher set for the session (NETCATCH_RT_PRIORITY; 0: none), raised by
+    WORLD_PRIORITY_STEP for the simulated world: the airframe and its board run as the physical ones do, whatever the
+    ground station's load (a late ground station is a lab's fault too; a late world is no lab's)."""
+    priority = int(os.environ.get("NETCATCH_RT_PRIORITY", "0") or 0)
+    return priority + WORLD_PRIORITY_STEP if priority > 0 and world else priority
+
+
 class Process:
     name = "process"
     tick_hz = 0.0  # 0: no tick
+    world = False  # part of the simulated world (the airframe): real-time priority above the ground station's
 
     def __init__(self, lcm_url: str) -> None:
         import lcm
@@ -123,7 +135,7 @@ class Process:
         self.publish("NC_HEARTBEAT", hb)
 
     def run(self) -> int:
-        priority = int(os.environ.get("NETCATCH_RT_PRIORITY", "0") or 0)
+        priority = realtime_priority(self.world)
         if priority > 0:  # set by the launcher when permitted: SCHED_FIFO from here on, after the imports,
             try:  # for every thread already running (e.g. fc_link's CAN receiver); later ones inherit it
                 for tid in os.listdir("/proc/self/task"):

@@ -51,6 +51,7 @@ def randomised_plant(p: params_mod.Params, seed: int) -> dict[str, typing.Any]:
 
 class VehicleProcess(process.Process):
     name = "vehicle"
+    world = True
 
     def __init__(self, args: argparse.Namespace) -> None:
         super().__init__(args.lcm_url)

@@ -34,9 +34,9 @@ class BetaflightProcess(process.Process):
         tmp.write_text(json.dumps(result, indent=1))
         tmp.replace(workdir / "config.json")
         self.starts_discarded = result["starts_discarded"]
-        # A flight controller runs in real time: the SITL's threads at the session's priority, as the bridge's are
-        # (started before this process took it, the SITL would otherwise answer the bridge late under load).
-        priority = int(os.environ.get("NETCATCH_RT_PRIORITY", "0") or 0)
+        # A flight controller runs in real time: the SITL's threads at the world's priority, as the bridge's are
+        # (above the ground station's: under load the SITL would otherwise answer the bridge late).
+        priority = process.realtime_priority(world=True)  # the airframe's own board: the world, as the bridge is
         self.sitl_priority = priority if priority > 0 and sitl.set_realtime(self.sitl, priority) else 0
         self.cpu_s: float | None = 0.0
         self.detail = f"Betaflight SITL pid {self.sitl.pid}, configured and read back"

@@ -28,6 +28,7 @@ from pathlib import Path
 
 import numpy as np
 
+from netcatch import machine
 from netcatch import params as params_mod
 from netcatch.groundstation.betaflight import bridge, fc_config, msp, radio, sitl
 from netcatch.sim_c import bindings
@@ -59,12 +60,21 @@ def figures(t_s: np.ndarray, value: np.ndarray, start: float, target: float) -> 
 
 
 def betaflight_steps(p: params_mod.Params, workdir: Path, amplitude: float, step_s: float,
-                     repeats: int) -> dict[str, dict]:
+                     repeats: int, realtime_priority: int = 20) -> dict[str, typing.Any]:
     """Each step --repeats times through Betaflight: the median figures per step, each repeat's trace (time from the
     step, the stepped rate or the climb's acceleration) under "traces", and the bridge's figures."""
     g = p.sim.gravity_m_s2
     proc = fc_config.configure(workdir, p)["process"]
-    results: dict[str, dict] = {}
+    results: dict[str, dict] = {"realtime": False}
+    # In real time, as a session is: the SITL's threads, this process and so the bridge's and the transmitter's
+    # threads at SCHED_FIFO when permitted (on a loaded or throttled machine the steps are otherwise Betaflight's
+    # scheduling, not its rate loop)
+    if realtime_priority > 0 and sitl.set_realtime(proc, realtime_priority):
+        try:
+            os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(realtime_priority))
+            results["realtime"] = True
+        except OSError:
+            pass
     try:
         with bridge.Bridge([0.0, 0.0, HOVER_Z_M, 0.0], p.betaflight.bridge_reply_timeout_s,
                            p.betaflight.bridge_max_behind_s) as b:
@@ -230,6 +240,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--step-s", type=float, default=0.4, help="how long each step is held (default: %(default)s)")
     ap.add_argument("--repeats", type=int, default=3, help="each step through Betaflight, median reported")
     ap.add_argument("--params", default=None)
+    ap.add_argument("--realtime-priority", type=int, default=20,
+                    help="SCHED_FIFO priority of the SITL and this process when permitted; 0: ordinary scheduling")
     ap.add_argument("--json", type=Path, default=None, help="also write the figures and traces here")
     ap.add_argument("--from-json", type=Path, default=None,
                     help="no SITL: the Betaflight steps of an earlier --json (its amplitude and step length)")
@@ -263,7 +275,7 @@ def main(argv: list[str] | None = None) -> int:
         else:
             amplitude, step_s = args.amplitude, args.step_s
             with tempfile.TemporaryDirectory() as tmp:
-                bf = betaflight_steps(p, Path(tmp), amplitude, step_s, args.repeats)
+                bf = betaflight_steps(p, Path(tmp), amplitude, step_s, args.repeats, args.realtime_priority)
         fit = fit_rate_loop(p, bf["traces"], amplitude, step_s)
         columns = {"our autopilot": model_steps(p, amplitude, step_s),
                    "airframe betaflight": model_steps(p.airframe("betaflight"), amplitude, step_s),
@@ -273,8 +285,8 @@ def main(argv: list[str] | None = None) -> int:
         print(f"step_response: {exc}", file=sys.stderr)
         return 1
     print(table(columns, amplitude))
-    print(f"bridge: {bf['bridge']['steps']} steps, {100 * bf['bridge']['late_share']:.2f} % late; machine: "
-          f"{os.cpu_count()} CPUs")
+    print(f"bridge: {bf['bridge']['steps']} steps, {100 * bf['bridge']['late_share']:.2f} % late; real time: "
+          f"{bf.get('realtime')}; machine: {machine.cpu_name()}, {os.cpu_count()} CPUs")
     rms = " ".join(f"{a} {fit['nominal_rms_error_rad_s'][a]:.3f} -> {fit['rms_error_rad_s'][a]:.3f}" for a in AXES)
     print(f"fitted to these steps (params.toml [airframe_betaflight]): rate_gain_1_s = {fit['rate_gain_1_s']}, "
           f"command_delay_s = {fit['command_delay_s']}; RMS rate error (rad/s) from our autopilot's: {rms}")
