@@ -168,7 +168,10 @@ class VehicleProcess(process.Process):
 
     def tick_betaflight(self, bridge: bf_bridge.Bridge) -> None:
         """Betaflight flies the airframe in the bridge's thread: here its state is read, and held on the floor."""
-        state = bridge.read().copy()  # (bridge_counts reads it again, into the same array)
+        bridge.read()  # its counters
+        # The airframe as it was at this tick's scheduled time (the truth is stamped with it): a tick run late on a
+        # loaded machine would otherwise publish a state the model reached later
+        state, _ = bridge.read_at(self.tick_due_s)
         if bridge.stats.non_finite and not self.failed:
             self.failed, self.health = True, process.HEALTH_FAILED
             self.detail = f"episode {self.episode}: the model state became non-finite"

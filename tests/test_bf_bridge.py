@@ -80,6 +80,13 @@ BRIDGE_PY = textwrap.dedent("""
         answer(0.3, struct.pack("<4f", 1.0, 1.0, 1.0, 1.0))
         b.read()
         result["full"] = {"z": float(b.state[2]), "vz": float(b.state[5])}
+        # the state of an earlier time: climbing, 20 ms back it was lower by about vz * 20 ms
+        now = time.monotonic()
+        past, past_status = b.read_at(now - 0.02)
+        newest, newest_status = b.read_at(now + 1.0)
+        _, old_status = b.read_at(now - 10.0)
+        result["read_at"] = {"dz": float(newest[2] - past[2]), "vz": float(newest[5]),
+                             "status": [past_status, newest_status, old_status]}
         answer(0.5, struct.pack("<4f", 0.0, 0.0, 0.0, 0.0))
         b.read()
         result["none"] = {"vz": float(b.state[5]), "motor_speed": b.state[13:17].tolist()}
@@ -120,6 +127,8 @@ def test_bridge_holds_reads_motor_packets_counts_bad_ones_and_flies(tmp_path, sa
         r["after_bad"]["bad"] >= 4 and r["after_bad"]["motors"] == pytest.approx([0.1, 0.2, 0.4, 0.3])
     assert r["silent_missed"] > 100
     assert r["full"]["z"] > 5.3 and r["full"]["vz"] > 2.0  # thrust to weight 7: it climbs
+    ra = r["read_at"]  # (the newest step may be a few ms after the read 20 ms back was asked for)
+    assert ra["status"] == [0, 1, -1] and 0.015 * ra["vz"] < ra["dz"] < 0.03 * ra["vz"], ra
     assert r["none"]["vz"] < r["full"]["vz"] - 3.0 and max(r["none"]["motor_speed"]) < 100.0  # stopped, not idling
     assert r["held_again"]["v"] == [0.0, 0.0, 0.0] and r["held_again"]["w"] == [0.0, 0.0, 0.0]
     assert not r["stats"]["non_finite"] and r["stats"]["steps"] >= r["stats"]["exchanges"]

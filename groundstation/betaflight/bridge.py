@@ -71,6 +71,8 @@ def load() -> ctypes.CDLL:
     lib.nc_bf_bridge_hold.argtypes = [ctypes.c_void_p]
     lib.nc_bf_bridge_fly.argtypes = [ctypes.c_void_p]
     lib.nc_bf_bridge_read.argtypes = [ctypes.c_void_p, _double_p, _double_p, ctypes.POINTER(Stats)]
+    lib.nc_bf_bridge_read_at.argtypes = [ctypes.c_void_p, ctypes.c_double, _double_p]
+    lib.nc_bf_bridge_read_at.restype = ctypes.c_int
     lib.nc_bf_bridge_state_packet.argtypes = [_double_p, _double_p, ctypes.c_double, _double_p]
     lib.nc_bf_bridge_close.argtypes = [ctypes.c_void_p]
     return lib
@@ -136,6 +138,14 @@ class Bridge:
         self._lib.nc_bf_bridge_read(self._handle, self.state.ctypes.data_as(_double_p),
                                     self.motor_output.ctypes.data_as(_double_p), ctypes.byref(self.stats))
         return self.state
+
+    def read_at(self, t_monotonic_s: float) -> tuple[np.ndarray, int]:
+        """The model's state as it was at a time.monotonic() time (the newest 1 ms step at or before it, from the
+        last 64 steps), and 0; 1 when the time is at or after the newest step (the newest given); -1 when it is
+        older than the steps kept, or the state was set since (the current one given)."""
+        state = np.zeros(17)
+        status = self._lib.nc_bf_bridge_read_at(self._handle, float(t_monotonic_s), state.ctypes.data_as(_double_p))
+        return state, status
 
     def close(self) -> None:
         if self._handle:

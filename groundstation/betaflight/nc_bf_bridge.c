@@ -22,6 +22,15 @@
  * pwmCompleteMotorUpdate puts motor 1 last). */
 static const int nc_bf_packet_index[NC_BF_MOTORS] = {0, 1, 3, 2};
 
+/* The model's states over the last NC_BF_HISTORY steps, each with the monotonic time it stands for: a reader late
+ * by a few ms still gets the state of the time it asks for (the vehicle's 200 Hz truth samples). */
+#define NC_BF_HISTORY 64
+
+typedef struct {
+    double t_s;
+    double state[17];
+} nc_bf_sample;
+
 struct nc_bf_bridge {
     int state_socket, motor_socket;
     struct sockaddr_in state_address;
@@ -34,7 +43,19 @@ struct nc_bf_bridge {
     double specific_force_flu[3];
     double motor_output[NC_BF_MOTORS];
     nc_bf_bridge_stats stats;
+    nc_bf_sample history[NC_BF_HISTORY]; /* a ring: the newest at history_next - 1 */
+    int history_next, history_count;
 };
+
+/* Keep the state the model has now as the one of time t_s (under the lock). */
+static void nc_remember(nc_bf_bridge *b, double t_s)
+{
+    nc_bf_sample *sample = &b->history[b->history_next];
+    sample->t_s = t_s;
+    nc_quad_store(&b->quad, sample->state);
+    b->history_next = (b->history_next + 1) % NC_BF_HISTORY;
+    if (b->history_count < NC_BF_HISTORY) b->history_count++;
+}
 
 static double nc_now_s(void)
 {
@@ -86,6 +107,7 @@ static void nc_hold(nc_bf_bridge *b)
     nc_quad_rotation(b->quad.quaternion_wxyz, rot);
     for (int i = 0; i < 3; i++) b->specific_force_flu[i] = (double)(rot[2 * 3 + i] * (nc_real)NC_SIM_GRAVITY_M_S2);
     b->stats.flying = 0;
+    b->history_count = 0; /* a state set from outside is no step's: what came before it is not read back */
 }
 
 int nc_bf_bridge_reset(nc_bf_bridge *b, const double spawn[4])
@@ -132,6 +154,30 @@ void nc_bf_bridge_fly(nc_bf_bridge *b)
     pthread_mutex_lock(&b->lock);
     if (!b->stats.non_finite) b->stats.flying = 1;
     pthread_mutex_unlock(&b->lock);
+}
+
+int nc_bf_bridge_read_at(nc_bf_bridge *b, double t_s, double state[17])
+{
+    pthread_mutex_lock(&b->lock);
+    int found = -1, status = 0;
+    for (int k = 1; k <= b->history_count; k++) { /* newest first: the newest sample at or before t_s */
+        int i = (b->history_next - k + NC_BF_HISTORY) % NC_BF_HISTORY;
+        if (b->history[i].t_s <= t_s + 1e-9) {
+            found = i;
+            status = k == 1 ? 1 : 0;
+            break;
+        }
+    }
+    if (found < 0 && b->history_count > 0) { /* older than the ring: its oldest */
+        found = (b->history_next - b->history_count + NC_BF_HISTORY) % NC_BF_HISTORY;
+        status = -1;
+    }
+    if (found >= 0)
+        memcpy(state, b->history[found].state, sizeof b->history[found].state);
+    else
+        nc_quad_store(&b->quad, state);
+    pthread_mutex_unlock(&b->lock);
+    return status;
 }
 
 void nc_bf_bridge_read(nc_bf_bridge *b, double state[17], double motor_output[NC_BF_MOTORS], nc_bf_bridge_stats *stats)
@@ -258,8 +304,10 @@ static void *nc_bf_thread(void *arg)
         pthread_mutex_lock(&b->lock);
         b->stats.late_bins[bin]++;
         if (late_s > b->stats.max_late_s) b->stats.max_late_s = late_s;
-        for (long long k = 0; k < steps; k++)
+        for (long long k = 0; k < steps; k++) {
             if (b->stats.flying) nc_step_model(b, b->motor_output);
+            nc_remember(b, start_s + (double)(done + k + 1) * b->period_s);
+        }
         b->stats.steps += (unsigned long long)steps;
         b->stats.late_steps += (unsigned long long)(steps - 1);
         b->stats.sim_time_s += (double)steps * b->period_s;

@@ -63,6 +63,10 @@ void nc_bf_bridge_fly(nc_bf_bridge *bridge);
  * FL], and the counters, read together. */
 void nc_bf_bridge_read(nc_bf_bridge *bridge, double state[17], double motor_output[NC_BF_MOTORS],
                        nc_bf_bridge_stats *stats);
+/* The model's 17 values as they were at monotonic time t_s (CLOCK_MONOTONIC, seconds): the newest step at or
+ * before it, from the last 64 steps. Returns 0; 1 when t_s is at or after the newest step (the newest given); -1
+ * when it is before the oldest kept (the oldest given) or no step was taken yet (the current state given). */
+int nc_bf_bridge_read_at(nc_bf_bridge *bridge, double t_s, double state[17]);
 /* The state packet for a vehicle state (17 values) and the specific force in FLU, at time_s (for tests). */
 void nc_bf_bridge_state_packet(const double state[17], const double specific_force_flu[3], double time_s,
                                double packet[NC_BF_STATE_DOUBLES]);
