@@ -44,7 +44,8 @@ def realtime_priority(world: bool = False) -> int:
 class Process:
     name = "process"
     tick_hz = 0.0  # 0: no tick
-    world = False  # part of the simulated world (the airframe): real-time priority above the ground station's
+    world = False  # part of the simulated world (the airframe through Betaflight): real-time priority above the
+    # ground station's
 
     def __init__(self, lcm_url: str) -> None:
         import lcm

@@ -51,7 +51,6 @@ def randomised_plant(p: params_mod.Params, seed: int) -> dict[str, typing.Any]:
 
 class VehicleProcess(process.Process):
     name = "vehicle"
-    world = True
 
     def __init__(self, args: argparse.Namespace) -> None:
         super().__init__(args.lcm_url)
@@ -67,6 +66,9 @@ class VehicleProcess(process.Process):
             self.plant = {**(self.plant or {}), "rate_gain": list(flown.autopilot.rate_gain_1_s)}
         self.vehicle = bindings.Vehicle([0.0, 0.0, 1.0, 0.0], plant=self.plant, delay_steps=flown.command_delay_steps)
         self.bridge: bf_bridge.Bridge | None = None
+        # Through Betaflight the airframe is the world's, above the ground station (process.realtime_priority): the
+        # bridge's thread keeps Betaflight's 1 kHz loop, as a physical airframe would whatever the ground's load
+        self.world = args.fc == "betaflight-sitl"
         if args.fc == "betaflight-sitl":
             # Not before the SITL is configured and started for good: a SITL that gets state packets while it
             # starts can crash (seen: SIGSEGV at start), and configuring it starts it three times.
