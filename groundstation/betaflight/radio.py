@@ -204,6 +204,7 @@ def encoder(p: params_mod.Params, throttle: rc.ThrottleMap) -> rc.Encoder:
 
 class RadioProcess(process.Process):
     name = "radio"
+    world = True  # the transmitter: in a lab a module of its own timing (an ELRS TX), not the ground station's load
     tick_hz = 10.0  # Betaflight's status, polled over MSP on its configuration UART
 
     def __init__(self, args: typing.Any) -> None:
