@@ -95,8 +95,16 @@ class Board:
 def main() -> int:
     p = params_mod.load()
     g = p.sim.gravity_m_s2
+    # In real time, as in a session (the test machine is loaded by other tests): this process at SCHED_FIFO 20 when
+    # permitted, and so every thread it starts (the forwarder, the bridge's) and every SITL it starts (a child
+    # inherits its parent's policy)
+    try:
+        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(20))
+        realtime = True
+    except OSError:
+        realtime = False
     board = Board(Path(sys.argv[1]))
-    out: dict[str, object] = {"device": board.device}
+    out: dict[str, object] = {"device": board.device, "realtime": realtime}
     try:
         board.up.wait(30)
         t0 = time.monotonic()

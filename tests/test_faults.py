@@ -260,7 +260,11 @@ def test_the_machines_stalls_are_named_as_the_cause_of_the_aborts_they_cause(bui
     # (an episode after the stalls began may never arm: the firmware takes no arm on stale input)
     aborted = [e for e in s["episodes"] if e.get("outcome") == "aborted"]
     assert aborted, s["episodes"]  # the mechanism is real: a starved chain fails safe
-    assert all("machine_stall_ms" in e and e["machine_stall_ms"] >= 35.0 and e["machine_stall_cpu"] == 0
+    # every abort put down to a stall of CPU 0 (nc_stallmon, at the same priority as the staller, may see only the
+    # part of a 40 ms stall after its own wake-up was due), and the injected stalls seen whole before some
+    blame_ms = s["host_stalls"]["blame_ms"]
+    assert all("machine_stall_ms" in e and e["machine_stall_ms"] >= blame_ms and e["machine_stall_cpu"] == 0
                for e in aborted), aborted
+    assert max(e["machine_stall_ms"] for e in aborted) >= 35.0, aborted
     assert s["host_stalls"]["at_least_blame"] >= 5 and set(s["host_stalls"]["by_cpu"]) == {"0"}
     assert all(r["ok"] for r in s["landings"]), s["landings"]
