@@ -13,10 +13,16 @@ bootstrap:
 	@scripts/bootstrap.sh
 
 # Every test: lint, then pytest (which also compiles the C header round-trip check and runs the
-# exported policy on the host and on the Cortex-M4F build under QEMU).
+# exported policy on the host and on the Cortex-M4F build under QEMU), in two passes: the tests that judge nothing in
+# real time spread over the CPUs (pytest-xdist, a file per worker at a time, so that a file's fixtures are built
+# once), then those that do (tests/conftest.py SERIAL_FILES) one at a time on a quiet machine. Both passes run.
+TEST_WORKERS ?= $(shell n=$$(nproc); echo $$(( n < 8 ? n : 8 )))
 test: bootstrap header firmware sim_c lcm groundstation
 	$(VENV)/bin/ruff check .
-	$(VENV)/bin/python -m pytest
+	status=0; \
+	$(VENV)/bin/python -m pytest -n $(TEST_WORKERS) --dist loadfile -m "not serial" || status=$$?; \
+	$(VENV)/bin/python -m pytest -m serial || status=$$?; \
+	exit $$status
 
 lint: bootstrap
 	$(VENV)/bin/ruff check .

@@ -136,7 +136,11 @@ class VehicleProcess(process.Process):
         self.command_input_utime, self.command_received_utime = msg.input_utime, process.utime_now()
         self.commands_applied += 1
         self.last_command_s = time.monotonic()
-        if not msg.motors_enabled and not self.pinned:
+        # Held at the spawn (before a flight or after it) the board's mode is not latched: a flight computer that
+        # failed safe while the episode was arming, and was armed again, must not leave the next flight in land mode
+        if self.pinned:
+            return
+        if not msg.motors_enabled:
             self.set_board(BOARD_MOTORS_OFF, f"flight computer mode {msg.mode}: motors off")
         elif msg.mode == FC_FAILSAFE_LAND:
             self.set_board(BOARD_LAND, "flight computer FAILSAFE_LAND")

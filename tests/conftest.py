@@ -28,6 +28,21 @@ REPO = Path(__file__).resolve().parents[1]
 NETCATCH = [sys.executable, "-m", "netcatch"]
 
 
+# Tests that judge real-time behaviour (sessions, the link's timing, Betaflight in real time, the machine's stalls,
+# live multicast): `make test` runs them one at a time after the others, which it spreads over every CPU
+# (pytest-xdist). Beside a parallel JAX compile on two CPUs their processes would be starved, and the stalls that
+# tests/realtime.py would then blame on the machine would be ours.
+SERIAL_FILES = frozenset({"test_betaflight.py", "test_bf_bridge.py", "test_can.py", "test_estimator.py",
+                          "test_failsafe.py", "test_faults.py", "test_fc_link.py", "test_groundstation.py",
+                          "test_lcm.py", "test_natnet.py", "test_replay.py", "test_stallmon.py"})
+
+
+def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item]) -> None:
+    for item in items:
+        if item.path.name in SERIAL_FILES:
+            item.add_marker(pytest.mark.serial)
+
+
 @pytest.fixture(scope="session")
 def params() -> params_mod.Params:
     return params_mod.load()

@@ -12,6 +12,7 @@ import shutil
 import subprocess
 import sys
 import textwrap
+import time
 from pathlib import Path
 
 import numpy as np
@@ -368,6 +369,50 @@ def test_session_progress_line_counts_episode_outcomes_over_memq():
     watch.lc.publish("NC_SUPERVISOR_STATE", state.encode())
     watch.lc.handle_timeout(100)
     assert watch.progress() == ", episode 5/50 (3.5 s), 2 catch, 1 pursuer_crash, 1 timeout"
+
+
+def test_a_failsafe_while_held_at_the_spawn_does_not_leave_the_next_flight_in_land_mode(built):
+    """The vehicle process over memq: a flight computer that failed safe while the episode was arming (the airframe
+    held at its spawn) and was armed again flies the episode on its commands; a failsafe in the air latches land
+    mode until the next episode, and the airframe then descends on the land law, not on the last command."""
+    import argparse
+
+    from netcatch.groundstation import vehicle
+    from netcatch.groundstation.supervisor_states import ARMING, FC_ACTIVE, FC_FAILSAFE_LAND, RUNNING
+
+    proc = vehicle.VehicleProcess(argparse.Namespace(lcm_url="memq://", params=None, randomise_airframe=None,
+                                                     airframe="nominal", fc="model", wait_for=None))
+    episode = messages.message_type("NC_EPISODE")()
+    episode.episode, episode.pursuer_spawn = 0, [0.0, 0.0, 2.0, 0.0]
+    proc.on_episode(episode)
+    state = messages.message_type("NC_SUPERVISOR_STATE")()
+    state.episode, state.state = 0, ARMING
+    proc.on_supervisor(state)
+
+    def command(mode: int, thrust: float) -> None:
+        io = messages.message_type("NC_POLICY_IO")()
+        io.mode, io.motors_enabled, io.command = mode, True, [thrust, 0.0, 0.0, 0.0]
+        proc.on_command(io)
+
+    g = params_mod.load().sim.gravity_m_s2
+    command(FC_FAILSAFE_LAND, 0.0)  # failed safe on the ground: not latched
+    state.state = RUNNING
+    proc.on_supervisor(state)
+    assert not proc.pinned and proc.board_mode == vehicle.BOARD_RATE
+    command(FC_ACTIVE, 1.5 * g)
+    for _ in range(30):
+        proc.tick_due_s = time.monotonic()
+        proc.tick(0.0)
+    climbed = proc.vehicle.state[2]
+    assert climbed > 2.01  # flown on the command: 1.5 g up
+    command(FC_FAILSAFE_LAND, 1.5 * g)  # failed safe in the air: latched, whatever is commanded after it
+    command(FC_ACTIVE, 1.5 * g)
+    assert proc.board_mode == vehicle.BOARD_LAND
+    vz = proc.vehicle.state[5]
+    for _ in range(100):
+        proc.tick_due_s = time.monotonic()
+        proc.tick(0.0)
+    assert proc.vehicle.state[5] < vz  # the land law brakes the climb instead of following 1.5 g up
 
 
 def test_supervisor_outcomes_are_the_tasks():

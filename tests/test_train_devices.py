@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import os
 import subprocess
 import sys
 import textwrap
@@ -30,8 +31,11 @@ SCRIPT = textwrap.dedent(
 
 
 def run(tmp_path, devices: int):
+    # (the compilation cache conftest.py set: the one-device programs are the other training tests'; the flag that
+    # sets the device count is not part of JAX's cache key)
+    cache = {k: v for k, v in os.environ.items() if k.startswith("JAX_") and "CACHE" in k}
     env = {"XLA_FLAGS": f"--xla_force_host_platform_device_count={devices}", "JAX_PLATFORMS": "cpu",
-           "PATH": "/usr/bin:/bin"}
+           "PATH": "/usr/bin:/bin", **cache}
     out = tmp_path / f"params{devices}.npz"
     result = subprocess.run([sys.executable, "-c", SCRIPT, str(tmp_path / f"run{devices}"), str(out)],
                             capture_output=True, text=True, env=env, cwd=REPO, timeout=600)
