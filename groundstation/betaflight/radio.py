@@ -155,7 +155,14 @@ def identify_throttle(p: params_mod.Params, status_port: msp.MspClient, radio_po
         pairs = list(zip(channels, measured, strict=True))
         raise RadioError(f"Betaflight's motor outputs fell as the throttle rose ({pairs}): its PID loop or a mixer "
                          "setting is acting on the throttle")
-    return rc.ThrottleMap(tuple(channels), tuple(np.maximum.accumulate(measured).tolist()),
+    return throttle_map(p, channels, np.maximum.accumulate(measured).tolist())
+
+
+def throttle_map(p: params_mod.Params, channels: typing.Sequence[int],
+                 outputs: typing.Sequence[float]) -> rc.ThrottleMap:
+    """Betaflight's motor output at each throttle channel value, with our motor model (speed at full output,
+    thrust coefficient, mass): the thrust each channel value gives."""
+    return rc.ThrottleMap(tuple(int(c) for c in channels), tuple(float(u) for u in outputs),
                           speed_full_rad_s=bridge.speed_full_rad_s(p),
                           thrust_coeff_n_per_rad_s2=p.vehicle.thrust_coeff_n_per_rad_s2, mass_kg=p.vehicle.mass_kg)
 
@@ -188,9 +195,7 @@ def load_throttle_map(p: params_mod.Params, path: Path) -> rc.ThrottleMap:
     """A throttle map as --throttle-map writes it (channels and Betaflight's outputs), with our motor model."""
     try:
         data = json.loads(path.read_text())
-        return rc.ThrottleMap(tuple(int(c) for c in data["channels"]), tuple(float(u) for u in data["outputs"]),
-                              speed_full_rad_s=bridge.speed_full_rad_s(p),
-                              thrust_coeff_n_per_rad_s2=p.vehicle.thrust_coeff_n_per_rad_s2, mass_kg=p.vehicle.mass_kg)
+        return throttle_map(p, data["channels"], data["outputs"])
     except (OSError, ValueError, KeyError, TypeError) as exc:
         raise RadioError(f"{path}: not a throttle map ({exc})") from exc
 
