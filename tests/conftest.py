@@ -12,12 +12,10 @@ import sys
 from pathlib import Path
 
 # Every train() call traces its programs anew, so the tests compile the same XLA programs many times; JAX's
-# persistent cache turns the repeats into loads. It lives outside the checkout, in the user's cache folder
-# (~/.cache/netcatch/jax), so that a fresh clone on a machine that ran the tests before loads what it compiled
-# then (its key holds JAX's version and the program: removing the folder is always safe). Set before JAX is
-# imported; the CLI runs the tests start inherit it.
-os.environ.setdefault("JAX_COMPILATION_CACHE_DIR", str(Path(os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache")
-                                                        / "netcatch" / "jax"))
+# persistent cache (in build/, ignored: a clean checkout starts empty) turns the repeats into loads. Not shared
+# between checkouts: the training programs' keys differ between clones at other paths or commits, so a shared
+# cache would only grow. Set before JAX is imported; the CLI runs the tests start inherit it.
+os.environ.setdefault("JAX_COMPILATION_CACHE_DIR", str(Path(__file__).resolve().parents[1] / "build" / "jax_cache"))
 os.environ.setdefault("JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS", "0")
 os.environ.setdefault("JAX_PERSISTENT_CACHE_MIN_ENTRY_SIZE_BYTES", "0")
 
