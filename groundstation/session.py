@@ -442,9 +442,12 @@ def run_processes(args: argparse.Namespace, commands: list[tuple[str, list[str]]
             done_injections.add((k, st.episode))
             name, sig = FAULTS[fault]
             if procs[name].poll() is None:
+                # stamped before the signal: the launcher runs below the session's real-time processes, and the
+                # one it signals may act (and the firmware fail safe) before the launcher runs again
+                utime = process_mod.utime_now()
                 procs[name].send_signal(sig)
                 injected.append({"fault": fault, "episode": st.episode, "episode_time_s": st.episode_time_s,
-                                 "utime": process_mod.utime_now()})
+                                 "utime": utime})
                 print(f"gs: injected {fault} at {st.episode_time_s:.2f} s of episode {st.episode}", flush=True)
         while signals:
             signum = signals.pop(0)

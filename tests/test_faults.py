@@ -213,9 +213,11 @@ def test_sighup_lands_the_episode_writes_the_summary_and_leaves_no_process(built
     realtime.judge_flights(fly, check, "SIGHUP session")
 
 
-# A stall of one CPU that the chain cannot leave (as when a hypervisor holds a virtual CPU): every session
-# process but the firmware is pinned to CPU 0 and a busy loop at the top SCHED_FIFO priority holds that CPU
-# for 40 ms every 0.3 s while the firmware, alone on CPU 1, goes on stepping.
+# A stall of one CPU that the chain cannot leave (as when a hypervisor holds a virtual CPU): the ground station's
+# link to the flight computer (fc_link, which sends it the states) is pinned to CPU 0 and a busy loop at the top
+# SCHED_FIFO priority holds that CPU for 40 ms every 0.3 s, while the firmware, pinned to CPU 1, goes on stepping.
+# The other processes run on either CPU, as in any session: all of them on CPU 0 needed about 85 % of it here,
+# and on a slower machine they starved one another into failsafes with no stall at all.
 STALL_CPU0_PY = textwrap.dedent("""
     import os, sys, time
     os.sched_setaffinity(0, {0})
@@ -229,6 +231,18 @@ STALL_CPU0_PY = textwrap.dedent("""
 """)
 
 
+def stall_timeline(log_path: Path) -> str:
+    """The supervisor's events and nc_stallmon's stalls in time order (s from the first event), for a failure."""
+    from netcatch.groundstation import analyse
+
+    log, _, _ = analyse.read_log(log_path)
+    rows = [(m.utime, f"ep {m.episode} {m.kind} {m.detail[:60]}") for _, m in log.get("NC_SUPERVISOR_EVENT", [])]
+    rows += [(m.utime, f"stall source {m.source} cpu {m.cpu} lost {m.lost_us / 1e3:.1f} ms")
+             for _, m in log.get("NC_HOST_STALL", [])]
+    t0 = min((u for u, _ in rows), default=0)
+    return "\n".join(f"{(u - t0) * 1e-6:8.3f} {text}" for u, text in sorted(rows))
+
+
 @pytest.mark.skipif(len(os.sched_getaffinity(0)) < 2, reason="needs two CPUs")
 def test_the_machines_stalls_are_named_as_the_cause_of_the_aborts_they_cause(built, tmp_path):
     """The chain starved of its CPU for 40 ms at a time: the link's states stop, the firmware fails safe and
@@ -237,7 +251,7 @@ def test_the_machines_stalls_are_named_as_the_cause_of_the_aborts_they_cause(bui
     import re
 
     out = tmp_path / "stalled"
-    launcher = subprocess.Popen(["taskset", "-c", "0", sys.executable, "-m", "netcatch.cli", "gs", "run",
+    launcher = subprocess.Popen([sys.executable, "-m", "netcatch.cli", "gs", "run",
                                  "--episodes", "3", "--no-render", "--progress-s", "1", "--out", str(out)],
                                 cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
     assert launcher.stdout is not None
@@ -245,9 +259,10 @@ def test_the_machines_stalls_are_named_as_the_cause_of_the_aborts_they_cause(bui
     lines = []
     for line in launcher.stdout:
         lines.append(line)
-        started = re.match(r"gs: started firmware \(pid (\d+)\)", line)
-        if started:  # the flight computer on a CPU of its own (it and its threads)
-            subprocess.run(["taskset", "-a", "-p", "-c", "1", started.group(1)], check=True, capture_output=True)
+        started = re.match(r"gs: started (firmware|fc_link) \(pid (\d+)\)", line)
+        if started:  # the link on the CPU that stalls, the flight computer on the other (each with its threads)
+            cpu = "1" if started.group(1) == "firmware" else "0"
+            subprocess.run(["taskset", "-a", "-p", "-c", cpu, started.group(2)], check=True, capture_output=True)
         if stall is None and re.search(r"episode [12]/3 \((?!0\.0 s)", line):  # one is flying
             stall = subprocess.Popen([sys.executable, "-c", STALL_CPU0_PY, "40"])
     assert launcher.wait(timeout=60) in (0, 1), "".join(lines[-40:])
@@ -264,7 +279,7 @@ def test_the_machines_stalls_are_named_as_the_cause_of_the_aborts_they_cause(bui
     # part of a 40 ms stall after its own wake-up was due), and the injected stalls seen whole before some
     blame_ms = s["host_stalls"]["blame_ms"]
     assert all("machine_stall_ms" in e and e["machine_stall_ms"] >= blame_ms and e["machine_stall_cpu"] == 0
-               for e in aborted), aborted
+               for e in aborted), (aborted, stall_timeline(out / "session.lcmlog"))
     assert max(e["machine_stall_ms"] for e in aborted) >= 35.0, aborted
-    assert s["host_stalls"]["at_least_blame"] >= 5 and set(s["host_stalls"]["by_cpu"]) == {"0"}
+    assert s["host_stalls"]["at_least_blame"] >= 5 and s["host_stalls"]["by_cpu"].get("0", 0) >= 5, s["host_stalls"]
     assert all(r["ok"] for r in s["landings"]), s["landings"]
