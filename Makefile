@@ -16,8 +16,12 @@ bootstrap:
 # exported policy on the host and on the Cortex-M4F build under QEMU), in two passes: the tests that judge nothing in
 # real time spread over the CPUs (pytest-xdist, a file per worker at a time, so that a file's fixtures are built
 # once), then those that do (tests/conftest.py SERIAL_FILES) one at a time on a quiet machine. Both passes run.
+# What the tests use is built first, over every CPU (make -j: the C builds of the firmware, its sanitised and
+# Cortex-M4F twins, the estimator and the renderer are independent), the large arena's exports and firmware too.
 TEST_WORKERS ?= $(shell n=$$(nproc); echo $$(( n < 8 ? n : 8 )))
-test: bootstrap header firmware sim_c lcm groundstation
+TEST_BUILDS := header firmware firmware-large sim_c lcm groundstation build/export/large_evader_float/nc_model.h
+test: bootstrap
+	@$(MAKE) --no-print-directory -j$(TEST_WORKERS) $(TEST_BUILDS)
 	$(VENV)/bin/ruff check .
 	status=0; \
 	$(VENV)/bin/python -m pytest -n $(TEST_WORKERS) --dist loadfile -m "not serial" || status=$$?; \

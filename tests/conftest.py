@@ -38,10 +38,17 @@ SERIAL_FILES = frozenset({"test_betaflight.py", "test_bf_bridge.py", "test_can.p
                           "test_lcm.py", "test_natnet.py", "test_replay.py", "test_stallmon.py"})
 
 
+# The files that take longest (minutes of compiling and QEMU; README's make test paragraph), handed out first so
+# that the parallel pass's workers finish together instead of one starting the longest file as the other ends.
+LONGEST_FIRST = ("test_ppo.py", "test_export.py", "test_policies.py", "test_sil.py", "test_train_devices.py")
+
+
 def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item]) -> None:
     for item in items:
         if item.path.name in SERIAL_FILES:
             item.add_marker(pytest.mark.serial)
+    rank = {name: k for k, name in enumerate(LONGEST_FIRST)}
+    items.sort(key=lambda item: rank.get(item.path.name, len(rank)))  # stable: each file's order is kept
 
 
 @pytest.fixture(scope="session")

@@ -5,6 +5,7 @@ from __future__ import annotations
 import math
 import shutil
 import typing
+from pathlib import Path
 
 import jax
 import jax.numpy as jnp
@@ -125,6 +126,15 @@ def smoke_cfg():
     return train.TrainConfig(**{**base.__dict__, "eval_every_iterations": 10_000, "checkpoint_every_iterations": 1})
 
 
+@pytest.fixture(scope="module")
+def smoke_run(params, tmp_path_factory) -> Path:
+    """One smoke run of three iterations, for the tests that read a trained run and change nothing in it (each
+    train() traces and compiles its programs anew: a run per test cost about 20 s each)."""
+    run = tmp_path_factory.mktemp("smoke") / "run"
+    train.train(smoke_cfg(), "small", run, resume=False, seed=0, p=params, max_iterations=3, show_progress=False)
+    return run
+
+
 def test_checkpoint_round_trip_and_exact_resume(params, tmp_path):
     cfg = smoke_cfg()
     run = tmp_path / "run"
@@ -187,10 +197,9 @@ def test_init_from_carries_the_networks_into_a_new_run_and_widens_narrower_ones(
     assert adam and all(np.all(np.asarray(m)[:, 32:, :] == 0) and np.all(np.asarray(m)[:, :, 32:] == 0) for m in adam)
 
 
-def test_broken_checkpoints_name_the_problem(params, tmp_path):
+def test_broken_checkpoints_name_the_problem(params, smoke_run, tmp_path):
     cfg = smoke_cfg()
-    run = tmp_path / "run"
-    train.train(cfg, "small", run, resume=False, seed=0, p=params, max_iterations=1, show_progress=False)
+    run = smoke_run
     good = (run / train.CHECKPOINT_NAME).read_bytes()
     bad = tmp_path / "bad.ckpt"
     for data, message in [
@@ -225,10 +234,8 @@ def test_a_stalled_run_stops_with_an_error_that_says_how_to_go_on(tmp_path):
     assert result.returncode == 2 and "--stall-timeout-s must be >= 0" in result.stderr
 
 
-def test_eval_loads_a_trained_checkpoint(params, tmp_path):
-    run = tmp_path / "run"
-    train.train(smoke_cfg(), "small", run, resume=False, seed=0, p=params, max_iterations=1, show_progress=False)
-    ckpt = str(run / train.CHECKPOINT_NAME)
+def test_eval_loads_a_trained_checkpoint(smoke_run):
+    ckpt = str(smoke_run / train.CHECKPOINT_NAME)
     result = run_cli("eval", "--pursuer", ckpt, "--evader", "hover", "--episodes", "8", "--quiet")
     assert result.returncode == 0, result.stderr
     result = run_cli("eval", "--pursuer", "pp", "--evader", ckpt, "--episodes", "8", "--quiet")
@@ -237,9 +244,9 @@ def test_eval_loads_a_trained_checkpoint(params, tmp_path):
     assert result.returncode == 2 and "trained in the small arena" in result.stderr
 
 
-def test_plot_writes_the_learning_curves(params, tmp_path):
+def test_plot_writes_the_learning_curves(smoke_run, tmp_path):
     run = tmp_path / "run"
-    train.train(smoke_cfg(), "small", run, resume=False, seed=0, p=params, max_iterations=3, show_progress=False)
+    shutil.copytree(smoke_run, run)  # the plots are written into the run folder
     result = run_cli("plot", str(run))
     assert result.returncode == 0, result.stderr
     for name in ("learning_curves.png", "rates.png"):
