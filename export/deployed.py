@@ -19,10 +19,6 @@ from netcatch.export import exporter, fixed_point
 from netcatch.params import Params
 
 
-def is_export_dir(path: Path) -> bool:
-    return path.is_dir() and (path / "model.json").exists() and (path / "nc_model.h").exists()
-
-
 class ExportedPolicy:
     def __init__(self, directory: Path, role: str, params: Params, arena_name: str) -> None:
         exporter.verify_export(directory)  # every file as exported, nothing missing or extra

@@ -435,6 +435,13 @@ def write_folder(out: Path, files: dict[str, str]) -> None:
         raise
 
 
+def is_export_dir(path: Path) -> bool:
+    """Whether a folder holds an export (model.json and nc_model.h); verify_export checks it is a whole one. Here,
+    not beside ExportedPolicy: the ground station's processes check their export folders at start-up, where
+    importing JAX would cost seconds."""
+    return path.is_dir() and (path / "model.json").exists() and (path / "nc_model.h").exists()
+
+
 def verify_export(directory: Path) -> dict[str, str]:
     """Check an export folder against its manifest: every file listed is there with its sha256, and nothing else
     is. Returns name -> sha256; raises ExportError naming the first problem."""

@@ -42,11 +42,11 @@ class SilError(ValueError):
 def check_export(directory: Path, role: str, arena: str) -> None:
     """Refuse a folder that is not one whole export (every file as its manifest lists it: the C build uses
     nc_model.h, the Python side model.json) of `role` in `arena`."""
-    from netcatch.export import deployed, exporter
+    from netcatch.export import exporter
 
     if not directory.is_dir():
         raise SilError(f"{role} {str(directory)!r} is neither a heuristic nor an export folder")
-    if not deployed.is_export_dir(directory):
+    if not exporter.is_export_dir(directory):
         raise SilError(f"{directory}: not an export folder (model.json, nc_model.h; run netcatch export)")
     try:
         exporter.verify_export(directory)

@@ -220,7 +220,7 @@ def load_policy(spec: str, role: typing.Literal["pursuer", "evader"], params: Pa
     if path.is_dir():
         from netcatch.export import deployed, exporter
 
-        if not deployed.is_export_dir(path):
+        if not exporter.is_export_dir(path):
             raise PolicyLoadError(f"{role} '{spec}' is a folder without an export (model.json, nc_model.h)")
         try:
             return deployed.ExportedPolicy(path, role, params, arena_name)
