@@ -816,15 +816,16 @@ SDK_LIVE_PY = textwrap.dedent("""
         def on_message(data, print_level=0):  # the SDK's own handler, failures recorded instead of ending its thread
             ch = channel()
             message_id = int.from_bytes(data[:2], "little")
-            # the version it parses with: 0.0 until the server info has come (frames before it are misread)
-            got["messages"][ch].append([message_id, client.get_major(), client.get_minor()])
+            # the version it parses with: 0.0 until the server info has come (frames before it are misread); read
+            # once, before the parse: the command thread may set it while a frame is parsed
+            version = [client.get_major(), client.get_minor()]
+            got["messages"][ch].append([message_id, *version])
             if message_id == nn.NAT_RESPONSE:
                 got["responses"].append(bytes(data[4:]).hex())
             try:
                 return process_message(data, print_level)
             except Exception:
-                got["failures"].append([ch, message_id, traceback.format_exc(limit=1)[-300:],
-                                        [client.get_major(), client.get_minor()]])
+                got["failures"].append([ch, message_id, traceback.format_exc(limit=1)[-300:], version])
                 return message_id
 
         client._NatNetClient__process_message = on_message
