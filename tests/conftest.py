@@ -38,8 +38,8 @@ SERIAL_FILES = frozenset({"test_betaflight.py", "test_bf_bridge.py", "test_can.p
                           "test_lcm.py", "test_natnet.py", "test_replay.py", "test_stallmon.py"})
 
 
-# The files that take longest (minutes of compiling and QEMU; README's make test paragraph), handed out first so
-# that the parallel pass's workers finish together instead of one starting the longest file as the other ends.
+# The files that take longest (minutes of compiling and QEMU each; `pytest --durations`), handed out first so that
+# the parallel pass's workers finish together instead of one starting the longest file as the other ends.
 LONGEST_FIRST = ("test_ppo.py", "test_export.py", "test_policies.py", "test_sil.py", "test_train_devices.py")
 
 

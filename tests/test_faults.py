@@ -216,8 +216,8 @@ def test_sighup_lands_the_episode_writes_the_summary_and_leaves_no_process(built
 # A stall of one CPU that the chain cannot leave (as when a hypervisor holds a virtual CPU): the ground station's
 # link to the flight computer (fc_link, which sends it the states) is pinned to CPU 0 and a busy loop at the top
 # SCHED_FIFO priority holds that CPU for 40 ms every 0.3 s, while the firmware, pinned to CPU 1, goes on stepping.
-# The other processes run on either CPU, as in any session: all of them on CPU 0 needed about 85 % of it here,
-# and on a slower machine they starved one another into failsafes with no stall at all.
+# The other processes run on either CPU, as in any session: all of them on CPU 0 needed most of it, and on a
+# slower machine they starved one another into failsafes with no stall at all.
 STALL_CPU0_PY = textwrap.dedent("""
     import os, sys, time
     os.sched_setaffinity(0, {0})

@@ -129,7 +129,7 @@ def smoke_cfg():
 @pytest.fixture(scope="module")
 def smoke_run(params, tmp_path_factory) -> Path:
     """One smoke run of three iterations, for the tests that read a trained run and change nothing in it (each
-    train() traces and compiles its programs anew: a run per test cost about 20 s each)."""
+    train() traces and compiles its programs anew)."""
     run = tmp_path_factory.mktemp("smoke") / "run"
     train.train(smoke_cfg(), "small", run, resume=False, seed=0, p=params, max_iterations=3, show_progress=False)
     return run
@@ -199,8 +199,7 @@ def test_init_from_carries_the_networks_into_a_new_run_and_widens_narrower_ones(
 
 def test_broken_checkpoints_name_the_problem(params, smoke_run, tmp_path):
     cfg = smoke_cfg()
-    run = smoke_run
-    good = (run / train.CHECKPOINT_NAME).read_bytes()
+    good = (smoke_run / train.CHECKPOINT_NAME).read_bytes()
     bad = tmp_path / "bad.ckpt"
     for data, message in [
         (b"hello", "not a netcatch checkpoint"),
@@ -214,7 +213,7 @@ def test_broken_checkpoints_name_the_problem(params, smoke_run, tmp_path):
     other = train.TrainConfig(**{**cfg.__dict__, "ppo": cfg.ppo.replace(hidden=(16, 16))})
     init, _ = ppo.make_train(other.ppo, train.make_env(params, other, "small"))
     with pytest.raises(checkpoint.CheckpointError, match="shape"):
-        checkpoint.restore(run / train.CHECKPOINT_NAME, init(jax.random.PRNGKey(0)))
+        checkpoint.restore(smoke_run / train.CHECKPOINT_NAME, init(jax.random.PRNGKey(0)))
 
 
 def test_a_stalled_run_stops_with_an_error_that_says_how_to_go_on(tmp_path):
