@@ -19,7 +19,11 @@ from netcatch.export import exporter, fixed_point
 from netcatch.params import Params
 
 
+@jax.tree_util.register_pytree_node_class
 class ExportedPolicy:
+    """A pytree like ppo.ActorPolicy: a float export's weights are its leaves (arguments of the episode runners'
+    programs, not constants compiled into them); an int8 export, computed on the host, is all structure."""
+
     def __init__(self, directory: Path, role: str, params: Params, arena_name: str) -> None:
         exporter.verify_export(directory)  # every file as exported, nothing missing or extra
         try:
@@ -39,6 +43,20 @@ class ExportedPolicy:
             actor = exporter.load_float(directory)
             self.kernels = [jnp.asarray(k) for k in actor.kernels]
             self.biases = [jnp.asarray(b) for b in actor.biases]
+
+    def tree_flatten(self) -> tuple[tuple[typing.Any, ...], typing.Any]:
+        if self.variant == "int8":
+            return (), self
+        return (self.kernels, self.biases), (self.name, self.params)
+
+    @classmethod
+    def tree_unflatten(cls, aux: typing.Any, children: typing.Sequence[typing.Any]) -> ExportedPolicy:
+        if not children:
+            return aux
+        policy = object.__new__(cls)
+        (policy.name, policy.params), (policy.kernels, policy.biases) = aux, children
+        policy.variant = "float"
+        return policy
 
     def init(self, obs: jax.Array) -> jax.Array:
         return jnp.zeros((*obs.shape[:-1], 0), obs.dtype)

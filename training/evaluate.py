@@ -8,6 +8,7 @@ results do not depend on the chunk size. Metrics follow interception.md section 
 from __future__ import annotations
 
 import argparse
+import functools
 import json
 import math
 import platform
@@ -104,10 +105,10 @@ def episode_keys(seed: int, indices: typing.Any) -> typing.Any:
     return jax.vmap(lambda i: jax.random.fold_in(base, i))(indices)
 
 
-def run_episodes(params: params_mod.Params, arena_name: str, pursuer: typing.Any, evader: typing.Any,
-                 episodes: int, seed: int, chunk: int, progress: typing.Callable[[int], None] | None = None,
-                 ) -> tuple[np.ndarray, np.ndarray]:
-    """Per-episode (done reason, steps until done)."""
+@functools.cache
+def _chunk_program(params: params_mod.Params, arena_name: str) -> typing.Callable:
+    """run_chunk(pursuer, evader, keys) -> (done reasons, steps until done), jitted once per process: the policies
+    are pytrees and arguments (ppo.ActorPolicy), so their weights are the program's inputs, not its constants."""
     import jax
     import jax.numpy as jnp
 
@@ -116,7 +117,7 @@ def run_episodes(params: params_mod.Params, arena_name: str, pursuer: typing.Any
     max_steps = params.episode_steps
 
     @jax.jit
-    def run_chunk(keys: jax.Array) -> tuple[jax.Array, jax.Array]:
+    def run_chunk(pursuer: typing.Any, evader: typing.Any, keys: jax.Array) -> tuple[jax.Array, jax.Array]:
         b = keys.shape[0]
         start = start_episodes(params, arena_name, pursuer, evader, keys)
         carry = (start, jnp.zeros(b, jnp.int32), jnp.zeros(b, jnp.int32), jnp.int32(0))
@@ -133,12 +134,22 @@ def run_episodes(params: params_mod.Params, arena_name: str, pursuer: typing.Any
         out = jax.lax.while_loop(cond, body, carry)
         return out[1], out[2]
 
+    return run_chunk
+
+
+def run_episodes(params: params_mod.Params, arena_name: str, pursuer: typing.Any, evader: typing.Any,
+                 episodes: int, seed: int, chunk: int, progress: typing.Callable[[int], None] | None = None,
+                 ) -> tuple[np.ndarray, np.ndarray]:
+    """Per-episode (done reason, steps until done)."""
+    import jax.numpy as jnp
+
+    run_chunk = _chunk_program(params, arena_name)
     reasons, lengths = [], []
     for first in range(0, episodes, chunk):
         idx = jnp.arange(first, min(first + chunk, episodes))
         # Pad the last chunk to the full size so that it reuses the compiled program.
         padded = jnp.concatenate([idx, jnp.full(chunk - len(idx), idx[-1])]) if len(idx) < chunk else idx
-        r, s = run_chunk(episode_keys(seed, padded))
+        r, s = run_chunk(pursuer, evader, episode_keys(seed, padded))
         reasons.append(np.asarray(r)[: len(idx)])
         lengths.append(np.asarray(s)[: len(idx)])
         if progress:
@@ -146,15 +157,14 @@ def run_episodes(params: params_mod.Params, arena_name: str, pursuer: typing.Any
     return np.concatenate(reasons), np.concatenate(lengths)
 
 
-def record_episodes(params: params_mod.Params, arena_name: str, pursuer: typing.Any, evader: typing.Any,
-                    episodes: int, seed: int) -> tuple[typing.Any, typing.Any, typing.Any]:
-    """Whole seeded episodes with every step kept: observations (T, B, 2, 24), the actions both policies
-    took (T, B, 2, 4) and alive (T, B), False from the step after an episode ended."""
+@functools.cache
+def _record_program(params: params_mod.Params, arena_name: str) -> typing.Callable:
+    """run(pursuer, evader, keys) of record_episodes, jitted once per process (as _chunk_program)."""
     import jax
     import jax.numpy as jnp
 
     @jax.jit
-    def run(keys: jax.Array) -> tuple[jax.Array, jax.Array, jax.Array]:
+    def run(pursuer: typing.Any, evader: typing.Any, keys: jax.Array) -> tuple[jax.Array, jax.Array, jax.Array]:
         start = start_episodes(params, arena_name, pursuer, evader, keys)
 
         def body(carry: tuple, t: jax.Array) -> tuple[tuple, tuple[jax.Array, jax.Array, jax.Array]]:
@@ -170,7 +180,16 @@ def record_episodes(params: params_mod.Params, arena_name: str, pursuer: typing.
         _, recorded = jax.lax.scan(body, (start, alive0), jnp.arange(params.episode_steps))
         return recorded
 
-    return run(episode_keys(seed, jnp.arange(episodes)))
+    return run
+
+
+def record_episodes(params: params_mod.Params, arena_name: str, pursuer: typing.Any, evader: typing.Any,
+                    episodes: int, seed: int) -> tuple[typing.Any, typing.Any, typing.Any]:
+    """Whole seeded episodes with every step kept: observations (T, B, 2, 24), the actions both policies
+    took (T, B, 2, 4) and alive (T, B), False from the step after an episode ended."""
+    import jax.numpy as jnp
+
+    return _record_program(params, arena_name)(pursuer, evader, episode_keys(seed, jnp.arange(episodes)))
 
 
 def evaluate(params: params_mod.Params, arena_name: str, pursuer_spec: str, evader_spec: str, episodes: int,

@@ -23,6 +23,7 @@ initialised: it sets PPO's initial exploration.
 
 from __future__ import annotations
 
+import functools
 import typing
 from dataclasses import dataclass
 
@@ -74,11 +75,10 @@ def teacher_actions(teacher: policies.HeuristicPolicy, obs: np.ndarray, chunk: i
     return np.concatenate([np.asarray(act(jnp.asarray(obs[i:i + chunk]))) for i in range(0, len(obs), chunk)])
 
 
-def fit(actor: ppo.Actor, actor_params: typing.Any, obs: np.ndarray, actions: np.ndarray, cfg: ImitationConfig,
-        key: Array) -> tuple[typing.Any, float]:
-    """Actor parameters whose tanh(mean) fits the actions; returns them and the final mean squared error."""
-    target = jnp.clip(jnp.asarray(actions, jnp.float32), -TARGET_LIMIT, TARGET_LIMIT)
-    obs = jnp.asarray(obs, jnp.float32)
+@functools.cache
+def _fit_program(actor: ppo.Actor, cfg: ImitationConfig) -> tuple[typing.Callable, typing.Callable]:
+    """(loss(params, obs, target), run(params, key, obs, target) -> (fitted, losses)), jitted once per process;
+    the samples are arguments (closed over, they would be constants of the program, compiled again for each set)."""
     optimiser = optax.adam(cfg.learning_rate)
 
     def loss(p: typing.Any, o: Array, a: Array) -> Array:
@@ -86,7 +86,7 @@ def fit(actor: ppo.Actor, actor_params: typing.Any, obs: np.ndarray, actions: np
         return jnp.mean((jnp.tanh(mean) - a) ** 2)
 
     @jax.jit
-    def run(p: typing.Any, k: Array) -> tuple[typing.Any, Array]:
+    def run(p: typing.Any, k: Array, obs: Array, target: Array) -> tuple[typing.Any, Array]:
         def step(carry: tuple, kk: Array) -> tuple[tuple, Array]:
             pp, opt = carry
             idx = jax.random.randint(kk, (cfg.batch_size,), 0, obs.shape[0])
@@ -97,7 +97,16 @@ def fit(actor: ppo.Actor, actor_params: typing.Any, obs: np.ndarray, actions: np
         (p, _), losses = jax.lax.scan(step, (p, optimiser.init(p)), jax.random.split(k, cfg.fit_steps))
         return p, losses
 
-    fitted, _ = run(actor_params, key)
+    return jax.jit(loss), run
+
+
+def fit(actor: ppo.Actor, actor_params: typing.Any, obs: np.ndarray, actions: np.ndarray, cfg: ImitationConfig,
+        key: Array) -> tuple[typing.Any, float]:
+    """Actor parameters whose tanh(mean) fits the actions; returns them and the final mean squared error."""
+    target = jnp.clip(jnp.asarray(actions, jnp.float32), -TARGET_LIMIT, TARGET_LIMIT)
+    obs = jnp.asarray(obs, jnp.float32)
+    loss, run = _fit_program(actor, cfg)
+    fitted, _ = run(actor_params, key, obs, target)
     return fitted, float(loss(fitted, obs, target))
 
 

@@ -44,6 +44,9 @@ _EPS = 1e-3
 
 
 class Policy(typing.Protocol):
+    """Also a pytree (jax.tree_util): weights are its leaves, the rest its static structure, so that the episode
+    runners take it as an argument of one compiled program (training/evaluate.py)."""
+
     name: str
 
     def init(self, obs: Array) -> typing.Any: ...
@@ -175,6 +178,7 @@ def hover_command(params: Params, arena: ArenaParams, obs: Array, spawn: Array) 
     return se3.command_from_pose(params, d.position_m, d.velocity_m_s, d.rot, ref, "position")
 
 
+@jax.tree_util.register_static  # a pytree without leaves: all of it is the program's structure
 @dataclass(frozen=True)
 class HeuristicPolicy:
     """One of pp, frpn, ppa (pursuers) and hover, apf (evaders); stateless but for Hover's spawn point."""

@@ -153,11 +153,25 @@ def widen(narrow: typing.Any, wide: typing.Any, fill_new_inputs_with_zero: bool 
     return jax.tree_util.tree_map_with_path(one, narrow, wide)
 
 
+@jax.tree_util.register_pytree_node_class
 class ActorPolicy:
-    """One agent's actor as a `policies.Policy` (deterministic: tanh of the mean), for evaluation and imitation."""
+    """One agent's actor as a `policies.Policy` (deterministic: tanh of the mean), for evaluation and imitation.
+
+    A pytree whose leaves are the weights: the episode runners take policies as arguments, so one compiled
+    program serves every set of weights of an architecture (closed over, the weights would be constants of the
+    program, and each checkpoint would compile its own)."""
 
     def __init__(self, actor: Actor, actor_params: typing.Any, name: str) -> None:
         self.actor, self.actor_params, self.name = actor, actor_params, name
+
+    def tree_flatten(self) -> tuple[tuple[typing.Any], tuple[Actor, str]]:
+        return (self.actor_params,), (self.actor, self.name)
+
+    @classmethod
+    def tree_unflatten(cls, aux: tuple[Actor, str], children: typing.Sequence[typing.Any]) -> ActorPolicy:
+        policy = object.__new__(cls)
+        (policy.actor, policy.name), (policy.actor_params,) = aux, children
+        return policy
 
     def init(self, obs: Array) -> Array:
         return jnp.zeros((*obs.shape[:-1], 0), obs.dtype)

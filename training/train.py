@@ -53,12 +53,14 @@ from __future__ import annotations
 import argparse
 import csv
 import dataclasses
+import functools
 import sys
 import time
 import typing
 from dataclasses import dataclass
 from pathlib import Path
 
+import jax
 import numpy as np
 
 from netcatch import params as params_mod
@@ -167,9 +169,15 @@ def make_env(p: params_mod.Params, cfg: TrainConfig, arena: str) -> typing.Any:
                            cfg.p_snapshot_pursuer, cfg.pp_demonstrations, cfg.demonstrator)
 
 
-def metadata(cfg: TrainConfig, arena: str, p: params_mod.Params, iteration: int) -> dict[str, typing.Any]:
-    import jax
+@functools.cache
+def programs(cfg: TrainConfig, arena: str, p: params_mod.Params) -> tuple[typing.Callable, typing.Callable]:
+    """`init` and the jitted `iteration` of a configuration, built once per process: every build traces and
+    lowers the iteration anew (seconds), even where the persistent compilation cache then has the program."""
+    init, iteration = ppo.make_train(cfg.ppo, make_env(p, cfg, arena))
+    return init, jax.jit(iteration)
 
+
+def metadata(cfg: TrainConfig, arena: str, p: params_mod.Params, iteration: int) -> dict[str, typing.Any]:
     from netcatch.codegen import params_fingerprint
 
     return {"kind": "netcatch-ppo", "config": cfg.to_dict(), "arena": arena, "iteration": iteration,
@@ -191,25 +199,22 @@ def config_from_meta(meta: dict[str, typing.Any]) -> TrainConfig:
 
 def load_run(path: Path, p: params_mod.Params) -> tuple[dict[str, typing.Any], TrainConfig, ppo.TrainState]:
     """A checkpoint's metadata, configuration and TrainState (shapes checked against the config)."""
-    import jax
-
     meta, _ = checkpoint.read(path)
     if meta.get("kind") != "netcatch-ppo":
         raise checkpoint.CheckpointError(f"{path}: not a netcatch PPO checkpoint")
     cfg = config_from_meta(meta)
-    init, _ = ppo.make_train(cfg.ppo, make_env(p, cfg, meta["arena"]))
+    init, _ = programs(cfg, meta["arena"], p)
     template = jax.eval_shape(init, jax.random.PRNGKey(0))
     template = jax.tree_util.tree_map(lambda s: np.zeros(s.shape, s.dtype), template)
     meta, state = checkpoint.restore(path, template)
     return meta, cfg, state
 
 
+@jax.tree_util.register_pytree_node_class  # a pytree like its base (the registry is by exact type)
 class LearnedPolicy(ppo.ActorPolicy):
     """A trained actor (pursuer or evader) from a checkpoint, acting deterministically: tanh(mean)."""
 
     def __init__(self, path: Path, role: str, p: params_mod.Params, arena_name: str) -> None:
-        import jax
-
         meta, cfg, state = load_run(path, p)
         if meta["arena"] != arena_name:
             raise checkpoint.CheckpointError(f"{path}: trained in the {meta['arena']} arena, not {arena_name} "
@@ -245,8 +250,6 @@ def place_on_devices(state: ppo.TrainState) -> ppo.TrainState:
     The jitted iteration is unchanged: XLA partitions the rollout by environment and all-reduces the
     gradients. Several hosts: call jax.distributed.initialize() first (see docs/training.md).
     """
-    import jax
-
     from netcatch.training import parallel
 
     if len(jax.local_devices()) == 1:
@@ -369,12 +372,10 @@ def train(cfg: TrainConfig, arena: str, out: Path, resume: bool, seed: int, p: p
 def _train(cfg: TrainConfig, arena: str, out: Path, resume: bool, seed: int, p: params_mod.Params,
            max_iterations: int | None, show_progress: bool, init_from: Path | None,
            watchdog: StallWatchdog) -> ppo.TrainState:
-    import jax
     from tqdm import tqdm
 
     ckpt = out / CHECKPOINT_NAME
-    env = make_env(p, cfg, arena)
-    init, iteration = ppo.make_train(cfg.ppo, env)
+    init, step = programs(cfg, arena, p)
     if resume:
         meta, saved_cfg, state = load_run(ckpt, p)
         if saved_cfg != cfg or meta["arena"] != arena:
@@ -397,7 +398,6 @@ def _train(cfg: TrainConfig, arena: str, out: Path, resume: bool, seed: int, p: 
             state = imitation.warm_start(state, cfg.ppo.hidden, p, arena, cfg.imitation, seed, log=log)
     out.mkdir(parents=True, exist_ok=True)
     state = place_on_devices(state)
-    step = jax.jit(iteration)
     start = int(state.iteration)  # waits for the initialisation programs to finish
     watchdog.progress("initialisation")
     total = cfg.ppo.iterations if max_iterations is None else min(cfg.ppo.iterations, start + max_iterations)
