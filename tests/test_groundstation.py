@@ -30,6 +30,7 @@ NAMESPACE = shutil.which("unshare") is not None and os.geteuid() == 0
 
 SUBSCRIBER_CPP = r"""
 #include <lcm/lcm-cpp.hpp>
+#include <unistd.h>
 #include <chrono>
 #include <cstdio>
 #include <map>
@@ -46,7 +47,8 @@ SUBSCRIBER_CPP = r"""
 #include "nclcm/host_stall_t.hpp"
 #include "nclcm/rc_frame_t.hpp"
 
-// Counts the messages of every channel that decode with the C++ bindings (and those that do not).
+// Counts the messages of every channel that decode with the C++ bindings (and those that do not), until the file
+// argv[3] exists (the session has ended) or argv[2] seconds have passed.
 struct Counter {
     std::map<std::string, long> ok, bad;
     template <class T> void handle(const lcm::ReceiveBuffer *rbuf, const std::string &channel) {
@@ -56,7 +58,7 @@ struct Counter {
 };
 
 int main(int argc, char **argv) {
-    if (argc != 3) return 2;
+    if (argc != 4) return 2;
     lcm::LCM lc(argv[1]);
     double seconds = atof(argv[2]);
     Counter c;
@@ -74,7 +76,7 @@ int main(int argc, char **argv) {
     SUB("NC_HOST_STALL", host_stall_t);
     SUB("NC_RC_FRAME", rc_frame_t);
     auto end = std::chrono::steady_clock::now() + std::chrono::duration<double>(seconds);
-    while (std::chrono::steady_clock::now() < end) lc.handleTimeout(50);
+    while (std::chrono::steady_clock::now() < end && access(argv[3], F_OK) != 0) lc.handleTimeout(50);
     printf("{");
     const char *sep = "";
     for (auto &kv : c.ok) {
@@ -148,9 +150,9 @@ def session(built, subscriber, tmp_path_factory):
         gs = (f"{py} -m netcatch.cli gs run --host-network --episodes 1 --evader hover --out {out} "
               f"--realtime-priority 0")
         script = (f"ip link set lo up && ip route add 224.0.0.0/4 dev lo && "
-                  f"({subscriber} '{url}' 45 > {out}.sub.json &) && "
-                  f"({py} {garbage} '{url}' {REPO} {out}.ended > {out}.garbage.txt &) && {gs}; rc=$?; "
-                  f"touch {out}.ended; sleep 1; exit $rc")
+                  f"{{ {subscriber} '{url}' 600 {out}.ended > {out}.sub.json & }} && "
+                  f"{{ {py} {garbage} '{url}' {REPO} {out}.ended > {out}.garbage.txt & }} && {gs}; rc=$?; "
+                  f"touch {out}.ended; wait; exit $rc")
         result = subprocess.run(["unshare", "-n", "sh", "-c", script], cwd=REPO, capture_output=True, text=True,
                                 timeout=600)
         print(result.stdout[-3000:])

@@ -18,7 +18,9 @@ SCRIPT = textwrap.dedent(
     from netcatch.training import train
     p = pm.load()
     base = train.CONFIGS["smoke"]
-    cfg = train.TrainConfig(**{**base.__dict__, "eval_every_iterations": 10_000, "checkpoint_every_iterations": 100})
+    # No warm start: it runs before the state is placed on the devices, so it is not what is compared here.
+    cfg = train.TrainConfig(**{**base.__dict__, "eval_every_iterations": 10_000, "checkpoint_every_iterations": 100,
+                          "imitation": None})
     state = train.train(cfg, "small", __import__("pathlib").Path(sys.argv[1]), False, 0, p, max_iterations=2,
                         show_progress=False)
     leaves = jax.tree_util.tree_leaves(state.params)
