@@ -18,6 +18,7 @@ commands:
   bench gs      ground-station latency (mocap -> command), 100 Hz jitter and CPU per process
   train         competitive PPO of the pursuer and the evader (configs paper, cpu, smoke)
   plot          learning curves and outcome rates of a training run (PNG)
+  diagnose      split-half policy-gradient cosines at a checkpoint: signal or noise
   eval          seeded episodes of a pursuer against an evader, with the paper's metrics
   table         every pairing in one or both arenas, in the seed paper's layout, beside its numbers
   demo          SE(3) controller flying the model through waypoints, printing tracking error
@@ -94,6 +95,10 @@ def main(argv: list[str] | None = None) -> int:
         from netcatch.training import train
 
         return train.main(rest)
+    if command == "diagnose":
+        from netcatch.training import diagnose
+
+        return diagnose.main(rest)
     if command == "plot":
         from netcatch.training import plot_run
 

@@ -243,6 +243,22 @@ def test_eval_loads_a_trained_checkpoint(smoke_run):
     assert result.returncode == 2 and "trained in the small arena" in result.stderr
 
 
+def test_diagnose_measures_both_agents_gradients_and_the_bootstrap(params, smoke_run, tmp_path):
+    from netcatch.training import diagnose
+
+    report = diagnose.diagnose(smoke_run / train.CHECKPOINT_NAME, params, rollouts=1, shuffles=3, seed=0)
+    cfg = smoke_cfg()
+    for name in ("pursuer", "evader"):  # in the smoke config both learn in most environments
+        agent = report[name]
+        assert 0 < sum(agent["samples_per_half"]) <= cfg.ppo.num_envs * cfg.ppo.rollout_steps
+        assert -1.0 <= agent["pg_cosine"] <= 1.0 and agent["pg_cosine_null_std"] >= 0.0
+        # Hover or APF flies the evader in some environments (FRPN or PP the pursuer): their action, not the learned
+        # opponent's sample, is what the bootstrap now gives the critic, and the two values differ.
+        assert agent["bootstrap_heuristic_rows"] > 0 and agent["bootstrap_abs_value_difference"] > 0.0
+    result = run_cli("diagnose", "--checkpoint", str(tmp_path / "none.ckpt"))
+    assert result.returncode == 2 and "no such checkpoint" in result.stderr
+
+
 def test_plot_writes_the_learning_curves(smoke_run, tmp_path):
     run = tmp_path / "run"
     shutil.copytree(smoke_run, run)  # the plots are written into the run folder
@@ -366,6 +382,29 @@ def test_imitation_loss_pulls_the_pursuer_towards_pp_during_ppo(params):
     before, pure_ppo = distance_after_training(0.0)
     _, imitating = distance_after_training(50.0)
     assert imitating < 0.7 * min(before, pure_ppo), (before, pure_ppo, imitating)
+
+
+def test_where_a_heuristic_flies_the_evader_the_pursuers_update_does_not_depend_on_the_learned_evader(params):
+    # Every environment's evader is Hover or APF: the learned evader acts nowhere, so nothing the pursuer learns may
+    # depend on its weights. The rollout-end bootstrap once gave the pursuer's critic the learned evader's sampled
+    # action instead of the heuristic's, and two evader actors then gave two different pursuer updates.
+    # (the environment and settings of the imitation test above: one compiled program for both)
+    env = envs.PursuitEnv(params, "small", p_heuristic_evader=1.0, pp_demonstrations="heuristic_evaders")
+    cfg = train.CONFIGS["smoke"].ppo.replace(imitation_coef=0.0, learning_rate=1e-3, epochs=4)
+    init, iteration = ppo.make_train(cfg, env)
+    state = init(jax.random.PRNGKey(0))
+    other = state.replace(params={**state.params, "actor": jax.tree_util.tree_map(
+        lambda x: x.at[task.EVADER].multiply(-3.0), state.params["actor"])})
+    step = jax.jit(iteration)
+    (a, _), (b, _) = step(state), step(other)
+    for net in ("actor", "critic"):
+        for x, y in zip(jax.tree_util.tree_leaves(a.params[net]), jax.tree_util.tree_leaves(b.params[net]),
+                        strict=True):
+            np.testing.assert_array_equal(np.asarray(x)[task.PURSUER], np.asarray(y)[task.PURSUER])
+    # The evader's actor, which acted nowhere, stays as it was.
+    for x, y in zip(jax.tree_util.tree_leaves(b.params["actor"]), jax.tree_util.tree_leaves(other.params["actor"]),
+                    strict=True):
+        np.testing.assert_array_equal(np.asarray(x)[task.EVADER], np.asarray(y)[task.EVADER])
 
 
 def test_dagger_labels_the_students_states_with_the_teacher(params):

@@ -79,9 +79,23 @@ class PursuitEnv:
         s = self._episode(key)
         return s, s.obs
 
-    def critic_inputs(self, state: PursuitState, actions: Array) -> Array:
+    def flown_actions(self, state: PursuitState, actions: Array, frozen_actions: Array) -> Array:
+        """(2, 4): what each drone flies, its learner's action or the heuristic's or snapshot's standing in."""
+        heur_p, heur_e = self._heuristic_actions(state)
+        m = state.mode
+        return jnp.stack([
+            jnp.where(m == HEURISTIC_PURSUER, heur_p,
+                      jnp.where(m == SNAPSHOT_PURSUER, frozen_actions[task.PURSUER], actions[task.PURSUER])),
+            jnp.where(m == HEURISTIC_EVADER, heur_e,
+                      jnp.where(m == SNAPSHOT_EVADER, frozen_actions[task.EVADER], actions[task.EVADER])),
+        ])
+
+    def critic_inputs(self, state: PursuitState, actions: Array, frozen_actions: Array) -> Array:
+        """The critics' inputs in `state`, with the opponent's action that is flown there (a stand-in's where one
+        flies the opponent, not the learner's)."""
         arena = self.params.arena(self.arena_name)
-        return task.critic_inputs(self.params, arena, state.task_state.drones, actions)
+        return task.critic_inputs(self.params, arena, state.task_state.drones,
+                                  self.flown_actions(state, actions, frozen_actions))
 
     def _heuristic_actions(self, state: PursuitState) -> tuple[Array, Array]:
         p, arena = self.params, self.params.arena(self.arena_name)
@@ -103,14 +117,8 @@ class PursuitEnv:
         return jnp.stack([teacher, jnp.zeros(4)]), jnp.stack([where, False]).astype(jnp.float32)
 
     def step(self, state: PursuitState, actions: Array, key: Array, frozen_actions: Array) -> ppo.EnvStep:
-        heur_p, heur_e = self._heuristic_actions(state)
+        actions = self.flown_actions(state, actions, frozen_actions)
         m = state.mode
-        actions = jnp.stack([
-            jnp.where(m == HEURISTIC_PURSUER, heur_p,
-                      jnp.where(m == SNAPSHOT_PURSUER, frozen_actions[task.PURSUER], actions[task.PURSUER])),
-            jnp.where(m == HEURISTIC_EVADER, heur_e,
-                      jnp.where(m == SNAPSHOT_EVADER, frozen_actions[task.EVADER], actions[task.EVADER])),
-        ])
         pursuer_learns = (m != HEURISTIC_PURSUER) & (m != SNAPSHOT_PURSUER)
         evader_learns = (m != HEURISTIC_EVADER) & (m != SNAPSHOT_EVADER)
         demonstration, demonstration_weight = self._demonstrations(state, pursuer_learns)
@@ -122,7 +130,8 @@ class PursuitEnv:
         return ppo.EnvStep(
             state=next_state,
             obs=next_state.obs,
-            critic=self.critic_inputs(state, actions),
+            critic=task.critic_inputs(self.params, self.params.arena(self.arena_name), state.task_state.drones,
+                                      actions),
             reward=result.reward,
             done=result.done,
             truncated=reason == task.TIMEOUT,
@@ -168,8 +177,8 @@ class ReachEnv:
         state = ReachState(drone=drone, target_m=target, step_count=jnp.zeros((), jnp.int32))
         return state, self._observe(drone, target)
 
-    def critic_inputs(self, state: ReachState, actions: Array) -> Array:
-        del actions
+    def critic_inputs(self, state: ReachState, actions: Array, frozen_actions: Array) -> Array:
+        del actions, frozen_actions
         return self._observe(state.drone, state.target_m)
 
     def step(self, state: ReachState, actions: Array, key: Array, frozen_actions: Array) -> ppo.EnvStep:

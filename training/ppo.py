@@ -96,7 +96,10 @@ class Env(typing.Protocol):
         """frozen_actions (A, 4): what each agent's frozen snapshot does here (= actions without a pool)."""
         ...
 
-    def critic_inputs(self, state: typing.Any, actions: Array) -> Array: ...
+    def critic_inputs(self, state: typing.Any, actions: Array, frozen_actions: Array) -> Array:
+        """(A, critic_size) in `state` with the actions flown there (as step chooses them from the learners' and
+        frozen_actions)."""
+        ...
 
 
 # ----------------------------------------------------------------------------------------------
@@ -280,8 +283,22 @@ class TrainState:
     pool_filled: typing.Any = None  # () int32 snapshots taken so far (slots used: min(filled, K))
 
 
+class Learner(typing.NamedTuple):
+    init: typing.Callable  # init(key) -> TrainState
+    iteration: typing.Callable  # iteration(TrainState) -> (TrainState, metrics); jit it
+    collect: typing.Callable  # the rollout and advantages an iteration learns from (training/diagnose.py)
+    actor: Actor
+    critic: Critic
+
+
 def make_train(cfg: PPOConfig, env: Env) -> tuple[typing.Callable, typing.Callable]:
     """(init(key) -> TrainState, iteration(TrainState) -> (TrainState, metrics)); jit `iteration`."""
+    learner = make_learner(cfg, env)
+    return learner.init, learner.iteration
+
+
+def make_learner(cfg: PPOConfig, env: Env) -> Learner:
+    """make_train's functions, and the parts of an iteration the diagnostics look into."""
     actor, critic = Actor(cfg.hidden, log_std_init=cfg.log_std_init, log_std_max=cfg.log_std_max), Critic(cfg.hidden)
     optimiser = optax.chain(optax.clip_by_global_norm(cfg.max_grad_norm),
                             optax.adam(cfg.learning_rate, eps=1e-5))
@@ -389,14 +406,19 @@ def make_train(cfg: PPOConfig, env: Env) -> tuple[typing.Callable, typing.Callab
         ts = ts.replace(pool=pool, pool_filled=filled, key=key)
         return ts, jax.tree_util.tree_map(lambda p: p[pick], pool)
 
-    def iteration(ts: TrainState) -> tuple[TrainState, dict[str, Array]]:
+    def collect(ts: TrainState) -> tuple[TrainState, dict[str, Array], dict[str, Array], Array]:
+        """One rollout of every environment and its advantages: (the state after it, the batch (B, A, ...) the
+        update learns from, the trajectory (T, N, ...), the key of the update's permutations)."""
         ts, frozen_actor = snapshot(ts)
         ts, traj = jax.lax.scan(lambda t, _: rollout_step(t, frozen_actor), ts, None, length=cfg.rollout_steps)
 
-        # Bootstrap value of the state after the last step, with the opponents' next actions.
+        # Bootstrap value of the state after the last step, with the opponents' next actions: those of whoever flies
+        # each opponent there (a heuristic's or a snapshot's where one stands in for the learner).
         key, k_last, k_perm = jax.random.split(ts.key, 3)
         next_actions, _, _ = agents_act(ts.params, ts.obs, k_last)
-        last_critic = jax.vmap(env.critic_inputs)(ts.env_state, next_actions)
+        next_frozen = next_actions if frozen_actor is None else agents_act({"actor": frozen_actor}, ts.obs,
+                                                                          jax.random.fold_in(k_last, 1))[0]
+        last_critic = jax.vmap(env.critic_inputs)(ts.env_state, next_actions, next_frozen)
         last_value = agents_value(ts.params, last_critic)
         done_ta = jnp.broadcast_to(traj["done"][..., None], traj["reward"].shape)
         trunc_ta = jnp.broadcast_to(traj["truncated"][..., None], traj["reward"].shape)
@@ -407,6 +429,10 @@ def make_train(cfg: PPOConfig, env: Env) -> tuple[typing.Callable, typing.Callab
                                       "demonstration_weight")}
         batch.update(advantage=advantage, target=target)
         batch = jax.tree_util.tree_map(lambda x: x.reshape(batch_size, *x.shape[2:]), batch)  # (B, A, ...)
+        return ts.replace(key=key), batch, traj, k_perm
+
+    def iteration(ts: TrainState) -> tuple[TrainState, dict[str, Array]]:
+        ts, batch, traj, k_perm = collect(ts)
 
         def epoch(carry: tuple, k: Array) -> tuple[tuple, dict[str, Array]]:
             perm = jax.random.permutation(k, batch_size)
@@ -426,7 +452,7 @@ def make_train(cfg: PPOConfig, env: Env) -> tuple[typing.Callable, typing.Callab
             **{k[len("ended_"):] + "_rate": traj[k].sum() / ended for k in traj
                if k.startswith("ended_") and k not in ("ended_return", "ended_length")},
         )
-        ts = ts.replace(params=params, opt_state=opt_state, key=key, iteration=ts.iteration + 1)
+        ts = ts.replace(params=params, opt_state=opt_state, iteration=ts.iteration + 1)
         return ts, metrics
 
-    return init, iteration
+    return Learner(init=init, iteration=iteration, collect=collect, actor=actor, critic=critic)
