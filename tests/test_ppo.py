@@ -246,8 +246,10 @@ def test_eval_loads_a_trained_checkpoint(smoke_run):
 def test_diagnose_measures_both_agents_gradients_and_the_bootstrap(params, smoke_run, tmp_path):
     from netcatch.training import diagnose
 
-    report = diagnose.diagnose(smoke_run / train.CHECKPOINT_NAME, params, rollouts=1, shuffles=3, seed=0)
+    report = diagnose.diagnose(smoke_run / train.CHECKPOINT_NAME, params, rollouts=1, shuffles=3, seed=0,
+                               gae_lambda=1.0)
     cfg = smoke_cfg()
+    assert (report["gamma"], report["gae_lambda"]) == (cfg.ppo.gamma, 1.0)  # the run's discount, lambda replaced
     for name in ("pursuer", "evader"):  # in the smoke config both learn in most environments
         agent = report[name]
         assert 0 < sum(agent["samples_per_half"]) <= cfg.ppo.num_envs * cfg.ppo.rollout_steps

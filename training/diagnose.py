@@ -41,8 +41,10 @@ def _cosine(a: typing.Any, b: typing.Any) -> float:
 
 
 def diagnose(checkpoint_path: Path, p: params_mod.Params, rollouts: int, shuffles: int, seed: int,
+             gamma: float | None = None, gae_lambda: float | None = None,
              progress: typing.Callable[[str], None] = lambda _: None) -> dict[str, typing.Any]:
-    """The split-half gradient cosines (and their shuffled nulls) of both agents and the bootstrap difference."""
+    """The split-half gradient cosines (and their shuffled nulls) of both agents and the bootstrap difference;
+    gamma / gae_lambda replace the checkpoint's in the advantages (None: its own)."""
     import jax
     import jax.numpy as jnp
 
@@ -50,7 +52,9 @@ def diagnose(checkpoint_path: Path, p: params_mod.Params, rollouts: int, shuffle
 
     meta, cfg, state = train.load_run(checkpoint_path, p)
     env = train.make_env(p, cfg, meta["arena"])
-    learner = ppo.make_learner(cfg.ppo, env)
+    ppo_cfg = cfg.ppo.replace(gamma=cfg.ppo.gamma if gamma is None else gamma,
+                              gae_lambda=cfg.ppo.gae_lambda if gae_lambda is None else gae_lambda)
+    learner = ppo.make_learner(ppo_cfg, env)
     actor = learner.actor
     n_envs = cfg.ppo.num_envs
     collect = jax.jit(learner.collect)
@@ -106,6 +110,7 @@ def diagnose(checkpoint_path: Path, p: params_mod.Params, rollouts: int, shuffle
                     acc[h] = g if acc[h] is None else jax.tree_util.tree_map(jnp.add, acc[h], g)
     out: dict[str, typing.Any] = {"checkpoint": str(checkpoint_path), "config": cfg.name, "arena": meta["arena"],
                                   "iteration": meta["iteration"], "rollouts": rollouts,
+                                  "gamma": ppo_cfg.gamma, "gae_lambda": ppo_cfg.gae_lambda,
                                   "samples_per_rollout": cfg.ppo.rollout_steps * n_envs}
     for agent, name in enumerate(agents):
         s = sums[name]
@@ -156,7 +161,8 @@ def bootstrap_difference(learner: ppo.Learner, env: typing.Any, after: typing.An
 
 def format_report(r: dict[str, typing.Any]) -> str:
     lines = [f"{r['checkpoint']}: config {r['config']}, {r['arena']} arena, iteration {r['iteration']}; "
-             f"{r['rollouts']} rollout(s) of {r['samples_per_rollout']:,} samples, weights fixed"]
+             f"{r['rollouts']} rollout(s) of {r['samples_per_rollout']:,} samples, weights fixed, advantages with "
+             f"gamma {r['gamma']}, lambda {r['gae_lambda']}"]
     for name in ("pursuer", "evader"):
         a = r[name]
         if a["pg_cosine"] is None:
@@ -183,11 +189,17 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--rollouts", type=int, default=1, help="rollouts whose gradients are summed (default 1)")
     parser.add_argument("--shuffles", type=int, default=5, help="shuffles of the advantages for the null (default 5)")
     parser.add_argument("--seed", type=int, default=0, help="seed of the shuffles")
+    parser.add_argument("--gamma", type=float, default=None, help="discount of the advantages (default: the run's)")
+    parser.add_argument("--gae-lambda", type=float, default=None,
+                        help="GAE lambda of the advantages (default: the run's; 1 = Monte Carlo returns)")
     parser.add_argument("--json", type=Path, default=None, help="also write the figures as JSON (atomically)")
     parser.add_argument("--params", type=Path, default=None, help="parameter file (default: params.toml)")
     args = parser.parse_args(argv)
     if args.rollouts < 1 or args.shuffles < 0:
         parser.error("--rollouts must be at least 1 and --shuffles at least 0")
+    for name, value in (("--gamma", args.gamma), ("--gae-lambda", args.gae_lambda)):
+        if value is not None and not 0.0 <= value <= 1.0:
+            parser.error(f"{name} must be between 0 and 1")
     from netcatch.cli import OutputPathError, check_output_file
     from netcatch.training import checkpoint
 
@@ -197,7 +209,7 @@ def main(argv: list[str] | None = None) -> int:
         if not args.checkpoint.is_file():
             raise checkpoint.CheckpointError(f"{args.checkpoint}: no such checkpoint file")
         report = diagnose(args.checkpoint, params_mod.load(args.params), args.rollouts, args.shuffles, args.seed,
-                          progress=lambda m: print(m, file=sys.stderr))
+                          args.gamma, args.gae_lambda, progress=lambda m: print(m, file=sys.stderr))
     except (params_mod.ParamsError, checkpoint.CheckpointError, OutputPathError) as err:
         print(f"netcatch diagnose: error: {err}", file=sys.stderr)
         return 2
