@@ -40,6 +40,22 @@ def _cosine(a: typing.Any, b: typing.Any) -> float:
     return float(jnp.dot(va, vb) / (jnp.linalg.norm(va) * jnp.linalg.norm(vb) + 1e-30))
 
 
+def _cosine_by_leaf(a: typing.Any, b: typing.Any) -> dict[str, float]:
+    """The cosine of each weight array on its own (which layers carry a reproducible direction)."""
+    import jax
+
+    leaves_a = jax.tree_util.tree_flatten_with_path(a)[0]
+    leaves_b = jax.tree_util.tree_leaves(b)
+    return {"/".join(str(getattr(k, "key", k)) for k in path): _cosine(x, y)
+            for (path, x), y in zip(leaves_a, leaves_b, strict=True)}
+
+
+def _null_by_layer(sums: dict[str, typing.Any], shuffles: int) -> dict[str, list[float]]:
+    """[mean, std] over the shuffles of each weight array's null cosine."""
+    per = [_cosine_by_leaf(*sums[f"null{j}"]) for j in range(shuffles)]
+    return {k: [float(np.mean([c[k] for c in per])), float(np.std([c[k] for c in per]))] for k in per[0]}
+
+
 def diagnose(checkpoint_path: Path, p: params_mod.Params, rollouts: int, shuffles: int, seed: int,
              gamma: float | None = None, gae_lambda: float | None = None,
              progress: typing.Callable[[str], None] = lambda _: None) -> dict[str, typing.Any]:
@@ -122,6 +138,8 @@ def diagnose(checkpoint_path: Path, p: params_mod.Params, rollouts: int, shuffle
             "pg_cosine": _cosine(*s["pg"]) if learns else None,
             "pg_cosine_null_mean": float(np.mean(nulls)) if nulls and learns else None,
             "pg_cosine_null_std": float(np.std(nulls)) if nulls and learns else None,
+            "pg_cosine_by_layer": _cosine_by_leaf(*s["pg"]) if learns else None,
+            "pg_cosine_null_by_layer": _null_by_layer(s, shuffles) if nulls and learns else None,
             "imitation_cosine": _cosine(*s["imitation"]) if has_demonstrations else None,
             "bootstrap_heuristic_rows": int(heuristic_rows[agent]),
             "bootstrap_abs_value_difference": float(bootstrap_diff[agent] / max(heuristic_rows[agent], 1)),
