@@ -254,6 +254,9 @@ def test_diagnose_measures_both_agents_gradients_and_the_bootstrap(params, smoke
         agent = report[name]
         assert 0 < sum(agent["samples_per_half"]) <= cfg.ppo.num_envs * cfg.ppo.rollout_steps
         assert -1.0 <= agent["pg_cosine"] <= 1.0 and agent["pg_cosine_null_std"] >= 0.0
+        layers = agent["pg_cosine_by_layer"]  # kernel and bias of each hidden layer and of both heads
+        assert len(layers) == 2 * (len(cfg.ppo.hidden) + 2) and all(-1.0 <= c <= 1.0 for c in layers.values())
+        assert set(agent["pg_cosine_null_by_layer"]) == set(layers)
         # Hover or APF flies the evader in some environments (FRPN or PP the pursuer): their action, not the learned
         # opponent's sample, is what the bootstrap now gives the critic, and the two values differ.
         assert agent["bootstrap_heuristic_rows"] > 0 and agent["bootstrap_abs_value_difference"] > 0.0
