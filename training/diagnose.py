@@ -2,12 +2,12 @@
 
 From a training checkpoint (the whole training state: weights, environments, key) it runs the rollouts an
 iteration would learn from, with the weights held fixed, and for each agent computes the policy gradient (the
-gradient of PPO's surrogate at ratio 1, mean over the agent's samples of its normalised advantage times the log
-density of the action) separately on two disjoint halves of the environments. The cosine between the halves'
-gradients is near +1 when both halves point the same way (a gradient worth following) and near 0 when each is
-mostly sampling noise. Its null: the same cosine with the advantages shuffled within each half, which keeps every
-magnitude and removes what the advantages say about the actions. Beside it, the same split-half cosine of the
-imitation term's gradient where the configuration has demonstrations.
+gradient of ppo_loss's clipped surrogate at ratio 1: over the agent's samples, its normalised advantage times the
+gradient of the action's log density) separately on two disjoint halves of the environments. The cosine between
+the halves' gradients is near +1 when both halves point the same way (a gradient worth following) and near 0 when
+each is mostly sampling noise. Its null: the same cosine with the advantages shuffled within each half, which
+keeps every magnitude and removes what the advantages say about the actions. Beside it, the same split-half cosine
+of the imitation term's gradient where the configuration has demonstrations.
 
 It also measures what the rollout-end bootstrap gives the critic in the environments where a heuristic flies an
 agent's opponent: the value with the heuristic's action against the value with the learned opponent's sampled
@@ -75,27 +75,18 @@ def diagnose(checkpoint_path: Path, p: params_mod.Params, rollouts: int, shuffle
     n_envs = cfg.ppo.num_envs
     collect = jax.jit(learner.collect)
 
-    def half_gradients(actor_params: typing.Any, batch: dict, half: jax.Array, agent: int,
+    def half_gradients(actor_params: typing.Any, critic_params: typing.Any, agent_batch: dict, half: jax.Array,
                        advantage: jax.Array) -> tuple[typing.Any, typing.Any]:
-        """(policy gradient, imitation gradient) of one agent over the samples of one half (weights 0/1)."""
-        weight = batch["mask"][:, agent] * half
-        weight = weight / jnp.maximum(weight.sum(), 1.0)
-        adv_mean = jnp.sum(weight * advantage)
-        adv = (advantage - adv_mean) / (jnp.sqrt(jnp.sum(weight * (advantage - adv_mean) ** 2)) + 1e-8)
+        """(policy gradient, imitation gradient) of one agent over the samples of one half (weights 0/1): the
+        gradients of ppo_loss's own policy and imitation terms, with the advantages given."""
+        b = {**agent_batch, "mask": agent_batch["mask"] * half, "advantage": advantage}
 
-        def surrogate(ap: typing.Any) -> jax.Array:
-            mean, log_std = actor.apply(ap, batch["obs"][:, agent])
-            log_prob = ppo.tanh_gaussian_log_prob(batch["pre_tanh"][:, agent], mean, log_std)
-            return jnp.sum(weight * adv * log_prob)
+        def term(name: str) -> typing.Callable:
+            return lambda ap: ppo.ppo_loss(ap, critic_params, actor, learner.critic, b, ppo_cfg)[1][name]
 
-        def imitation(ap: typing.Any) -> jax.Array:
-            mean, _ = actor.apply(ap, batch["obs"][:, agent])
-            distance = jnp.sum((jnp.tanh(mean) - batch["demonstration"][:, agent]) ** 2, axis=-1)
-            return jnp.sum(weight * distance * batch["demonstration_weight"][:, agent])
+        return jax.grad(term("policy_loss"))(actor_params), jax.grad(term("imitation_loss"))(actor_params)
 
-        return jax.grad(surrogate)(actor_params), jax.grad(imitation)(actor_params)
-
-    gradients = jax.jit(half_gradients, static_argnums=(3,))
+    gradients = jax.jit(half_gradients)
     environment = jnp.arange(cfg.ppo.rollout_steps * n_envs) % n_envs  # batch rows are (step, environment)
     halves = [(environment < n_envs // 2).astype(jnp.float32), (environment >= n_envs // 2).astype(jnp.float32)]
     rng = np.random.default_rng(seed)
@@ -111,16 +102,19 @@ def diagnose(checkpoint_path: Path, p: params_mod.Params, rollouts: int, shuffle
         bootstrap_diff, bootstrap_value, heuristic_rows = bootstrap_diff + diff, bootstrap_value + value, \
             heuristic_rows + rows
         for agent, name in enumerate(agents):
-            actor_params = jax.tree_util.tree_map(lambda x, a=agent: x[a], state.params["actor"])
+            actor_params, critic_params = (jax.tree_util.tree_map(lambda x, a=agent: x[a], state.params[net])
+                                           for net in ("actor", "critic"))
+            agent_batch = {k: v[:, agent] for k, v in batch.items()}
+            advantage = np.asarray(agent_batch["advantage"])
             for h, half in enumerate(halves):
-                samples[name][h] += int(jnp.sum(batch["mask"][:, agent] * half))
-                pg, im = gradients(actor_params, batch, half, agent, batch["advantage"][:, agent])
+                samples[name][h] += int(jnp.sum(agent_batch["mask"] * half))
+                pg, im = gradients(actor_params, critic_params, agent_batch, half, agent_batch["advantage"])
                 nulls = []
                 rows_h = np.flatnonzero(np.asarray(half) > 0)
                 for _ in range(shuffles):
-                    shuffled = np.asarray(batch["advantage"][:, agent]).copy()
+                    shuffled = advantage.copy()
                     shuffled[rows_h] = shuffled[rng.permutation(rows_h)]
-                    nulls.append(gradients(actor_params, batch, half, agent, jnp.asarray(shuffled))[0])
+                    nulls.append(gradients(actor_params, critic_params, agent_batch, half, jnp.asarray(shuffled))[0])
                 for kind, g in (("pg", pg), ("imitation", im), *[(f"null{k}", n) for k, n in enumerate(nulls)]):
                     acc = sums[name][kind]
                     acc[h] = g if acc[h] is None else jax.tree_util.tree_map(jnp.add, acc[h], g)
