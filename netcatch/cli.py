@@ -17,7 +17,9 @@ commands:
   bench train   PPO environment steps/s per configuration, against the measured matmul roof
   bench gs      ground-station latency (mocap -> command), 100 Hz jitter and CPU per process
   train         competitive PPO of the pursuer and the evader (configs paper, cpu, smoke)
-  plot          learning curves and outcome rates of a training run (PNG)
+  population    a population game: best responses to Nash mixtures of both sides (PSRO)
+  exploit       how beatable a pursuer or evader is: a best response trained against it
+  plot          learning curves of a training run, or a population's matrix and mixtures (PNG)
   diagnose      split-half policy-gradient cosines at a checkpoint: signal or noise
   eval          seeded episodes of a pursuer against an evader, with the paper's metrics
   table         every pairing in one or both arenas, in the seed paper's layout, beside its numbers
@@ -95,6 +97,14 @@ def main(argv: list[str] | None = None) -> int:
         from netcatch.training import train
 
         return train.main(rest)
+    if command == "population":
+        from netcatch.training import population
+
+        return population.main(rest)
+    if command == "exploit":
+        from netcatch.training import exploit
+
+        return exploit.main(rest)
     if command == "diagnose":
         from netcatch.training import diagnose
 

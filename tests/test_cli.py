@@ -37,7 +37,8 @@ def aggressive(n: int, seed: int = 0) -> np.ndarray:
 @pytest.mark.parametrize(
     "command",
     [[], ["sim", "rollout"], ["bench", "sim"], ["demo"], ["params"], ["params", "header"], ["eval"], ["table"],
-     ["train"], ["plot"], ["diagnose"], ["bench", "train"], ["export"], ["sil"], ["sim", "rmse"], ["bench", "policy"],
+     ["train"], ["plot"], ["diagnose"], ["population"], ["exploit"], ["bench", "train"], ["export"], ["sil"],
+     ["sim", "rmse"], ["bench", "policy"],
      ["bench", "sil"], ["gs", "run"], ["gs", "analyse"], ["gs", "replay"], ["bench", "gs"]],
 )
 def test_every_subcommand_has_help(command):

@@ -294,13 +294,13 @@ def test_network_flop_count():
 def test_snapshot_opponents_fly_frozen_and_do_not_learn(params):
     from netcatch.training import envs, task
 
-    env = envs.PursuitEnv(params, "small", p_snapshot_evader=1.0)
+    env = envs.PursuitEnv(params, "small", p_snapshot_evader=1.0, pool_size=1)
     state, _ = env.reset(jax.random.PRNGKey(0))
     assert int(state.mode) == envs.SNAPSHOT_EVADER
     actions = jnp.asarray([[0.1, 0.2, -0.3, 0.0], [0.5, 0.5, 0.5, 0.5]])
-    frozen = jnp.asarray([[0.9, -0.9, 0.9, -0.9], [-0.2, 0.3, -0.4, 0.1]])
+    frozen = jnp.asarray([[[0.9, -0.9, 0.9, -0.9], [-0.2, 0.3, -0.4, 0.1]]])
     out = env.step(state, actions, jax.random.PRNGKey(1), frozen)
-    expected = task.step(params, "small", state.task_state, jnp.stack([actions[0], frozen[1]]))
+    expected = task.step(params, "small", state.task_state, jnp.stack([actions[0], frozen[0, 1]]))
     np.testing.assert_array_equal(out.state.task_state.drones.position_m, expected.state.drones.position_m)
     np.testing.assert_array_equal(out.learner_mask, [1.0, 0.0])
 
@@ -452,7 +452,7 @@ def test_an_agent_that_never_acts_stays_frozen(params):
     # Every environment puts a frozen snapshot in the evader's place: the evader has no samples, so neither its
     # networks nor its optimiser state may change (Adam's momentum from earlier updates included), while the
     # pursuer learns.
-    env = envs.PursuitEnv(params, "small", p_snapshot_evader=1.0)
+    env = envs.PursuitEnv(params, "small", p_snapshot_evader=1.0, pool_size=1)
     cfg = train.CONFIGS["smoke"].ppo.replace(snapshot_pool_size=1, snapshot_every_iterations=1 << 30)
     init, iteration = ppo.make_train(cfg, env)
     state = init(jax.random.PRNGKey(0))

@@ -4,9 +4,11 @@ and a one-drone reach task that tests that PPO really learns.
 `PursuitEnv` samples per environment, at every reset, who flies the opponent (the opponent pool): with
 probability `p_heuristic_evader` the pursuer meets a heuristic evader (Hover or APF), with
 `p_heuristic_pursuer` the evader meets a heuristic pursuer (PP or FRPN), with `p_snapshot_evader` /
-`p_snapshot_pursuer` a frozen past snapshot of the other side (ppo.py keeps the pool), otherwise both
-current policies fly. The side a stand-in replaced has learner_mask 0 on those steps, so it never
-learns from actions it did not take.
+`p_snapshot_pursuer` a frozen actor of the other side from ppo.py's pool (past snapshots, or a
+population's members: training/population.py), otherwise both current policies fly. Which heuristic
+and which pool slot is drawn per environment too, by the `*_weights` fields (default: uniform), so
+a best response meets every member of a mixture in every batch. The side a stand-in replaced has
+learner_mask 0 on those steps, so it never learns from actions it did not take.
 
 `pp_demonstrations` gives the pursuer a teacher's action as a demonstration (ppo.py adds
 imitation_coef x its squared error to the loss): "heuristic_evaders" where the pursuer meets Hover or
@@ -37,7 +39,7 @@ class PursuitState:
     task_state: task.TaskState
     obs: Array  # (2, 24)
     mode: Array  # () int32: BOTH_LEARNED, HEURISTIC_EVADER, HEURISTIC_PURSUER, SNAPSHOT_EVADER or SNAPSHOT_PURSUER
-    heuristic: Array  # () int32: 0 = pp / hover, 1 = frpn / apf
+    heuristic: Array  # () int32, which stand-in: heuristic 0 = pp / hover, 1 = frpn / apf; or the pool slot
     hover_spawn: Array  # (4,) the evader's spawn point and yaw, for the Hover heuristic
 
 
@@ -51,6 +53,11 @@ class PursuitEnv:
     p_snapshot_pursuer: float = 0.0
     pp_demonstrations: str = "none"  # one of PP_DEMONSTRATIONS
     demonstrator: str = "pp"  # one of policies.PURSUER_TEACHERS
+    heuristic_weights_evader: tuple[float, ...] = (0.5, 0.5)  # Hover, APF, where a heuristic flies the evader
+    heuristic_weights_pursuer: tuple[float, ...] = (0.5, 0.5)  # PP, FRPN, where a heuristic flies the pursuer
+    snapshot_weights_evader: tuple[float, ...] = ()  # the pool's slots, where a snapshot flies the evader (): uniform
+    snapshot_weights_pursuer: tuple[float, ...] = ()
+    pool_size: int = 0  # ppo.PPOConfig.snapshot_pool_size
     n_agents: int = 2
     obs_size: int = task.OBS_SIZE
     critic_size: int = task.CRITIC_SIZE
@@ -61,18 +68,44 @@ class PursuitEnv:
             raise ValueError(f"pp_demonstrations '{self.pp_demonstrations}' is not one of {PP_DEMONSTRATIONS}")
         if self.demonstrator not in policies.PURSUER_TEACHERS:
             raise ValueError(f"demonstrator '{self.demonstrator}' is not one of {policies.PURSUER_TEACHERS}")
+        for name in ("heuristic_weights_evader", "heuristic_weights_pursuer"):
+            if len(getattr(self, name)) != 2:
+                raise ValueError(f"{name} needs one weight per heuristic (2), not {getattr(self, name)}")
+        for side, p, weights in (("evader", self.p_snapshot_evader, self.snapshot_weights_evader),
+                                 ("pursuer", self.p_snapshot_pursuer, self.snapshot_weights_pursuer)):
+            if p > 0 and not self.pool_size:
+                raise ValueError(f"p_snapshot_{side} > 0 needs a pool of snapshots (pool_size > 0)")
+            if weights and len(weights) != self.pool_size:
+                raise ValueError(f"snapshot_weights_{side} has {len(weights)} weights for a pool of {self.pool_size}")
+        if min(self.outcomes()[2]) < -1e-9:
+            raise ValueError("the stand-ins' probabilities add up to more than 1")
+
+    def outcomes(self) -> tuple[tuple[int, ...], tuple[int, ...], tuple[float, ...]]:
+        """Everything an episode's reset can draw: (modes, stand-in indices, probabilities), the last one both
+        learned."""
+        slots = max(self.pool_size, 1)
+        rows = [(HEURISTIC_EVADER, i, self.p_heuristic_evader * w / sum(self.heuristic_weights_evader))
+                for i, w in enumerate(self.heuristic_weights_evader)]
+        rows += [(HEURISTIC_PURSUER, i, self.p_heuristic_pursuer * w / sum(self.heuristic_weights_pursuer))
+                 for i, w in enumerate(self.heuristic_weights_pursuer)]
+        for mode, p, weights in ((SNAPSHOT_EVADER, self.p_snapshot_evader, self.snapshot_weights_evader),
+                                 (SNAPSHOT_PURSUER, self.p_snapshot_pursuer, self.snapshot_weights_pursuer)):
+            weights = weights or (1.0,) * slots
+            rows += [(mode, i, p * w / sum(weights)) for i, w in enumerate(weights)]
+        rows.append((BOTH_LEARNED, 0, 1.0 - sum(r[2] for r in rows)))
+        modes, indices, probabilities = zip(*rows, strict=True)
+        return modes, indices, probabilities
 
     def _episode(self, key: Array) -> PursuitState:
-        k_reset, k_mode, k_kind = jax.random.split(key, 3)
+        k_reset, k_who = jax.random.split(key)
         state, obs = task.reset(self.params, self.arena_name, k_reset)
-        u = jax.random.uniform(k_mode)
-        edges = jnp.cumsum(jnp.asarray([self.p_heuristic_evader, self.p_heuristic_pursuer, self.p_snapshot_evader,
-                                        self.p_snapshot_pursuer]))
-        modes = jnp.asarray([HEURISTIC_EVADER, HEURISTIC_PURSUER, SNAPSHOT_EVADER, SNAPSHOT_PURSUER, BOTH_LEARNED])
-        mode = modes[jnp.sum(u >= edges)]
+        modes, indices, probabilities = self.outcomes()
+        # Inverse CDF of one uniform draw (an outcome of probability 0 is never drawn, unlike categorical(log 0)).
+        edges = jnp.cumsum(jnp.asarray(probabilities[:-1], jnp.float32))
+        pick = jnp.sum(jax.random.uniform(k_who) >= edges)
         hover = policies.HeuristicPolicy("hover", self.params, self.params.arena(self.arena_name))
-        return PursuitState(task_state=state, obs=obs, mode=mode.astype(jnp.int32),
-                            heuristic=jax.random.bernoulli(k_kind).astype(jnp.int32),
+        return PursuitState(task_state=state, obs=obs, mode=jnp.asarray(modes, jnp.int32)[pick],
+                            heuristic=jnp.asarray(indices, jnp.int32)[pick],
                             hover_spawn=hover.init(obs[task.EVADER]))
 
     def reset(self, key: Array) -> tuple[PursuitState, Array]:
@@ -80,14 +113,16 @@ class PursuitEnv:
         return s, s.obs
 
     def flown_actions(self, state: PursuitState, actions: Array, frozen_actions: Array) -> Array:
-        """(2, 4): what each drone flies, its learner's action or the heuristic's or snapshot's standing in."""
+        """(2, 4): what each drone flies, its learner's action or the heuristic's or snapshot's standing in
+        (frozen_actions (K, 2, 4): every pool slot's)."""
         heur_p, heur_e = self._heuristic_actions(state)
         m = state.mode
+        frozen = frozen_actions[jnp.where((m == SNAPSHOT_EVADER) | (m == SNAPSHOT_PURSUER), state.heuristic, 0)]
         return jnp.stack([
             jnp.where(m == HEURISTIC_PURSUER, heur_p,
-                      jnp.where(m == SNAPSHOT_PURSUER, frozen_actions[task.PURSUER], actions[task.PURSUER])),
+                      jnp.where(m == SNAPSHOT_PURSUER, frozen[task.PURSUER], actions[task.PURSUER])),
             jnp.where(m == HEURISTIC_EVADER, heur_e,
-                      jnp.where(m == SNAPSHOT_EVADER, frozen_actions[task.EVADER], actions[task.EVADER])),
+                      jnp.where(m == SNAPSHOT_EVADER, frozen[task.EVADER], actions[task.EVADER])),
         ])
 
     def critic_inputs(self, state: PursuitState, actions: Array, frozen_actions: Array) -> Array:

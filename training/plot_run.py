@@ -1,8 +1,11 @@
-"""`netcatch plot RUN_DIR`: learning curves of a training run, as PNG.
+"""`netcatch plot RUN_DIR`: learning curves of a training run, or a population's game, as PNG.
 
-learning_curves.png: both agents' episode return and the episode length over environment steps
-(the seed paper's learning-curve figure); rates.png: catch and crash rates during training and,
-from eval.csv, the learned policies' catch rates against the heuristics.
+A training run: learning_curves.png: both agents' episode return and the episode length over
+environment steps (the seed paper's learning-curve figure); rates.png: catch and crash rates during
+training and, from eval.csv, the learned policies' catch rates against the heuristics.
+A population (`netcatch population`): payoff.png: the pursuer's win rate (caught or evader
+crashed) of every pursuer against every evader as a heatmap, with the last Nash mixtures beside it;
+mixtures.png: each side's Nash mixture after every round.
 """
 
 from __future__ import annotations
@@ -32,9 +35,11 @@ def smooth(x: np.ndarray, window: int = 10) -> np.ndarray:
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="netcatch plot", description=__doc__.split("\n\n")[0],
                                      epilog=__doc__.split("\n\n", 1)[1])
-    parser.add_argument("run_dir", type=Path, help="a `netcatch train` output folder")
+    parser.add_argument("run_dir", type=Path, help="a `netcatch train` or `netcatch population` output folder")
     parser.add_argument("--out", type=Path, default=None, help="folder for the PNGs (default: RUN_DIR)")
     args = parser.parse_args(argv)
+    if (args.run_dir / "population.json").exists():
+        return plot_population(args.run_dir, args.out or args.run_dir)
     metrics_path = args.run_dir / "metrics.csv"
     if not metrics_path.exists():
         print(f"netcatch plot: error: {metrics_path} not found (is {args.run_dir} a training run?)", file=sys.stderr)
@@ -82,6 +87,60 @@ def main(argv: list[str] | None = None) -> int:
     ax.legend(fontsize=7)
     fig.tight_layout()
     written.append(_save(fig, out / "rates.png"))
+    plt.close(fig)
+    for path in written:
+        print(f"wrote {path}")
+    return 0
+
+
+def plot_population(folder: Path, out: Path) -> int:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from netcatch.training import population
+    from netcatch.training.plots import _save
+
+    try:
+        pop = population.Population.read(folder / population.FILE_NAME)
+    except population.PopulationError as err:
+        print(f"netcatch plot: error: {err}", file=sys.stderr)
+        return 2
+    payoff = pop.payoff()
+    x, y, value = population.nash(payoff)
+    names = {side: [m["name"] for m in pop.members[side]] for side in population.SIDES}
+    fig, ax = plt.subplots(figsize=(3.5 + 0.75 * len(names["evader"]), 1.6 + 0.5 * len(names["pursuer"])))
+    image = ax.imshow(payoff, cmap="viridis", vmin=0.0, vmax=1.0, aspect="auto")
+    for (i, j), v in np.ndenumerate(payoff):
+        ax.text(j, i, f"{v:.2f}", ha="center", va="center", fontsize=7, color="white" if v < 0.6 else "black")
+    ax.set_xticks(range(len(names["evader"])), [f"{n}\n{w:.2f}" for n, w in zip(names["evader"], y, strict=True)],
+                  fontsize=7, rotation=45)
+    ax.set_yticks(range(len(names["pursuer"])), [f"{n} {w:.2f}" for n, w in zip(names["pursuer"], x, strict=True)],
+                  fontsize=7)
+    ax.set(xlabel="evader (Nash weight)", ylabel="pursuer (Nash weight)",
+           title=f"pursuer wins, {pop.settings['episodes']} episodes each; value {value:.3f}")
+    ax.title.set_fontsize(9)
+    fig.colorbar(image, ax=ax, label="pursuer win rate (caught or evader crashed)")
+    fig.tight_layout()
+    written = [_save(fig, out / "payoff.png")]
+    plt.close(fig)
+
+    fig, axes = plt.subplots(1, 2, figsize=(11, 4))
+    for ax, side in zip(axes, population.SIDES, strict=True):
+        rounds = [0] + [r["round"] for r in pop.rounds]
+        weights = np.zeros((len(rounds), len(names[side])))
+        heuristic = population.nash(payoff[:2, :2])
+        weights[0, :2] = heuristic[0] if side == "pursuer" else heuristic[1]
+        for k, r in enumerate(pop.rounds, start=1):
+            mixture = r[f"{side}_mixture"]
+            weights[k, :len(mixture)] = mixture
+        ax.stackplot(rounds, weights.T, labels=names[side], step="post")
+        ax.set(xlabel="round (the mixture after it)", ylabel="Nash weight", ylim=(0, 1), title=f"{side} mixture",
+               xticks=rounds)
+        ax.legend(fontsize=7, loc="upper left")
+    fig.tight_layout()
+    written.append(_save(fig, out / "mixtures.png"))
     plt.close(fig)
     for path in written:
         print(f"wrote {path}")

@@ -48,8 +48,9 @@ class PPOConfig:
     hidden: tuple[int, ...]  # MLP widths, actor and critic alike
     log_std_init: float = -0.5  # initial pre-tanh log std of the actor
     log_std_max: float = 1.0  # upper clip of the actor's log std
-    snapshot_pool_size: int = 0  # frozen past actors kept per agent (0: no pool)
-    snapshot_every_iterations: int = 0  # a snapshot of the current actors every this many iterations
+    snapshot_pool_size: int = 0  # frozen actors kept per agent (0: no pool)
+    snapshot_every_iterations: int = 0  # a snapshot of the current actors every this many; 0: the pool is given
+    deterministic_snapshots: bool = False  # the pool's actors fly tanh(mean), as deployed, instead of sampling
     imitation_coef: float = 0.0  # weight of the squared error to the env's demonstrations (0: pure PPO)
 
     @property
@@ -93,7 +94,8 @@ class Env(typing.Protocol):
     def reset(self, key: Array) -> tuple[typing.Any, Array]: ...
 
     def step(self, state: typing.Any, actions: Array, key: Array, frozen_actions: Array) -> EnvStep:
-        """frozen_actions (A, 4): what each agent's frozen snapshot does here (= actions without a pool)."""
+        """frozen_actions (K, A, 4): what each of the pool's K frozen actors does here, per agent (without a
+        pool K = 1 and they are the learners' actions); the environment picks who flies."""
         ...
 
     def critic_inputs(self, state: typing.Any, actions: Array, frozen_actions: Array) -> Array:
@@ -279,8 +281,8 @@ class TrainState:
     episode_length: Array  # (N,)
     key: Array
     iteration: Array  # () int32; environment steps so far = iteration * cfg.steps_per_iteration
-    pool: typing.Any = None  # frozen actor snapshots, leading axes (K, A); None without a pool
-    pool_filled: typing.Any = None  # () int32 snapshots taken so far (slots used: min(filled, K))
+    pool: typing.Any = None  # frozen actors (past snapshots or a population's members), leading axes (K, A)
+    pool_filled: typing.Any = None  # () int32 snapshots taken so far
 
 
 class Learner(typing.NamedTuple):
@@ -306,14 +308,27 @@ def make_learner(cfg: PPOConfig, env: Env) -> Learner:
     batch_size = cfg.num_envs * cfg.rollout_steps
     if batch_size % cfg.minibatches:
         raise ValueError(f"num_envs * rollout_steps = {batch_size} is not divisible by minibatches")
-    if cfg.snapshot_pool_size and cfg.snapshot_every_iterations < 1:
-        raise ValueError("a snapshot pool needs snapshot_every_iterations >= 1")
+    if cfg.snapshot_every_iterations < 0:
+        raise ValueError("snapshot_every_iterations must be >= 0 (0: a pool given by the caller)")
 
     def agents_act(params: dict, obs: Array, key: Array) -> tuple[Array, Array, Array]:
         """obs (N, A, O) -> actions, pre-tanh samples, log-probs (N, A, ...)."""
         mean, log_std = jax.vmap(actor.apply, in_axes=(0, 1), out_axes=1)(params["actor"], obs)
         pre_tanh = mean + jnp.exp(log_std) * jax.random.normal(key, mean.shape, mean.dtype)
         return jnp.tanh(pre_tanh), pre_tanh, tanh_gaussian_log_prob(pre_tanh, mean, log_std)
+
+    def pool_actions(pool: typing.Any, obs: Array, actions: Array, key: Array) -> Array:
+        """(N, K, A, 4): what every frozen actor of the pool does at obs (without a pool: the learners' actions)."""
+        if pool is None:
+            return actions[:, None]
+
+        def one(actor_params: typing.Any, k: Array) -> Array:
+            if cfg.deterministic_snapshots:
+                mean, _ = jax.vmap(actor.apply, in_axes=(0, 1), out_axes=1)(actor_params, obs)
+                return jnp.tanh(mean)
+            return agents_act({"actor": actor_params}, obs, k)[0]
+
+        return jax.vmap(one, out_axes=1)(pool, jax.random.split(key, cfg.snapshot_pool_size))
 
     def agents_value(params: dict, critic_in: Array) -> Array:
         """critic inputs (N, A, C) -> values (N, A)."""
@@ -347,11 +362,10 @@ def make_learner(cfg: PPOConfig, env: Env) -> Learner:
             key=key, iteration=jnp.zeros((), jnp.int32), pool=pool, pool_filled=filled,
         )
 
-    def rollout_step(ts: TrainState, frozen_actor: typing.Any) -> tuple[TrainState, dict[str, Array]]:
+    def rollout_step(ts: TrainState) -> tuple[TrainState, dict[str, Array]]:
         key, k_act, k_env = jax.random.split(ts.key, 3)
         actions, pre_tanh, log_prob = agents_act(ts.params, ts.obs, k_act)
-        frozen = actions if frozen_actor is None else agents_act({"actor": frozen_actor}, ts.obs,
-                                                                 jax.random.fold_in(k_act, 1))[0]
+        frozen = pool_actions(ts.pool, ts.obs, actions, jax.random.fold_in(k_act, 1))
         out = jax.vmap(env.step)(ts.env_state, actions, jax.random.split(k_env, n_envs), frozen)
         value = agents_value(ts.params, out.critic)
         terminal_value = agents_value(ts.params, out.terminal_critic)
@@ -392,32 +406,31 @@ def make_learner(cfg: PPOConfig, env: Env) -> Learner:
         params, opt_state, metrics = jax.vmap(one_agent, in_axes=(0, 0, 1))(params, opt_state, batch)
         return (params, opt_state), metrics
 
-    def snapshot(ts: TrainState) -> tuple[TrainState, typing.Any]:
-        """Every snapshot_every_iterations (from iteration 0, i.e. the initial actors): the current actors go
-        into the pool (oldest slot replaced); then one snapshot, drawn uniformly, flies this iteration."""
-        if not cfg.snapshot_pool_size:
-            return ts, None
+    def snapshot(ts: TrainState) -> TrainState:
+        """Every snapshot_every_iterations: the current actors go into the pool, into every slot the first time
+        (iteration 0: the initial actors), then in place of the oldest. The environments draw which slot flies
+        (envs.PursuitEnv). With snapshot_every_iterations 0 the pool stays as given (a population's members)."""
+        if not cfg.snapshot_pool_size or not cfg.snapshot_every_iterations:
+            return ts
         take = ts.iteration % cfg.snapshot_every_iterations == 0
+        first = ts.pool_filled == 0
         slot = ts.pool_filled % cfg.snapshot_pool_size
-        pool = jax.tree_util.tree_map(lambda p, a: jnp.where(take, p.at[slot].set(a), p), ts.pool, ts.params["actor"])
-        filled = ts.pool_filled + take.astype(jnp.int32)
-        key, k_pick = jax.random.split(ts.key)
-        pick = jax.random.randint(k_pick, (), 0, jnp.minimum(filled, cfg.snapshot_pool_size))
-        ts = ts.replace(pool=pool, pool_filled=filled, key=key)
-        return ts, jax.tree_util.tree_map(lambda p: p[pick], pool)
+        pool = jax.tree_util.tree_map(
+            lambda p, a: jnp.where(first, jnp.broadcast_to(a, p.shape), jnp.where(take, p.at[slot].set(a), p)),
+            ts.pool, ts.params["actor"])
+        return ts.replace(pool=pool, pool_filled=ts.pool_filled + take.astype(jnp.int32))
 
     def collect(ts: TrainState) -> tuple[TrainState, dict[str, Array], dict[str, Array], Array]:
         """One rollout of every environment and its advantages: (the state after it, the batch (B, A, ...) the
         update learns from, the trajectory (T, N, ...), the key of the update's permutations)."""
-        ts, frozen_actor = snapshot(ts)
-        ts, traj = jax.lax.scan(lambda t, _: rollout_step(t, frozen_actor), ts, None, length=cfg.rollout_steps)
+        ts = snapshot(ts)
+        ts, traj = jax.lax.scan(lambda t, _: rollout_step(t), ts, None, length=cfg.rollout_steps)
 
         # Bootstrap value of the state after the last step, with the opponents' next actions: those of whoever flies
         # each opponent there (a heuristic's or a snapshot's where one stands in for the learner).
         key, k_last, k_perm = jax.random.split(ts.key, 3)
         next_actions, _, _ = agents_act(ts.params, ts.obs, k_last)
-        next_frozen = next_actions if frozen_actor is None else agents_act({"actor": frozen_actor}, ts.obs,
-                                                                          jax.random.fold_in(k_last, 1))[0]
+        next_frozen = pool_actions(ts.pool, ts.obs, next_actions, jax.random.fold_in(k_last, 1))
         last_critic = jax.vmap(env.critic_inputs)(ts.env_state, next_actions, next_frozen)
         last_value = agents_value(ts.params, last_critic)
         done_ta = jnp.broadcast_to(traj["done"][..., None], traj["reward"].shape)

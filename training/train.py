@@ -75,7 +75,7 @@ class TrainConfig:
     ppo: ppo.PPOConfig
     p_heuristic_evader: float  # share of environments where the pursuer meets Hover or APF
     p_heuristic_pursuer: float  # share where the evader meets PP or FRPN
-    eval_every_iterations: int
+    eval_every_iterations: int  # 0: none (a best response of training/population.py is evaluated there)
     eval_episodes: int
     checkpoint_every_iterations: int
     imitation: imitation.ImitationConfig | None = None  # warm start from heuristics (None: random init)
@@ -83,6 +83,11 @@ class TrainConfig:
     p_snapshot_pursuer: float = 0.0  # share where the evader meets a frozen past pursuer
     pp_demonstrations: str = "none"  # where PP's action is the pursuer's demonstration (envs.PP_DEMONSTRATIONS)
     demonstrator: str = "pp"  # whose action that is: pp or ppa (policies.PURSUER_TEACHERS)
+    # Who among the stand-ins flies (envs.PursuitEnv): the two heuristics, and the pool's slots (() uniform).
+    heuristic_weights_evader: tuple[float, ...] = (0.5, 0.5)
+    heuristic_weights_pursuer: tuple[float, ...] = (0.5, 0.5)
+    snapshot_weights_evader: tuple[float, ...] = ()
+    snapshot_weights_pursuer: tuple[float, ...] = ()
 
     def to_dict(self) -> dict[str, typing.Any]:
         return dataclasses.asdict(self)
@@ -166,7 +171,9 @@ def make_env(p: params_mod.Params, cfg: TrainConfig, arena: str) -> typing.Any:
     from netcatch.training import envs
 
     return envs.PursuitEnv(p, arena, cfg.p_heuristic_evader, cfg.p_heuristic_pursuer, cfg.p_snapshot_evader,
-                           cfg.p_snapshot_pursuer, cfg.pp_demonstrations, cfg.demonstrator)
+                           cfg.p_snapshot_pursuer, cfg.pp_demonstrations, cfg.demonstrator,
+                           cfg.heuristic_weights_evader, cfg.heuristic_weights_pursuer, cfg.snapshot_weights_evader,
+                           cfg.snapshot_weights_pursuer, cfg.ppo.snapshot_pool_size)
 
 
 @functools.cache
@@ -189,6 +196,7 @@ def config_from_meta(meta: dict[str, typing.Any]) -> TrainConfig:
     try:
         c = dict(meta["config"])
         c["ppo"] = ppo.PPOConfig(**{**c["ppo"], "hidden": tuple(c["ppo"]["hidden"])})
+        c.update({k: tuple(v) for k, v in c.items() if k.endswith("_weights_evader") or k.endswith("_weights_pursuer")})
         if c.get("imitation") is not None:
             c["imitation"] = imitation.ImitationConfig(**c["imitation"])
         return TrainConfig(**c)
@@ -363,15 +371,18 @@ class StallWatchdog:
 
 def train(cfg: TrainConfig, arena: str, out: Path, resume: bool, seed: int, p: params_mod.Params,
           max_iterations: int | None = None, show_progress: bool = True,
-          init_from: Path | None = None, stall_timeout_s: float | None = None) -> ppo.TrainState:
-    """Train (or continue) a run in `out`. `stall_timeout_s`: see StallWatchdog (None: no watchdog)."""
+          init_from: Path | None = None, stall_timeout_s: float | None = None,
+          pool: typing.Any = None) -> ppo.TrainState:
+    """Train (or continue) a run in `out`. `stall_timeout_s`: see StallWatchdog (None: no watchdog). `pool`: the
+    frozen actors of a fixed pool (cfg.ppo.snapshot_every_iterations 0), leading axes (K, agents), for a new run
+    (a resumed one has them in its checkpoint)."""
     with StallWatchdog(stall_timeout_s, out / CHECKPOINT_NAME) as watchdog:
-        return _train(cfg, arena, out, resume, seed, p, max_iterations, show_progress, init_from, watchdog)
+        return _train(cfg, arena, out, resume, seed, p, max_iterations, show_progress, init_from, watchdog, pool)
 
 
 def _train(cfg: TrainConfig, arena: str, out: Path, resume: bool, seed: int, p: params_mod.Params,
            max_iterations: int | None, show_progress: bool, init_from: Path | None,
-           watchdog: StallWatchdog) -> ppo.TrainState:
+           watchdog: StallWatchdog, pool: typing.Any) -> ppo.TrainState:
     from tqdm import tqdm
 
     ckpt = out / CHECKPOINT_NAME
@@ -396,6 +407,13 @@ def _train(cfg: TrainConfig, arena: str, out: Path, resume: bool, seed: int, p: 
                     print(message, file=sys.stderr)
 
             state = imitation.warm_start(state, cfg.ppo.hidden, p, arena, cfg.imitation, seed, log=log)
+        if pool is not None:
+            def shapes(tree: typing.Any) -> tuple[typing.Any, list[tuple[int, ...]]]:
+                return jax.tree_util.tree_structure(tree), [np.shape(x) for x in jax.tree_util.tree_leaves(tree)]
+
+            if shapes(pool) != shapes(state.pool):
+                raise ValueError(f"the pool given does not have the shape of the pool of '{cfg.name}'")
+            state = state.replace(pool=jax.tree_util.tree_map(jax.numpy.asarray, pool))
     out.mkdir(parents=True, exist_ok=True)
     state = place_on_devices(state)
     start = int(state.iteration)  # waits for the initialisation programs to finish
@@ -424,7 +442,7 @@ def _train(cfg: TrainConfig, arena: str, out: Path, resume: bool, seed: int, p: 
             last = it + 1 == total
             if (it + 1) % cfg.checkpoint_every_iterations == 0 or last:
                 checkpoint.save(ckpt, state, metadata(cfg, arena, p, it + 1))
-            if (it + 1) % cfg.eval_every_iterations == 0 or last:
+            if cfg.eval_every_iterations and ((it + 1) % cfg.eval_every_iterations == 0 or last):
                 ev = evaluate_against_heuristics(ckpt, p, arena, cfg.eval_episodes, seed=1000 + it)
                 watchdog.progress(f"the evaluation after iteration {it + 1}")
                 append_csv(out / "eval.csv", {"iteration": it + 1, "env_steps": (it + 1) * per_iter, **ev})

@@ -1,0 +1,157 @@
+"""The population game (training/population.py), its meta-solver, and `netcatch exploit`."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import jax
+import numpy as np
+import pytest
+
+from netcatch.training import checkpoint, envs, exploit, population, train
+
+SMOKE_ROUND_STEPS = 64 * 16 * 2  # two smoke iterations per round
+EPISODES = 16
+
+
+@pytest.mark.parametrize(("payoff", "row", "col", "value"), [
+    ([[1.0, 0.0], [0.0, 1.0]], [0.5, 0.5], [0.5, 0.5], 0.5),  # matching pennies, as catch rates
+    ([[0.9, 0.2], [0.4, 0.6]], [2 / 9, 7 / 9], [4 / 9, 5 / 9], 0.46 / 0.9),  # 2 x 2, fully mixed (closed form)
+    ([[0.3, 0.5], [0.2, 0.1]], [1.0, 0.0], [1.0, 0.0], 0.3),  # a saddle point: pure strategies
+    ([[0.5, 0.0, 1.0], [1.0, 0.5, 0.0], [0.0, 1.0, 0.5]], [1 / 3] * 3, [1 / 3] * 3, 0.5),  # rock-paper-scissors
+])
+def test_nash_of_known_matrix_games(payoff, row, col, value):
+    x, y, v = population.nash(np.asarray(payoff))
+    np.testing.assert_allclose(x, row, atol=1e-9)
+    np.testing.assert_allclose(y, col, atol=1e-9)
+    assert v == pytest.approx(value, abs=1e-9)
+
+
+def test_nash_mixtures_are_mutual_best_responses_on_random_games():
+    rng = np.random.default_rng(0)
+    for shape in ((6, 4), (3, 7), (1, 5), (5, 5)):
+        a = rng.uniform(size=shape)
+        x, y, v = population.nash(a)
+        assert np.all(x >= 0) and np.all(y >= 0) and x.sum() == pytest.approx(1) and y.sum() == pytest.approx(1)
+        # Neither side gains by a pure deviation: the row mixture secures v, the column mixture concedes no more.
+        assert (x @ a).min() == pytest.approx(v, abs=1e-8)
+        assert (a @ y).max() == pytest.approx(v, abs=1e-8)
+    with pytest.raises(ValueError, match="finite"):
+        population.nash(np.asarray([[0.5, np.nan]]))
+
+
+def test_each_reset_draws_its_stand_in_from_the_mixture(params):
+    env = envs.PursuitEnv(params, "small", p_heuristic_evader=0.4, p_snapshot_evader=0.6,
+                          heuristic_weights_evader=(0.25, 0.75), snapshot_weights_evader=(0.5, 0.0, 0.5), pool_size=3)
+    states, _ = jax.jit(jax.vmap(env.reset))(jax.random.split(jax.random.PRNGKey(0), 20_000))
+    mode, index = np.asarray(states.mode), np.asarray(states.heuristic)
+    assert set(np.unique(mode)) == {envs.HEURISTIC_EVADER, envs.SNAPSHOT_EVADER}  # the pursuer always learns
+    heuristic, snapshot = mode == envs.HEURISTIC_EVADER, mode == envs.SNAPSHOT_EVADER
+    assert heuristic.mean() == pytest.approx(0.4, abs=0.015)
+    assert (index[heuristic] == 1).mean() == pytest.approx(0.75, abs=0.02)  # APF
+    assert not np.any(index[snapshot] == 1)  # a member of weight 0 never flies
+    assert (index[snapshot] == 2).mean() == pytest.approx(0.5, abs=0.02)
+    with pytest.raises(ValueError, match="more than 1"):
+        envs.PursuitEnv(params, "small", p_heuristic_evader=0.7, p_heuristic_pursuer=0.5)
+    with pytest.raises(ValueError, match="pool"):
+        envs.PursuitEnv(params, "small", p_snapshot_evader=0.5)
+
+
+def play(params, out: Path, rounds: int, resume: bool = False, max_iterations: int | None = None):
+    return population.run(train.CONFIGS["smoke"], "small", out, rounds, SMOKE_ROUND_STEPS, EPISODES, 0, params,
+                          resume, show_progress=False, max_iterations=max_iterations)
+
+
+@pytest.fixture(scope="module")
+def two_rounds(params, tmp_path_factory) -> Path:
+    out = tmp_path_factory.mktemp("population") / "pop"
+    play(params, out, 2)
+    return out
+
+
+def without_times(pop: population.Population) -> dict:
+    data = json.loads(pop.to_json())
+    for r in data["rounds"]:
+        del r["wall_s"]
+    return data
+
+
+def test_a_population_stopped_mid_round_resumes_bit_for_bit(params, two_rounds, tmp_path):
+    out = tmp_path / "pop"
+    stopped = play(params, out, 2, max_iterations=3)  # round 1's two iterations, then one of round 2's
+    assert len(stopped.rounds) == 1
+    assert checkpoint.read(out / "round_02_evader" / train.CHECKPOINT_NAME)[0]["iteration"] == 1
+    with pytest.raises(population.PopulationError, match="--resume"):
+        play(params, out, 2)
+    with pytest.raises(population.PopulationError, match="other settings"):
+        population.run(train.CONFIGS["smoke"], "small", out, 2, SMOKE_ROUND_STEPS, EPISODES + 1, 0, params, True,
+                       show_progress=False)
+    resumed = play(params, out, 2, resume=True)
+    straight = population.Population.read(two_rounds / population.FILE_NAME)
+    assert without_times(resumed) == without_times(straight)
+    for name in ("round_01_pursuer", "round_02_evader"):
+        _, _, a = train.load_run(out / name / train.CHECKPOINT_NAME, params)
+        _, _, b = train.load_run(two_rounds / name / train.CHECKPOINT_NAME, params)
+        for x, y in zip(jax.tree_util.tree_leaves(a), jax.tree_util.tree_leaves(b), strict=True):
+            np.testing.assert_array_equal(np.asarray(x), np.asarray(y))
+
+
+def test_each_round_answers_the_other_sides_nash_mixture_and_joins_the_matrix(params, two_rounds):
+    pop = population.Population.read(two_rounds / population.FILE_NAME)
+    assert [m["name"] for m in pop.members["pursuer"]] == ["pp", "frpn", "pursuer_r01"]
+    assert [m["name"] for m in pop.members["evader"]] == ["hover", "apf", "evader_r02"]
+    payoff = pop.payoff()
+    assert payoff.shape == (3, 3) and np.all((payoff >= 0) & (payoff <= 1))
+    # Round 1 answered the evaders' Nash mixture of the heuristics' game, round 2 the pursuers' of the 3 x 2 game.
+    _, y, _ = population.nash(payoff[:2, :2])
+    x, _, _ = population.nash(payoff[:, :2])
+    np.testing.assert_allclose(pop.rounds[0]["opponent_mixture"], y)
+    np.testing.assert_allclose(pop.rounds[1]["opponent_mixture"], x)
+    cfg = train.config_from_meta(checkpoint.read(two_rounds / "round_01_pursuer" / train.CHECKPOINT_NAME)[0])
+    assert cfg.p_heuristic_evader == pytest.approx(1.0) and cfg.p_heuristic_pursuer == 0 and cfg.ppo.imitation_coef == 0
+    assert cfg.heuristic_weights_evader == pytest.approx(tuple(y)) and cfg.pp_demonstrations == "none"
+    # The evader's round met the learned pursuer where the mixture gives it weight: it flies from the pool.
+    cfg2 = train.config_from_meta(checkpoint.read(two_rounds / "round_02_evader" / train.CHECKPOINT_NAME)[0])
+    assert cfg2.p_snapshot_pursuer == pytest.approx(x[2]) and cfg2.ppo.snapshot_pool_size == (x[2] > 0)
+    # The matrix's rows are the members' catch rates on the same seeded episodes, played again here.
+    again = population.outcomes(params, "small", population.load_member("frpn", "pursuer", params, "small"),
+                                population.load_member(str(two_rounds / "round_02_evader" / "checkpoint.ckpt"),
+                                                       "evader", params, "small"), EPISODES, 1_000_000)
+    assert again == pop.outcomes[1][2] and sum(again.values()) == EPISODES
+    assert payoff[1, 2] == (again["catch"] + again["evader_crash"]) / EPISODES
+
+
+def test_plot_draws_the_matrix_and_the_mixtures(two_rounds, tmp_path):
+    from netcatch.training import plot_run
+
+    assert plot_run.main([str(two_rounds), "--out", str(tmp_path)]) == 0
+    for name in ("payoff.png", "mixtures.png"):
+        assert (tmp_path / name).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+def test_exploit_trains_a_response_to_a_checkpoint_that_flies_it_unchanged(params, two_rounds, tmp_path, capsys):
+    target = two_rounds / "round_01_pursuer" / train.CHECKPOINT_NAME
+    out = tmp_path / "exploit"
+    args = ["--config", "smoke", "--steps", str(SMOKE_ROUND_STEPS), "--pursuer", str(target), "--episodes",
+            str(EPISODES), "--out", str(out)]
+    assert exploit.main(args) == 0
+    report = json.loads((out / "exploit.json").read_text())["pursuer"]
+    assert set(report["against"]) == {"best_response", "hover", "apf"}
+    escapes = {name: 1 - m["pursuer_win_rate"] for name, m in report["against"].items()}
+    assert report["exploitability"] == max(escapes.values()) and report["response_payoff"] == escapes["best_response"]
+    assert "exploitability" in capsys.readouterr().out
+    # The response's opponent was the target's actor itself, in the pool, and the evader side alone learned.
+    _, cfg, state = train.load_run(out / "evader_response" / train.CHECKPOINT_NAME, params)
+    _, _, target_state = train.load_run(target, params)
+    assert cfg.p_snapshot_pursuer == 1.0 and cfg.ppo.deterministic_snapshots
+    target_actor = target_state.params["actor"]
+    for pooled, actor in zip(jax.tree_util.tree_leaves(state.pool), jax.tree_util.tree_leaves(target_actor),
+                             strict=True):
+        np.testing.assert_array_equal(np.asarray(pooled)[0], np.asarray(actor))
+    # Nothing is overwritten without --resume; a heuristic of the wrong side is named.
+    before = (out / "exploit.json").read_bytes()
+    assert exploit.main(args) == 2 and "--resume" in capsys.readouterr().err
+    assert (out / "exploit.json").read_bytes() == before
+    assert exploit.main([*args[:4], "--pursuer", "apf", "--out", str(tmp_path / "other")]) == 2
+    assert "neither a heuristic" in capsys.readouterr().err

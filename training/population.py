@@ -1,0 +1,370 @@
+"""`netcatch population`: competitive training as a population game (PSRO, Lanctot et al. 2017).
+
+Each side keeps a population of frozen policies; the heuristics (pursuers PP and FRPN, evaders Hover
+and APF) are members from the start. The meta-game is the matrix of the pursuer's wins of every
+pursuer against every evader (seeded episodes, the same for every pairing): an episode is the
+pursuer's when it ends with the evader out of the air, caught or crashed (were an evader's crash its
+own win, crashing on purpose would be an evader's best response; it was one, docs/training.md). Its
+Nash equilibrium, by linear programming (the game is zero-sum: the pursuer's payoff is its win rate,
+the evader's the complement), gives each side's mixture. Round r trains a best response of one side
+(pursuers in odd rounds, evaders in even ones) against the other side's mixture: every environment
+draws its opponent from the mixture at each reset, the opponent flies deterministically (tanh of its
+mean, as deployed and as evaluated) and never learns. The new policy joins its population, its row
+or column of the matrix is played, and the next round solves the larger game.
+
+A side's first best response starts from the configuration's warm start (behaviour cloning of PP or
+APF; no anchor or demonstration is used afterwards), each later one from that side's previous best
+response. OUT/population.json holds the members, every pairing's outcome counts, each round's
+mixtures and wall time, written atomically after every round; OUT/round_RR_SIDE/ is that round's
+`netcatch train` run. `--resume` continues where a stopped run was, within a round bit for bit like
+`netcatch train --resume`; `--rounds` may then be raised. `netcatch plot OUT` draws the matrix as a
+heatmap and the mixtures over rounds.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import sys
+import time
+import typing
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from netcatch import params as params_mod
+from netcatch.training import checkpoint
+
+FILE_NAME = "population.json"
+SIDES = ("pursuer", "evader")
+HEURISTICS = {"pursuer": ("pp", "frpn"), "evader": ("hover", "apf")}  # the order of envs' heuristic index
+PURSUER_WINS = ("catch", "evader_crash")  # the outcomes (task.DONE_REASONS) that are the pursuer's payoff
+
+
+class PopulationError(ValueError):
+    """A population folder that cannot be used as asked; the message names the problem."""
+
+
+# ----------------------------------------------------------------------------------------------
+# The meta-solver
+# ----------------------------------------------------------------------------------------------
+
+
+def nash(payoff: np.ndarray) -> tuple[np.ndarray, np.ndarray, float]:
+    """A Nash equilibrium of the zero-sum matrix game in which the row player receives payoff[i, j] and the column
+    player pays it: (row mixture, column mixture, value), each mixture the solution of its linear programme (the
+    row player maximises the payoff it is sure of, the column player minimises the one it may concede)."""
+    from scipy.optimize import linprog
+
+    a = np.asarray(payoff, np.float64)
+    if a.ndim != 2 or 0 in a.shape or not np.all(np.isfinite(a)):
+        raise ValueError(f"a payoff matrix needs finite entries and at least one row and column, not {a.shape}")
+    m, n = a.shape
+    # Row: maximise v s.t. (x^T A)_j >= v for every column j, sum x = 1, x >= 0. Variables (x, v).
+    row = linprog(c=np.r_[np.zeros(m), -1.0], A_ub=np.c_[-a.T, np.ones(n)], b_ub=np.zeros(n),
+                  A_eq=np.r_[np.ones(m), 0.0][None], b_eq=[1.0], bounds=[(0, None)] * m + [(None, None)],
+                  method="highs")
+    # Column: minimise w s.t. (A y)_i <= w for every row i, sum y = 1, y >= 0. Variables (y, w).
+    col = linprog(c=np.r_[np.zeros(n), 1.0], A_ub=np.c_[a, -np.ones(m)], b_ub=np.zeros(m),
+                  A_eq=np.r_[np.ones(n), 0.0][None], b_eq=[1.0], bounds=[(0, None)] * n + [(None, None)],
+                  method="highs")
+    if not (row.success and col.success):
+        raise RuntimeError(f"linear programming failed: {row.message} / {col.message}")
+
+    def mixture(x: np.ndarray) -> np.ndarray:
+        x = np.clip(x, 0.0, None)
+        return x / x.sum()
+
+    return mixture(row.x[:m]), mixture(col.x[:n]), float(-row.fun)
+
+
+# ----------------------------------------------------------------------------------------------
+# Best responses
+# ----------------------------------------------------------------------------------------------
+
+
+def other(side: str) -> str:
+    return SIDES[1 - SIDES.index(side)]
+
+
+def best_response_config(base: typing.Any, side: str, opponents: typing.Sequence[tuple[str, float]], steps: int,
+                         hidden: tuple[int, ...], warm_start: bool, name: str) -> typing.Any:
+    """The TrainConfig of `side`'s best response to a mixture of the other side's `opponents` ((heuristic name or
+    checkpoint path, weight)): every environment's opponent a stand-in drawn from the mixture, the learned ones
+    from a fixed pool in the order given, PPO alone (no demonstrations, no imitation loss) for `steps` steps, the
+    warm start of `base` for `side` only when `warm_start`."""
+    foe = other(side)
+    total = sum(w for _, w in opponents)
+    if total <= 0 or any(w < 0 for _, w in opponents):
+        raise ValueError(f"a mixture needs weights >= 0 that add up to more than 0, not {opponents}")
+    heuristic = tuple(sum(w for s, w in opponents if s == h) / total for h in HEURISTICS[foe])
+    learned = tuple(w / total for s, w in opponents if s not in HEURISTICS[foe])
+    p_heuristic = sum(heuristic)
+    imitation = None
+    if warm_start and base.imitation is not None:
+        teachers = {"pursuer_teacher": None, "evader_teacher": None}
+        teachers[f"{side}_teacher"] = getattr(base.imitation, f"{side}_teacher")
+        imitation = dataclasses.replace(base.imitation, **teachers)
+    ppo_cfg = base.ppo.replace(total_env_steps=steps, hidden=hidden, imitation_coef=0.0,
+                               snapshot_pool_size=len(learned), snapshot_every_iterations=0,
+                               deterministic_snapshots=True)
+    return dataclasses.replace(
+        base, name=name, ppo=ppo_cfg, imitation=imitation, pp_demonstrations="none", eval_every_iterations=0,
+        **{f"p_heuristic_{foe}": p_heuristic, f"p_snapshot_{foe}": 1.0 - p_heuristic if learned else 0.0,
+           f"heuristic_weights_{foe}": tuple(w / p_heuristic for w in heuristic) if p_heuristic else (0.5, 0.5),
+           f"snapshot_weights_{foe}": tuple(w / sum(learned) for w in learned) if learned else (),
+           f"p_heuristic_{side}": 0.0, f"p_snapshot_{side}": 0.0,
+           f"heuristic_weights_{side}": (0.5, 0.5), f"snapshot_weights_{side}": ()})
+
+
+def learned_hidden(paths: typing.Sequence[Path], p: params_mod.Params, default: tuple[int, ...]) -> tuple[int, ...]:
+    """The networks' widths of the learned opponents (all alike: they share the pool), or `default`."""
+    from netcatch.training import train
+
+    widths = {train.config_from_meta(checkpoint.read(path)[0]).ppo.hidden for path in paths}
+    if len(widths) > 1:
+        raise PopulationError(f"the learned opponents have different networks {sorted(widths)}; a pool holds one kind")
+    return widths.pop() if widths else default
+
+
+def train_best_response(base: typing.Any, side: str, arena: str, run_dir: Path,
+                        opponents: typing.Sequence[tuple[str, float]], steps: int, seed: int, p: params_mod.Params,
+                        init_from: Path | None = None, show_progress: bool = True,
+                        stall_timeout_s: float | None = 900.0, max_iterations: int | None = None
+                        ) -> tuple[Path, int, bool]:
+    """Train (or, where run_dir holds its checkpoint, continue) `side`'s best response to the mixture of
+    `opponents` (heuristic names of the other side, or checkpoint paths, with weights > 0), at most
+    `max_iterations` more. Returns (the checkpoint, the iterations done, whether the response is complete). The
+    response has the learned opponents' networks (or base's), and starts from `init_from` or base's warm start."""
+    import jax
+
+    from netcatch.training import train
+
+    checkpoints = [Path(s) for s, _ in opponents if s not in HEURISTICS[other(side)]]
+    for path in checkpoints:
+        if not path.is_file():
+            raise PopulationError(f"{other(side)} '{path}' is neither a heuristic {HEURISTICS[other(side)]} nor a "
+                                  "checkpoint")
+    hidden = learned_hidden(checkpoints, p, base.ppo.hidden)
+    cfg = best_response_config(base, side, opponents, steps, hidden, warm_start=init_from is None,
+                               name=f"{base.name}_{side}_response")
+    pool = None
+    if checkpoints:
+        actors = []
+        for path in checkpoints:
+            meta, _, state = train.load_run(path, p)
+            if meta["arena"] != arena:
+                raise PopulationError(f"{path}: trained in the {meta['arena']} arena, not {arena}")
+            actors.append(state.params["actor"])
+        pool = jax.tree_util.tree_map(lambda *xs: np.stack([np.asarray(x) for x in xs]), *actors)
+    ckpt = run_dir / train.CHECKPOINT_NAME
+    start = checkpoint.read(ckpt)[0]["iteration"] if ckpt.exists() else 0
+    state = train.train(cfg, arena, run_dir, resume=ckpt.exists(), seed=seed, p=p, max_iterations=max_iterations,
+                        show_progress=show_progress, init_from=None if ckpt.exists() else init_from,
+                        stall_timeout_s=stall_timeout_s, pool=pool)
+    done = int(state.iteration)
+    return ckpt, done - start, done >= cfg.ppo.iterations
+
+
+def load_member(spec: str, role: str, p: params_mod.Params, arena: str) -> typing.Any:
+    from netcatch.training import policies
+
+    return policies.load_policy(spec, typing.cast(typing.Literal["pursuer", "evader"], role), p, arena)
+
+
+def outcomes(p: params_mod.Params, arena: str, pursuer: typing.Any, evader: typing.Any, episodes: int,
+             seed: int) -> dict[str, int]:
+    """How many of the seeded episodes ended each way (task.DONE_REASONS)."""
+    from netcatch.training import evaluate, task
+
+    reasons, _ = evaluate.run_episodes(p, arena, pursuer, evader, episodes, seed, min(episodes, 500))
+    return {name: int(np.sum(reasons == i)) for i, name in enumerate(task.DONE_REASONS) if name != "running"}
+
+
+def pursuer_win_rate(counts: dict[str, int]) -> float:
+    return sum(counts[k] for k in PURSUER_WINS) / sum(counts.values())
+
+
+# ----------------------------------------------------------------------------------------------
+# The population loop
+# ----------------------------------------------------------------------------------------------
+
+
+@dataclass
+class Population:
+    settings: dict[str, typing.Any]  # config, arena, seed, steps_per_round, episodes: fixed for the folder
+    members: dict[str, list[dict[str, typing.Any]]]  # side -> [{"name", "spec"}] (spec: heuristic or path in OUT)
+    outcomes: list[list[dict[str, int]]]  # [pursuer][evader] episodes ended by each done reason
+    rounds: list[dict[str, typing.Any]]
+
+    def rate(self, reasons: typing.Sequence[str] = PURSUER_WINS) -> np.ndarray:
+        """(pursuers, evaders): the share of each pairing's episodes that ended by one of `reasons`."""
+        return np.asarray([[sum(c[k] for k in reasons) / sum(c.values()) for c in row] for row in self.outcomes])
+
+    def payoff(self) -> np.ndarray:
+        """The pursuer's win rate (PURSUER_WINS), the meta-game's payoff."""
+        return self.rate()
+
+    def to_json(self) -> str:
+        return json.dumps({"kind": "netcatch-population", **dataclasses.asdict(self)}, indent=1) + "\n"
+
+    @classmethod
+    def read(cls, path: Path) -> Population:
+        try:
+            data = json.loads(path.read_text())
+            if data.pop("kind", None) != "netcatch-population":
+                raise PopulationError(f"{path}: not a netcatch population file")
+            return cls(**data)
+        except (OSError, json.JSONDecodeError, TypeError) as err:
+            raise PopulationError(f"{path}: cannot be read as a population ({err})") from None
+
+
+def spec_path(out: Path, spec: str) -> str:
+    """A member's spec as load_policy takes it: a heuristic's name, or its checkpoint's path (kept relative to OUT
+    in the file, so that the folder can move)."""
+    return spec if spec in HEURISTICS["pursuer"] + HEURISTICS["evader"] else str(out / spec)
+
+
+def play(pop: Population, out: Path, p: params_mod.Params, rows: typing.Iterable[int], cols: typing.Iterable[int],
+         log: typing.Callable[[str], None]) -> None:
+    """Play the matrix's pairings (rows x cols) on seeded episodes (the same seeds for every pairing)."""
+    s = pop.settings
+    arena, episodes = s["arena"], s["episodes"]
+    for i in rows:
+        pursuer = pop.members["pursuer"][i]
+        for j in cols:
+            evader = pop.members["evader"][j]
+            c = outcomes(p, arena, load_member(spec_path(out, pursuer["spec"]), "pursuer", p, arena),
+                         load_member(spec_path(out, evader["spec"]), "evader", p, arena), episodes,
+                         1_000_000 + s["seed"])
+            pop.outcomes[i][j] = c
+            log(f"  {pursuer['name']} vs {evader['name']}: pursuer wins {pursuer_win_rate(c):.1%} (caught "
+                f"{c['catch'] / episodes:.1%}) of {episodes} episodes")
+
+
+def run(base: typing.Any, arena: str, out: Path, rounds: int, steps_per_round: int, episodes: int, seed: int,
+        p: params_mod.Params, resume: bool, show_progress: bool = True,
+        stall_timeout_s: float | None = 900.0, max_iterations: int | None = None) -> Population:
+    """Play the population game in `out` up to `rounds` rounds (see the module docstring), stopping after
+    `max_iterations` training iterations (a round left unfinished is continued by a resumed run)."""
+    from netcatch.codegen import write_atomic
+
+    def log(message: str) -> None:
+        if show_progress:
+            print(message, file=sys.stderr, flush=True)
+
+    path = out / FILE_NAME
+    settings = {"config": base.name, "arena": arena, "seed": seed, "steps_per_round": steps_per_round,
+                "episodes": episodes}
+    if resume:
+        if not path.exists():
+            raise PopulationError(f"{path} not found: nothing to --resume (leave --resume out to start)")
+        pop = Population.read(path)
+        if pop.settings != settings:
+            changed = {k: (pop.settings.get(k), v) for k, v in settings.items() if pop.settings.get(k) != v}
+            raise PopulationError(f"{path}: was started with other settings (was, asked): {changed}")
+    else:
+        if out.exists() and any(out.iterdir()):
+            raise PopulationError(f"{out} exists and is not empty: pass --resume to continue it, or another --out")
+        pop = Population(settings, {side: [{"name": h, "spec": h} for h in HEURISTICS[side]] for side in SIDES},
+                         [[{} for _ in HEURISTICS["evader"]] for _ in HEURISTICS["pursuer"]], [])
+        log("population: the heuristics' matrix")
+        play(pop, out, p, range(2), range(2), log)
+        out.mkdir(parents=True, exist_ok=True)
+        write_atomic(path, pop.to_json())
+    for r in range(len(pop.rounds) + 1, rounds + 1):
+        if max_iterations is not None and max_iterations <= 0:
+            log(f"population: stopped before round {r} (--iterations spent); --resume continues it")
+            break
+        side = SIDES[(r - 1) % 2]
+        t0 = time.monotonic()
+        x, y, value = nash(pop.payoff())
+        mixture = {"pursuer": x, "evader": y}[other(side)]
+        foes = pop.members[other(side)]
+        opponents = [(spec_path(out, m["spec"]), float(w)) for m, w in zip(foes, mixture, strict=True) if w > 0]
+        log(f"population round {r}: the {side}'s best response to "
+            + ", ".join(f"{m['name']} {w:.2f}" for m, w in zip(foes, mixture, strict=True) if w > 0)
+            + f" (game value {value:.3f})")
+        own = [m for m in pop.members[side] if m["spec"] not in HEURISTICS[side]]
+        run_dir = out / f"round_{r:02d}_{side}"
+        ckpt, done, complete = train_best_response(
+            base, side, arena, run_dir, opponents, steps_per_round, seed + r, p,
+            init_from=out / own[-1]["spec"] if own else None, show_progress=show_progress,
+            stall_timeout_s=stall_timeout_s, max_iterations=max_iterations)
+        if not complete:
+            log(f"population: stopped in round {r} after {done} iterations; --resume continues it")
+            break
+        if max_iterations is not None:
+            max_iterations -= done
+        pop.members[side].append({"name": f"{side}_r{r:02d}", "spec": str(ckpt.relative_to(out))})
+        if side == "pursuer":
+            pop.outcomes.append([{} for _ in pop.members["evader"]])
+            play(pop, out, p, [len(pop.members["pursuer"]) - 1], range(len(pop.members["evader"])), log)
+        else:
+            for row in pop.outcomes:
+                row.append({})
+            play(pop, out, p, range(len(pop.members["pursuer"])), [len(pop.members["evader"]) - 1], log)
+        response = pop.payoff()[-1, :] @ y if side == "pursuer" else pop.payoff()[:, -1] @ x
+        x_new, y_new, value_new = nash(pop.payoff())
+        pop.rounds.append({"round": r, "side": side, "member": pop.members[side][-1]["name"],
+                           "opponent_mixture": [float(w) for w in mixture],
+                           "best_response_payoff": float(response), "value_before": value,
+                           "pursuer_mixture": [float(w) for w in x_new], "evader_mixture": [float(w) for w in y_new],
+                           "value": value_new, "env_steps": steps_per_round, "wall_s": time.monotonic() - t0})
+        write_atomic(path, pop.to_json())
+        log(f"population round {r}: against the mixture {pop.members[side][-1]['name']} lets the pursuer win "
+            f"{response:.1%}; "
+            f"game value {value:.3f} -> {value_new:.3f}")
+    return pop
+
+
+def main(argv: list[str] | None = None) -> int:
+    from netcatch.training import policies, train
+
+    parser = argparse.ArgumentParser(prog="netcatch population", description=__doc__.split("\n\n")[0],
+                                     epilog=__doc__.split("\n\n", 1)[1],
+                                     formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--config", choices=sorted(train.CONFIGS), default="cpu",
+                        help="PPO settings and warm start of every best response (default: %(default)s)")
+    parser.add_argument("--arena", choices=params_mod.ARENAS, default="small")
+    parser.add_argument("--out", type=Path, required=True, help="population folder")
+    parser.add_argument("--rounds", type=int, required=True, help="rounds to have played (odd: pursuer, even: evader)")
+    parser.add_argument("--steps-per-round", type=float, required=True, help="environment steps of each best response")
+    parser.add_argument("--episodes", type=int, default=1000, help="episodes per pairing of the matrix "
+                                                                   "(default: %(default)s)")
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--resume", action="store_true", help="continue the population in --out")
+    parser.add_argument("--iterations", type=int, default=None,
+                        help="stop after this many more training iterations (--resume continues)")
+    parser.add_argument("--params", type=Path, default=None, help="parameter file (default: params.toml)")
+    parser.add_argument("--stall-timeout-s", type=float, default=900.0,
+                        help="as for netcatch train; 0: never (default: %(default)s)")
+    args = parser.parse_args(argv)
+    if args.rounds < 0 or args.episodes < 1 or args.steps_per_round < 1:
+        parser.error("--rounds must be >= 0, --episodes and --steps-per-round >= 1")
+    try:
+        p = params_mod.load(args.params)
+        pop = run(train.CONFIGS[args.config], args.arena, args.out, args.rounds, int(args.steps_per_round),
+                  args.episodes, args.seed, p, args.resume, stall_timeout_s=args.stall_timeout_s or None,
+                  max_iterations=args.iterations)
+    except (params_mod.ParamsError, checkpoint.CheckpointError, PopulationError, policies.PolicyLoadError) as err:
+        print(f"netcatch population: error: {err}", file=sys.stderr)
+        return 2
+    x, y, value = nash(pop.payoff())
+    print(format_matrix(pop, x, y, value))
+    return 0
+
+
+def format_matrix(pop: Population, x: np.ndarray, y: np.ndarray, value: float) -> str:
+    names_e = [m["name"] for m in pop.members["evader"]]
+    width = 2 + max(8, *(len(n) for n in names_e))
+    lines = [f"pursuer win rate (caught or evader crashed; {pop.settings['episodes']} episodes per pairing); Nash "
+             f"value {value:.3f}",
+             " " * 14 + "".join(f"{n:>{width}}" for n in names_e) + f"{'mixture':>{width}}"]
+    for i, member in enumerate(pop.members["pursuer"]):
+        lines.append(f"{member['name']:<14}" + "".join(f"{v:>{width}.3f}" for v in pop.payoff()[i])
+                     + f"{x[i]:>{width}.3f}")
+    lines.append(f"{'mixture':<14}" + "".join(f"{w:>{width}.3f}" for w in y))
+    return "\n".join(lines)
