@@ -91,6 +91,10 @@ def test_clipped_losses_on_a_constructed_batch():
     assert float(m["value_loss"]) == pytest.approx(expected_value, rel=1e-5)
     assert float(total) == pytest.approx(expected_policy + expected_value, rel=1e-5)
     assert float(m["clip_fraction"]) == pytest.approx(1.0)
+    # Without value clipping the value loss is the plain squared error (the critic may move as far as it needs).
+    _, m = ppo.ppo_loss(a_params, c_params, actor, critic, batch, cfg.replace(clip_value_loss=False))
+    assert float(m["value_loss"]) == pytest.approx(np.mean(0.5 * (np.asarray(value_new) - target) ** 2), rel=1e-5)
+    assert float(m["value_loss"]) < expected_value
     # A masked-out sample (a heuristic acted) does not count.
     masked = {**batch, "mask": jnp.asarray([1.0, 0.0])}
     _, m = ppo.ppo_loss(a_params, c_params, actor, critic, masked, cfg)
@@ -467,3 +471,25 @@ def test_an_agent_that_never_acts_stays_frozen(params):
                      for a, b in zip(jax.tree_util.tree_leaves(state.params), jax.tree_util.tree_leaves(after.params),
                                      strict=True)]
     assert all(pursuer_moved)
+
+
+def test_a_critic_warm_up_holds_the_actors_and_their_optimiser_state(params):
+    env = envs.PursuitEnv(params, "small", p_heuristic_evader=1.0)
+    cfg = train.CONFIGS["smoke"].ppo.replace(critic_warmup_iterations=2)
+    init, iteration = ppo.make_train(cfg, env)
+    step = jax.jit(iteration)
+    states = [init(jax.random.PRNGKey(0))]
+    for _ in range(3):
+        states.append(step(states[-1])[0])
+
+    def actor_part(s: ppo.TrainState) -> list:
+        with_paths = jax.tree_util.tree_flatten_with_path((s.params, s.opt_state))[0]
+        return [np.asarray(x)[task.PURSUER] for path, x in with_paths if jax.tree_util.DictKey("actor") in path]
+
+    def same(a: list, b: list) -> bool:
+        return all(np.array_equal(x, y) for x, y in zip(a, b, strict=True))
+
+    assert same(actor_part(states[0]), actor_part(states[2]))  # iterations 0 and 1: the critic alone learns
+    assert not np.array_equal(*(np.asarray(jax.tree_util.tree_leaves(s.params["critic"])[0])[task.PURSUER]
+                                for s in (states[0], states[2])))
+    assert not same(actor_part(states[2]), actor_part(states[3]))  # then the actor too

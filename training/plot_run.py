@@ -121,7 +121,7 @@ def plot_population(folder: Path, out: Path) -> int:
     ax.set(xlabel="evader (Nash weight)", ylabel="pursuer (Nash weight)",
            title=f"pursuer wins, {pop.settings['episodes']} episodes each; value {value:.3f}")
     ax.title.set_fontsize(9)
-    fig.colorbar(image, ax=ax, label="pursuer win rate (caught or evader crashed)")
+    fig.colorbar(image, ax=ax, label="pursuer win rate")
     fig.tight_layout()
     written = [_save(fig, out / "payoff.png")]
     plt.close(fig)

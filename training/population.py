@@ -85,6 +85,31 @@ def nash(payoff: np.ndarray) -> tuple[np.ndarray, np.ndarray, float]:
 # ----------------------------------------------------------------------------------------------
 
 
+def override_ppo(base: typing.Any, settings: typing.Sequence[str]) -> typing.Any:
+    """`base` (a TrainConfig) with PPOConfig fields set from KEY=VALUE strings (`--ppo learning_rate=5e-5`), each
+    value parsed as the field's type; the name gains the settings, so runs of different settings are not
+    mistaken for each other on --resume."""
+    from netcatch.training import ppo
+
+    fields = {f.name: f for f in dataclasses.fields(ppo.PPOConfig)}
+    changes: dict[str, typing.Any] = {}
+    for setting in settings:
+        key, sep, text = setting.partition("=")
+        if not sep or key not in fields or key == "hidden":
+            raise PopulationError(f"--ppo {setting}: expected KEY=VALUE with KEY one of "
+                                  f"{sorted(k for k in fields if k != 'hidden')}")
+        kind = type(getattr(base.ppo, key))
+        try:
+            changes[key] = {"True": True, "False": False}[text] if kind is bool else kind(float(text)) \
+                if kind is int else kind(text)
+        except (KeyError, ValueError):
+            raise PopulationError(f"--ppo {setting}: {text!r} is not a {kind.__name__}") from None
+    if not changes:
+        return base
+    name = base.name + "".join(f"+{k}={v}" for k, v in changes.items())
+    return dataclasses.replace(base, name=name, ppo=base.ppo.replace(**changes))
+
+
 def other(side: str) -> str:
     return SIDES[1 - SIDES.index(side)]
 
@@ -341,14 +366,16 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--params", type=Path, default=None, help="parameter file (default: params.toml)")
     parser.add_argument("--stall-timeout-s", type=float, default=900.0,
                         help="as for netcatch train; 0: never (default: %(default)s)")
+    parser.add_argument("--ppo", action="append", default=[], metavar="KEY=VALUE",
+                        help="set a PPO setting of --config (repeatable), e.g. learning_rate=5e-5")
     args = parser.parse_args(argv)
     if args.rounds < 0 or args.episodes < 1 or args.steps_per_round < 1:
         parser.error("--rounds must be >= 0, --episodes and --steps-per-round >= 1")
     try:
         p = params_mod.load(args.params)
-        pop = run(train.CONFIGS[args.config], args.arena, args.out, args.rounds, int(args.steps_per_round),
-                  args.episodes, args.seed, p, args.resume, stall_timeout_s=args.stall_timeout_s or None,
-                  max_iterations=args.iterations)
+        base = override_ppo(train.CONFIGS[args.config], args.ppo)
+        pop = run(base, args.arena, args.out, args.rounds, int(args.steps_per_round), args.episodes, args.seed, p,
+                  args.resume, stall_timeout_s=args.stall_timeout_s or None, max_iterations=args.iterations)
     except (params_mod.ParamsError, checkpoint.CheckpointError, PopulationError, policies.PolicyLoadError) as err:
         print(f"netcatch population: error: {err}", file=sys.stderr)
         return 2

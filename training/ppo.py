@@ -52,6 +52,8 @@ class PPOConfig:
     snapshot_every_iterations: int = 0  # a snapshot of the current actors every this many; 0: the pool is given
     deterministic_snapshots: bool = False  # the pool's actors fly tanh(mean), as deployed, instead of sampling
     imitation_coef: float = 0.0  # weight of the squared error to the env's demonstrations (0: pure PPO)
+    clip_value_loss: bool = True  # PPO2's value clipping: each update moves V by at most clip_eps per sample
+    critic_warmup_iterations: int = 0  # the first iterations of a run update the critics only (actors held)
 
     @property
     def steps_per_iteration(self) -> int:
@@ -248,8 +250,10 @@ def ppo_loss(actor_params: typing.Any, critic_params: typing.Any, actor: Actor, 
     policy_loss = -jnp.minimum(ratio * adv, jnp.clip(ratio, 1.0 - cfg.clip_eps, 1.0 + cfg.clip_eps) * adv)
 
     value = critic.apply(critic_params, batch["critic"])
-    value_clipped = batch["value"] + jnp.clip(value - batch["value"], -cfg.clip_eps, cfg.clip_eps)
-    value_loss = 0.5 * jnp.maximum((value - batch["target"]) ** 2, (value_clipped - batch["target"]) ** 2)
+    value_loss = 0.5 * (value - batch["target"]) ** 2
+    if cfg.clip_value_loss:
+        value_clipped = batch["value"] + jnp.clip(value - batch["value"], -cfg.clip_eps, cfg.clip_eps)
+        value_loss = jnp.maximum(value_loss, 0.5 * (value_clipped - batch["target"]) ** 2)
     entropy = gaussian_entropy(log_std)
     imitation = jnp.sum((jnp.tanh(mean) - batch["demonstration"]) ** 2, axis=-1) * batch["demonstration_weight"]
 
@@ -389,19 +393,28 @@ def make_learner(cfg: PPOConfig, env: Env) -> Learner:
         )
         return ts, transition
 
-    def update_minibatch(carry: tuple, batch: dict) -> tuple[tuple, dict[str, Array]]:
+    def update_minibatch(carry: tuple, batch: dict, learn_actor: Array) -> tuple[tuple, dict[str, Array]]:
         params, opt_state = carry
 
         def one_agent(p: dict, o: typing.Any, b: dict) -> tuple[dict, typing.Any, dict[str, Array]]:
             grad_fn = jax.grad(lambda pp: ppo_loss(pp["actor"], pp["critic"], actor, critic, b, cfg), has_aux=True)
             grads, metrics = grad_fn(p)
+            # (an actor held in a critic warm-up adds nothing to the global norm the critic's gradient is clipped by)
+            grads = {**grads, "actor": jax.tree_util.tree_map(lambda g: g * learn_actor, grads["actor"])}
             updates, new_o = optimiser.update(grads, o, p)
             # An agent that acted nowhere in this minibatch (every opponent a stand-in) stays exactly as it is:
             # Adam's momentum would otherwise keep moving it without a sample.
             acted = b["mask"].sum() > 0
             keep = lambda new, old: jnp.where(acted, new, old)  # noqa: E731
-            return (jax.tree_util.tree_map(keep, optax.apply_updates(p, updates), p),
-                    jax.tree_util.tree_map(keep, new_o, o), metrics)
+            new_p, new_o = jax.tree_util.tree_map(keep, optax.apply_updates(p, updates), p), \
+                jax.tree_util.tree_map(keep, new_o, o)
+            # During a critic warm-up the actor and its optimiser state stay as they were (the critic's advantages
+            # are not worth following until it has learnt the returns of the actor it starts with).
+            hold = lambda new, old: jnp.where(learn_actor, new, old)  # noqa: E731
+            new_p = {**new_p, "actor": jax.tree_util.tree_map(hold, new_p["actor"], p["actor"])}
+            new_o = jax.tree_util.tree_map_with_path(
+                lambda path, new, old: hold(new, old) if jax.tree_util.DictKey("actor") in path else new, new_o, o)
+            return new_p, new_o, metrics
 
         params, opt_state, metrics = jax.vmap(one_agent, in_axes=(0, 0, 1))(params, opt_state, batch)
         return (params, opt_state), metrics
@@ -445,13 +458,14 @@ def make_learner(cfg: PPOConfig, env: Env) -> Learner:
         return ts.replace(key=key), batch, traj, k_perm
 
     def iteration(ts: TrainState) -> tuple[TrainState, dict[str, Array]]:
+        learn_actor = ts.iteration >= cfg.critic_warmup_iterations
         ts, batch, traj, k_perm = collect(ts)
 
         def epoch(carry: tuple, k: Array) -> tuple[tuple, dict[str, Array]]:
             perm = jax.random.permutation(k, batch_size)
             shuffled = jax.tree_util.tree_map(
                 lambda x: x[perm].reshape(cfg.minibatches, batch_size // cfg.minibatches, *x.shape[1:]), batch)
-            return jax.lax.scan(update_minibatch, carry, shuffled)
+            return jax.lax.scan(lambda c, b: update_minibatch(c, b, learn_actor), carry, shuffled)
 
         (params, opt_state), losses = jax.lax.scan(epoch, (ts.params, ts.opt_state),
                                                    jax.random.split(k_perm, cfg.epochs))
