@@ -40,7 +40,8 @@ SERIAL_FILES = frozenset({"test_betaflight.py", "test_bf_bridge.py", "test_can.p
 
 # The files that take longest (minutes of compiling and QEMU each; `pytest --durations`), handed out first so that
 # the parallel pass's workers finish together instead of one starting the longest file as the other ends.
-LONGEST_FIRST = ("test_ppo.py", "test_export.py", "test_policies.py", "test_sil.py", "test_train_devices.py")
+LONGEST_FIRST = ("test_ppo.py", "test_population.py", "test_export.py", "test_policies.py", "test_sil.py",
+                 "test_train_devices.py")
 
 
 def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item]) -> None:
