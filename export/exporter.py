@@ -84,9 +84,10 @@ def load_actor(checkpoint_path: Path, role: str, p: params_mod.Params) -> FloatA
     actor = state.params["actor"]["params"]
     index = 0 if role == "pursuer" else 1
     layers = [f"Dense_{i}" for i in range(len(cfg.ppo.hidden) + 1)]
-    if set(actor) != {*layers, f"Dense_{len(layers)}"}:
+    log_std = "log_std" if cfg.ppo.state_independent_log_std else f"Dense_{len(layers)}"  # training only
+    if set(actor) != {*layers, log_std}:
         raise ExportError(f"{checkpoint_path}: actor layers {sorted(actor)} are not an MLP of "
-                          f"{cfg.ppo.hidden} with mean and log-std heads")
+                          f"{cfg.ppo.hidden} with a mean head and a log std")
     kernels = tuple(flush_denormals(np.asarray(actor[n]["kernel"])[index]) for n in layers)
     biases = tuple(flush_denormals(np.asarray(actor[n]["bias"])[index]) for n in layers)
     if kernels[0].shape[0] != 24 or kernels[-1].shape[1] != 4:

@@ -61,6 +61,22 @@ def test_tanh_gaussian_log_prob_is_the_density_of_the_squashed_sample():
     assert np.isfinite(float(ppo.tanh_gaussian_log_prob(jnp.asarray([[30.0]]), mean, log_std)[0]))
 
 
+def test_a_state_independent_log_std_is_one_learned_vector():
+    cfg = train.CONFIGS["smoke"].ppo.replace(state_independent_log_std=True, log_std_init=-1.2, log_std_max=-1.0)
+    actor = ppo.actor_of(cfg)
+    weights = actor.init(jax.random.PRNGKey(0), jnp.zeros(24))
+    assert set(weights["params"]) == {"Dense_0", "Dense_1", "Dense_2", "log_std"}
+    obs = jax.random.normal(jax.random.PRNGKey(1), (3, 24))
+    mean, log_std = actor.apply(weights, obs)
+    np.testing.assert_array_equal(log_std, np.full((3, 4), -1.2, np.float32))
+    assert not np.allclose(mean[0], mean[1])
+    # Its gradient is that of the vector alone: the hidden layers see only the mean's.
+    grads = jax.grad(lambda w: jnp.sum(actor.apply(w, obs)[1]))(weights)
+    assert all(not np.any(np.asarray(g)) for g in jax.tree_util.tree_leaves(
+        {k: v for k, v in grads["params"].items() if k != "log_std"}))
+    np.testing.assert_array_equal(grads["params"]["log_std"], np.full(4, 3.0, np.float32))
+
+
 def test_clipped_losses_on_a_constructed_batch():
     cfg = train.CONFIGS["smoke"].ppo.replace(entropy_coef=0.0, value_coef=1.0)
     actor, critic = ppo.Actor((8,)), ppo.Critic((8,))
@@ -431,7 +447,7 @@ def test_dagger_labels_the_students_states_with_the_teacher(params):
     cfg = train.CONFIGS["smoke_anchor"]
     init, _ = ppo.make_train(cfg.ppo, train.make_env(params, cfg, "small"))
     messages: list[str] = []
-    imitation.warm_start(init(jax.random.PRNGKey(0)), cfg.ppo.hidden, params, "small", cfg.imitation, 0,
+    imitation.warm_start(init(jax.random.PRNGKey(0)), ppo.actor_of(cfg.ppo), params, "small", cfg.imitation, 0,
                          log=messages.append)
     # Round 0 fits the teacher's episodes, round 1 adds the student's own (against one more opponent).
     counts = [int(m.split(" on ")[1].split(" samples")[0].replace(",", "")) for m in messages]

@@ -110,12 +110,11 @@ def fit(actor: ppo.Actor, actor_params: typing.Any, obs: np.ndarray, actions: np
     return fitted, float(loss(fitted, obs, target))
 
 
-def warm_start(state: ppo.TrainState, hidden: tuple[int, ...], params: Params, arena_name: str,
+def warm_start(state: ppo.TrainState, actor: ppo.Actor, params: Params, arena_name: str,
                cfg: ImitationConfig, seed: int, log: typing.Callable[[str], None] = print) -> ppo.TrainState:
     """The TrainState with each taught agent's actor replaced by its fit to the teacher (refitted over
     cfg.dagger_rounds rounds of DAgger), starting from the actor the state holds."""
     arena = params.arena(arena_name)
-    actor = ppo.Actor(hidden)
     actors = state.params["actor"]
     for index, (role, teacher_name, opponent_names) in enumerate((
             ("pursuer", cfg.pursuer_teacher, policies.EVADER_HEURISTICS),

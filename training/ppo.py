@@ -48,6 +48,7 @@ class PPOConfig:
     hidden: tuple[int, ...]  # MLP widths, actor and critic alike
     log_std_init: float = -0.5  # initial pre-tanh log std of the actor
     log_std_max: float = 1.0  # upper clip of the actor's log std
+    state_independent_log_std: bool = False  # the log std one learned vector, not a head on the hidden layers
     snapshot_pool_size: int = 0  # frozen actors kept per agent (0: no pool)
     snapshot_every_iterations: int = 0  # a snapshot of the current actors every this many; 0: the pool is given
     deterministic_snapshots: bool = False  # the pool's actors fly tanh(mean), as deployed, instead of sampling
@@ -116,6 +117,7 @@ class Actor(nn.Module):
     action_size: int = 4
     log_std_init: float = -0.5
     log_std_max: float = 1.0
+    state_independent_log_std: bool = False  # a parameter vector "log_std" instead of the head Dense_{depth + 1}
 
     @nn.compact
     def __call__(self, obs: Array) -> tuple[Array, Array]:
@@ -123,9 +125,19 @@ class Actor(nn.Module):
         for width in self.hidden:
             x = nn.relu(nn.Dense(width, kernel_init=nn.initializers.orthogonal(math.sqrt(2)))(x))
         mean = nn.Dense(self.action_size, kernel_init=nn.initializers.orthogonal(0.01))(x)
-        log_std = nn.Dense(self.action_size, kernel_init=nn.initializers.orthogonal(0.01),
-                           bias_init=nn.initializers.constant(self.log_std_init))(x)
+        if self.state_independent_log_std:
+            log_std = jnp.broadcast_to(self.param("log_std", nn.initializers.constant(self.log_std_init),
+                                                  (self.action_size,)), mean.shape)
+        else:
+            log_std = nn.Dense(self.action_size, kernel_init=nn.initializers.orthogonal(0.01),
+                               bias_init=nn.initializers.constant(self.log_std_init))(x)
         return mean, jnp.clip(log_std, LOG_STD_MIN, self.log_std_max)
+
+
+def actor_of(cfg: PPOConfig) -> Actor:
+    """The actor module a configuration trains (every user of its weights builds it here)."""
+    return Actor(cfg.hidden, log_std_init=cfg.log_std_init, log_std_max=cfg.log_std_max,
+                 state_independent_log_std=cfg.state_independent_log_std)
 
 
 class Critic(nn.Module):
@@ -305,7 +317,7 @@ def make_train(cfg: PPOConfig, env: Env) -> tuple[typing.Callable, typing.Callab
 
 def make_learner(cfg: PPOConfig, env: Env) -> Learner:
     """make_train's functions, and the parts of an iteration the diagnostics look into."""
-    actor, critic = Actor(cfg.hidden, log_std_init=cfg.log_std_init, log_std_max=cfg.log_std_max), Critic(cfg.hidden)
+    actor, critic = actor_of(cfg), Critic(cfg.hidden)
     optimiser = optax.chain(optax.clip_by_global_norm(cfg.max_grad_norm),
                             optax.adam(cfg.learning_rate, eps=1e-5))
     n_agents, n_envs = env.n_agents, cfg.num_envs

@@ -228,7 +228,7 @@ class LearnedPolicy(ppo.ActorPolicy):
             raise checkpoint.CheckpointError(f"{path}: trained in the {meta['arena']} arena, not {arena_name} "
                                              "(observations are scaled per arena)")
         index = 0 if role == "pursuer" else 1
-        super().__init__(ppo.Actor(cfg.ppo.hidden), jax.tree_util.tree_map(lambda x: x[index], state.params["actor"]),
+        super().__init__(ppo.actor_of(cfg.ppo), jax.tree_util.tree_map(lambda x: x[index], state.params["actor"]),
                          f"{path.name}:{role}")
 
 
@@ -406,7 +406,7 @@ def _train(cfg: TrainConfig, arena: str, out: Path, resume: bool, seed: int, p: 
                 if show_progress:
                     print(message, file=sys.stderr)
 
-            state = imitation.warm_start(state, cfg.ppo.hidden, p, arena, cfg.imitation, seed, log=log)
+            state = imitation.warm_start(state, ppo.actor_of(cfg.ppo), p, arena, cfg.imitation, seed, log=log)
         if pool is not None:
             def shapes(tree: typing.Any) -> tuple[typing.Any, list[tuple[int, ...]]]:
                 return jax.tree_util.tree_structure(tree), [np.shape(x) for x in jax.tree_util.tree_leaves(tree)]
