@@ -21,6 +21,7 @@ commands:
   exploit       how beatable a pursuer or evader is: a best response trained against it
   plot          learning curves of a training run, or a population's matrix and mixtures (PNG)
   diagnose      split-half policy-gradient cosines at a checkpoint: signal or noise
+  diagnose step a run's change of a policy against its reverse and random changes of its size: uphill or not
   eval          seeded episodes of a pursuer against an evader, with the paper's metrics
   table         every pairing in one or both arenas, in the seed paper's layout, beside its numbers
   demo          SE(3) controller flying the model through waypoints, printing tracking error
@@ -105,6 +106,10 @@ def main(argv: list[str] | None = None) -> int:
         from netcatch.training import exploit
 
         return exploit.main(rest)
+    if command == "diagnose" and rest[:1] == ["step"]:
+        from netcatch.training import step_probe
+
+        return step_probe.main(rest[1:])
     if command == "diagnose":
         from netcatch.training import diagnose
 

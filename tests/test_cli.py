@@ -37,9 +37,9 @@ def aggressive(n: int, seed: int = 0) -> np.ndarray:
 @pytest.mark.parametrize(
     "command",
     [[], ["sim", "rollout"], ["bench", "sim"], ["demo"], ["params"], ["params", "header"], ["eval"], ["table"],
-     ["train"], ["plot"], ["diagnose"], ["population"], ["exploit"], ["bench", "train"], ["export"], ["sil"],
-     ["sim", "rmse"], ["bench", "policy"],
-     ["bench", "sil"], ["gs", "run"], ["gs", "analyse"], ["gs", "replay"], ["bench", "gs"]],
+     ["train"], ["plot"], ["diagnose"], ["diagnose", "step"], ["population"], ["exploit"], ["bench", "train"],
+     ["export"], ["sil"], ["sim", "rmse"], ["bench", "policy"], ["bench", "sil"], ["gs", "run"], ["gs", "analyse"],
+     ["gs", "replay"], ["bench", "gs"]],
 )
 def test_every_subcommand_has_help(command):
     result = run_cli(*command, "--help")

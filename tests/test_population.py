@@ -155,3 +155,21 @@ def test_exploit_trains_a_response_to_a_checkpoint_that_flies_it_unchanged(param
     assert (out / "exploit.json").read_bytes() == before
     assert exploit.main([*args[:4], "--pursuer", "apf", "--out", str(tmp_path / "other")]) == 2
     assert "neither a heuristic" in capsys.readouterr().err
+
+
+def test_diagnose_step_plays_a_change_beside_its_reverse_and_random_ones_of_its_size(params, two_rounds):
+    from netcatch.training import step_probe
+
+    trained = two_rounds / "round_01_pursuer" / train.CHECKPOINT_NAME
+    untrained = two_rounds / "round_02_evader" / train.CHECKPOINT_NAME  # its pursuer is the random initialisation
+    report = step_probe.probe(untrained, trained, "pursuer", "apf", params, EPISODES, 1, 0)
+    assert set(report["rows"]) == {"before", "after", "reversed", "random_0"}
+    assert all(v > 0 for v in report["mean_abs_change"].values())
+    direct = exploit.measure(params, "small", population.load_member(str(trained), "pursuer", params, "small"),
+                             population.load_member("apf", "evader", params, "small"), EPISODES,
+                             step_probe.EPISODE_SEED)
+    assert report["rows"]["after"]["deterministic"]["pursuer_win_rate"] == direct["pursuer_win_rate"]
+    # Without a change the reverse and the random changes are the policy itself, deterministic and sampled alike.
+    same = step_probe.probe(trained, trained, "pursuer", "apf", params, EPISODES, 1, 0)
+    assert all(row == same["rows"]["before"] for row in same["rows"].values())
+    assert same["rows"]["before"] == {**report["rows"]["after"]}
