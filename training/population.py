@@ -144,16 +144,6 @@ def best_response_config(base: typing.Any, side: str, opponents: typing.Sequence
            f"heuristic_weights_{side}": (0.5, 0.5), f"snapshot_weights_{side}": ()})
 
 
-def learned_hidden(paths: typing.Sequence[Path], p: params_mod.Params, default: tuple[int, ...]) -> tuple[int, ...]:
-    """The networks' widths of the learned opponents (all alike: they share the pool), or `default`."""
-    from netcatch.training import train
-
-    widths = {train.config_from_meta(checkpoint.read(path)[0]).ppo.hidden for path in paths}
-    if len(widths) > 1:
-        raise PopulationError(f"the learned opponents have different networks {sorted(widths)}; a pool holds one kind")
-    return widths.pop() if widths else default
-
-
 def train_best_response(base: typing.Any, side: str, arena: str, run_dir: Path,
                         opponents: typing.Sequence[tuple[str, float]], steps: int, seed: int, p: params_mod.Params,
                         init_from: Path | None = None, show_progress: bool = True,
@@ -172,18 +162,19 @@ def train_best_response(base: typing.Any, side: str, arena: str, run_dir: Path,
         if not path.is_file():
             raise PopulationError(f"{other(side)} '{path}' is neither a heuristic {HEURISTICS[other(side)]} nor a "
                                   "checkpoint")
-    hidden = learned_hidden(checkpoints, p, base.ppo.hidden)
-    cfg = best_response_config(base, side, opponents, steps, hidden, warm_start=init_from is None,
-                               name=f"{base.name}_{side}_response")
+    runs = [train.load_run(path, p) for path in checkpoints]
+    for path, (meta, _, _) in zip(checkpoints, runs, strict=True):
+        if meta["arena"] != arena:
+            raise PopulationError(f"{path}: trained in the {meta['arena']} arena, not {arena}")
+    widths = {run_cfg.ppo.hidden for _, run_cfg, _ in runs}  # the pool holds one kind of network
+    if len(widths) > 1:
+        raise PopulationError(f"the learned opponents have different networks {sorted(widths)}; a pool holds one kind")
+    cfg = best_response_config(base, side, opponents, steps, widths.pop() if widths else base.ppo.hidden,
+                               warm_start=init_from is None, name=f"{base.name}_{side}_response")
     pool = None
-    if checkpoints:
-        actors = []
-        for path in checkpoints:
-            meta, _, state = train.load_run(path, p)
-            if meta["arena"] != arena:
-                raise PopulationError(f"{path}: trained in the {meta['arena']} arena, not {arena}")
-            actors.append(state.params["actor"])
-        pool = jax.tree_util.tree_map(lambda *xs: np.stack([np.asarray(x) for x in xs]), *actors)
+    if runs:
+        pool = jax.tree_util.tree_map(lambda *xs: np.stack([np.asarray(x) for x in xs]),
+                                      *(state.params["actor"] for _, _, state in runs))
     ckpt = run_dir / train.CHECKPOINT_NAME
     start = checkpoint.read(ckpt)[0]["iteration"] if ckpt.exists() else 0
     state = train.train(cfg, arena, run_dir, resume=ckpt.exists(), seed=seed, p=p, max_iterations=max_iterations,
