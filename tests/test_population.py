@@ -6,6 +6,7 @@ import json
 from pathlib import Path
 
 import jax
+import jax.numpy as jnp
 import numpy as np
 import pytest
 
@@ -56,6 +57,28 @@ def test_each_reset_draws_its_stand_in_from_the_mixture(params):
         envs.PursuitEnv(params, "small", p_heuristic_evader=0.7, p_heuristic_pursuer=0.5)
     with pytest.raises(ValueError, match="pool"):
         envs.PursuitEnv(params, "small", p_snapshot_evader=0.5)
+
+
+def test_a_catch_can_cost_the_evader_its_crash_penalty(params):
+    """caught_costs_evader_a_crash: the evader pays r_crash when caught (the payoff's loss either way); the pursuer's
+    reward is the task's."""
+    from netcatch.training import quadrotor, task
+
+    single = quadrotor.make_state(params)
+    drones = jax.tree_util.tree_map(lambda x: jnp.broadcast_to(x, (2, *x.shape)), single).replace(
+        position_m=jnp.asarray([[0.0, 0.0, 2.0], [0.3, 0.0, 2.0]], jnp.float32),  # 5 cm in front of the net
+        quaternion_wxyz=quadrotor.quat_from_yaw(jnp.zeros(2, jnp.float32)))
+    hover = jnp.broadcast_to(quadrotor.normalised_from_command(params, quadrotor.hover_command(params)), (2, 4))
+    rewards = {}
+    for flag in (False, True):
+        env = envs.PursuitEnv(params, "small", caught_costs_evader_a_crash=flag)
+        state, _ = env.reset(jax.random.PRNGKey(0))
+        state = state.replace(task_state=task.TaskState(drones=drones, step_count=jnp.zeros((), jnp.int32)))
+        out = jax.jit(env.step)(state, hover, jax.random.PRNGKey(1), jnp.zeros((1, 2, 4)))
+        assert bool(out.info["catch"]) and bool(out.done)
+        rewards[flag] = np.asarray(out.reward)
+    assert rewards[True][0] == rewards[False][0]
+    assert rewards[True][1] - rewards[False][1] == pytest.approx(params.reward.catch - params.reward.crash)
 
 
 def play(params, out: Path, rounds: int, resume: bool = False, max_iterations: int | None = None):
@@ -120,6 +143,36 @@ def test_each_round_answers_the_other_sides_nash_mixture_and_joins_the_matrix(pa
                                                        "evader", params, "small"), EPISODES, 1_000_000)
     assert again == pop.outcomes[1][2] and sum(again.values()) == EPISODES
     assert payoff[1, 2] == (again["catch"] + again["evader_crash"]) / EPISODES
+
+
+def test_given_members_fly_from_the_folders_own_copies(params, two_rounds, tmp_path):
+    pursuer = two_rounds / "round_01_pursuer" / train.CHECKPOINT_NAME
+    evader = tmp_path / "evader.ckpt"
+    evader.write_bytes((two_rounds / "round_02_evader" / train.CHECKPOINT_NAME).read_bytes())
+    out = tmp_path / "pop"
+    members = [("pursuer", pursuer), ("evader", evader)]
+    pop = population.run(train.CONFIGS["smoke"], "small", out, 0, SMOKE_ROUND_STEPS, EPISODES, 0, params, False,
+                         show_progress=False, members=members)
+    assert [m["name"] for m in pop.members["evader"]] == ["hover", "apf", "evader_evader"]
+    assert pop.members["pursuer"][2] == {"name": "pursuer_checkpoint", "spec": "members/pursuer_checkpoint.ckpt"}
+    assert (out / "members" / "evader_evader.ckpt").read_bytes() == evader.read_bytes()
+    # The same policies on the same seeds: the matrix the population of two rounds played, pairing for pairing.
+    straight = population.Population.read(two_rounds / population.FILE_NAME)
+    assert pop.outcomes == straight.outcomes
+    evader.unlink()  # the folder flies its own copy from now on
+    again = population.run(train.CONFIGS["smoke"], "small", out, 0, SMOKE_ROUND_STEPS, EPISODES, 0, params, True,
+                           show_progress=False, members=members)
+    assert again.outcomes == pop.outcomes
+    with pytest.raises(population.PopulationError, match="other settings"):
+        population.run(train.CONFIGS["smoke"], "small", out, 0, SMOKE_ROUND_STEPS, EPISODES, 0, params, True,
+                       show_progress=False)
+    with pytest.raises(population.PopulationError, match="side"):
+        population.run(train.CONFIGS["smoke"], "small", tmp_path / "other", 0, SMOKE_ROUND_STEPS, EPISODES, 0,
+                       params, False, show_progress=False, members=[("target", pursuer)])
+    with pytest.raises(checkpoint.CheckpointError):
+        population.run(train.CONFIGS["smoke"], "small", tmp_path / "other", 0, SMOKE_ROUND_STEPS, EPISODES, 0,
+                       params, False, show_progress=False, members=[("evader", tmp_path / "missing.ckpt")])
+    assert not (tmp_path / "other").exists()
 
 
 def test_plot_draws_the_matrix_and_the_mixtures(two_rounds, tmp_path):

@@ -42,12 +42,24 @@ def save(path: Path, tree: typing.Any, meta: dict[str, typing.Any]) -> None:
     payload = serialization.msgpack_serialize(state)
     header = {"format": 1, "sha256": hashlib.sha256(payload).hexdigest(), "payload_bytes": len(payload),
               "meta": meta}
+    _write_atomic(path, MAGIC + json.dumps(header, sort_keys=True).encode() + b"\n" + payload)
+
+
+def copy(source: Path, path: Path) -> dict[str, typing.Any]:
+    """Copy a checkpoint byte for byte, atomically, after checking it as `read` does; returns its metadata."""
+    meta, _ = read(source)
+    _write_atomic(path, Path(source).read_bytes())
+    return meta
+
+
+def _write_atomic(path: Path, data: bytes) -> None:
+    """Temporary file in the same folder, fsync, rename: a reader never sees half a checkpoint."""
     path.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
     try:
         os.fchmod(fd, 0o644)  # mkstemp creates 0600; a checkpoint is shared like any output file
         with os.fdopen(fd, "wb") as fh:
-            fh.write(MAGIC + json.dumps(header, sort_keys=True).encode() + b"\n" + payload)
+            fh.write(data)
             fh.flush()
             os.fsync(fh.fileno())
         os.replace(tmp, path)

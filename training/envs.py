@@ -58,6 +58,9 @@ class PursuitEnv:
     snapshot_weights_evader: tuple[float, ...] = ()  # the pool's slots, where a snapshot flies the evader (): uniform
     snapshot_weights_pursuer: tuple[float, ...] = ()
     pool_size: int = 0  # ppo.PPOConfig.snapshot_pool_size
+    # The evader pays r_crash, not r_catch, when caught: the payoff (training/population.py) counts both as its loss,
+    # and at r_catch = r_crash / 3 its best response trades being caught for fewer crashes (docs/training.md).
+    caught_costs_evader_a_crash: bool = False
     n_agents: int = 2
     obs_size: int = task.OBS_SIZE
     critic_size: int = task.CRITIC_SIZE
@@ -162,12 +165,16 @@ class PursuitEnv:
         running = state.replace(task_state=result.state, obs=result.obs)
         next_state = jax.tree_util.tree_map(lambda a, b: jnp.where(result.done, a, b), fresh, running)
         reason = result.reason
+        reward = result.reward
+        if self.caught_costs_evader_a_crash:
+            r = self.params.reward
+            reward = reward - jnp.asarray([0.0, r.crash - r.catch]) * (reason == task.CATCH)
         return ppo.EnvStep(
             state=next_state,
             obs=next_state.obs,
             critic=task.critic_inputs(self.params, self.params.arena(self.arena_name), state.task_state.drones,
                                       actions),
-            reward=result.reward,
+            reward=reward,
             done=result.done,
             truncated=reason == task.TIMEOUT,
             terminal_critic=result.critic,

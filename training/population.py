@@ -12,7 +12,10 @@ draws its opponent from the mixture at each reset, the opponent flies determinis
 mean, as deployed and as evaluated) and never learns. The new policy joins its population, its row
 or column of the matrix is played, and the next round solves the larger game.
 
-A side's first best response starts from the configuration's warm start (behaviour cloning of PP or
+`--member SIDE=CKPT` adds a learned policy to a side from the start (e.g. the shipped pair, to see
+whether and where the loop beats it); its checkpoint is copied into OUT/members/, so the folder
+stays what it was when the original changes. A side's first best response starts from its last
+given member, or where it has none from the configuration's warm start (behaviour cloning of PP or
 APF; no anchor or demonstration is used afterwards), each later one from that side's previous best
 response. OUT/population.json holds the members, every pairing's outcome counts, each round's
 mixtures and wall time, written atomically after every round; OUT/round_RR_SIDE/ is that round's
@@ -38,6 +41,7 @@ from netcatch import params as params_mod
 from netcatch.training import checkpoint
 
 FILE_NAME = "population.json"
+MEMBERS_DIR = "members"  # OUT's copies of the members given at the start
 SIDES = ("pursuer", "evader")
 HEURISTICS = {"pursuer": ("pp", "frpn"), "evader": ("hover", "apf")}  # the order of envs' heuristic index
 PURSUER_WINS = ("catch", "evader_crash")  # the outcomes (task.DONE_REASONS) that are the pursuer's payoff
@@ -232,6 +236,7 @@ class Population:
             data = json.loads(path.read_text())
             if data.pop("kind", None) != "netcatch-population":
                 raise PopulationError(f"{path}: not a netcatch population file")
+            data["settings"].setdefault("members", [])  # folders from before --member
             return cls(**data)
         except (OSError, json.JSONDecodeError, TypeError) as err:
             raise PopulationError(f"{path}: cannot be read as a population ({err})") from None
@@ -260,11 +265,30 @@ def play(pop: Population, out: Path, p: params_mod.Params, rows: typing.Iterable
                 f"{c['catch'] / episodes:.1%}) of {episodes} episodes")
 
 
+def given_members(members: typing.Sequence[tuple[str, Path]], arena: str) -> list[tuple[str, str, Path]]:
+    """(side, member name, checkpoint) of each given member, checked: a side, a readable checkpoint of `arena`."""
+    given: list[tuple[str, str, Path]] = []
+    for side, source in members:
+        if side not in SIDES:
+            raise PopulationError(f"a member's side is one of {SIDES}, not '{side}' (--member SIDE=CKPT)")
+        meta = checkpoint.read(source)[0]
+        if meta.get("arena") != arena:
+            raise PopulationError(f"{source}: trained in the {meta.get('arena')} arena, not {arena}")
+        name, k = f"{side}_{source.stem}", 1
+        while any(n == name for _, n, _ in given):
+            k += 1
+            name = f"{side}_{source.stem}_{k}"
+        given.append((side, name, source))
+    return given
+
+
 def run(base: typing.Any, arena: str, out: Path, rounds: int, steps_per_round: int, episodes: int, seed: int,
         p: params_mod.Params, resume: bool, show_progress: bool = True,
-        stall_timeout_s: float | None = 900.0, max_iterations: int | None = None) -> Population:
+        stall_timeout_s: float | None = 900.0, max_iterations: int | None = None,
+        members: typing.Sequence[tuple[str, Path]] = ()) -> Population:
     """Play the population game in `out` up to `rounds` rounds (see the module docstring), stopping after
-    `max_iterations` training iterations (a round left unfinished is continued by a resumed run)."""
+    `max_iterations` training iterations (a round left unfinished is continued by a resumed run). `members`:
+    (side, checkpoint) of learned policies in the population from the start, after the heuristics."""
     from netcatch.codegen import write_atomic
 
     def log(message: str) -> None:
@@ -273,7 +297,7 @@ def run(base: typing.Any, arena: str, out: Path, rounds: int, steps_per_round: i
 
     path = out / FILE_NAME
     settings = {"config": base.name, "arena": arena, "seed": seed, "steps_per_round": steps_per_round,
-                "episodes": episodes}
+                "episodes": episodes, "members": [f"{side}={source}" for side, source in members]}
     if resume:
         if not path.exists():
             raise PopulationError(f"{path} not found: nothing to --resume (leave --resume out to start)")
@@ -284,10 +308,16 @@ def run(base: typing.Any, arena: str, out: Path, rounds: int, steps_per_round: i
     else:
         if out.exists() and any(out.iterdir()):
             raise PopulationError(f"{out} exists and is not empty: pass --resume to continue it, or another --out")
-        pop = Population(settings, {side: [{"name": h, "spec": h} for h in HEURISTICS[side]] for side in SIDES},
-                         [[{} for _ in HEURISTICS["evader"]] for _ in HEURISTICS["pursuer"]], [])
-        log("population: the heuristics' matrix")
-        play(pop, out, p, range(2), range(2), log)
+        given = given_members(members, arena)
+        pop = Population(settings, {side: [{"name": h, "spec": h} for h in HEURISTICS[side]]
+                                    + [{"name": name, "spec": str(source.resolve())} for s, name, source in given
+                                       if s == side] for side in SIDES}, [], [])
+        pop.outcomes = [[{} for _ in pop.members["evader"]] for _ in pop.members["pursuer"]]
+        log("population: the matrix of the members at the start")
+        play(pop, out, p, range(len(pop.members["pursuer"])), range(len(pop.members["evader"])), log)
+        for side, name, source in given:  # the folder keeps its own copies (checked as read)
+            checkpoint.copy(source, out / MEMBERS_DIR / f"{name}.ckpt")
+            next(m for m in pop.members[side] if m["name"] == name)["spec"] = f"{MEMBERS_DIR}/{name}.ckpt"
         out.mkdir(parents=True, exist_ok=True)
         write_atomic(path, pop.to_json())
     for r in range(len(pop.rounds) + 1, rounds + 1):
@@ -342,7 +372,7 @@ def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="netcatch population", description=__doc__.split("\n\n")[0],
                                      epilog=__doc__.split("\n\n", 1)[1],
                                      formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--config", choices=sorted(train.CONFIGS), default="cpu",
+    parser.add_argument("--config", choices=sorted(train.CONFIGS), default="cpu_best_response",
                         help="PPO settings and warm start of every best response (default: %(default)s)")
     parser.add_argument("--arena", choices=params_mod.ARENAS, default="small")
     parser.add_argument("--out", type=Path, required=True, help="population folder")
@@ -359,14 +389,24 @@ def main(argv: list[str] | None = None) -> int:
                         help="as for netcatch train; 0: never (default: %(default)s)")
     parser.add_argument("--ppo", action="append", default=[], metavar="KEY=VALUE",
                         help="set a PPO setting of --config (repeatable), e.g. learning_rate=5e-5")
+    parser.add_argument("--member", action="append", default=[], metavar="SIDE=CKPT",
+                        help="a learned member from the start (repeatable; give the same ones with --resume), "
+                             "e.g. evader=policies/small.ckpt")
     args = parser.parse_args(argv)
+    members = []
+    for item in args.member:
+        side, sep, source = item.partition("=")
+        if not sep or not source:
+            parser.error(f"--member takes SIDE=CKPT, not '{item}'")
+        members.append((side, Path(source)))
     if args.rounds < 0 or args.episodes < 1 or args.steps_per_round < 1:
         parser.error("--rounds must be >= 0, --episodes and --steps-per-round >= 1")
     try:
         p = params_mod.load(args.params)
         base = override_ppo(train.CONFIGS[args.config], args.ppo)
         pop = run(base, args.arena, args.out, args.rounds, int(args.steps_per_round), args.episodes, args.seed, p,
-                  args.resume, stall_timeout_s=args.stall_timeout_s or None, max_iterations=args.iterations)
+                  args.resume, stall_timeout_s=args.stall_timeout_s or None, max_iterations=args.iterations,
+                  members=members)
     except (params_mod.ParamsError, checkpoint.CheckpointError, PopulationError, policies.PolicyLoadError) as err:
         print(f"netcatch population: error: {err}", file=sys.stderr)
         return 2

@@ -38,6 +38,11 @@ Configurations:
   to the same functions (ppo.widen), so the frozen evader stays what it was while the pursuer gets room to imitate
   the teacher (large arena: DAgger to ppa reaches mse 0.020 where 2 x 64 units stop at 0.035). The shipped
   large-arena policy (`--arena large --init-from` the 2 x 64 cpu_ppa_response checkpoint, 21M steps).
+- `cpu_best_response`: `cpu` with GAE lambda 1, unclipped values and lr 1e-4, the PPO settings with which PPO
+  alone improves a warm start (docs/training.md, "Why PPO alone made a warm-started policy worse"), and the evader
+  charged r_crash when caught (`caught_costs_evader_a_crash`: the payoff counts both as its loss; with r_catch, a
+  third of r_crash, its best responses were caught more to crash less); the default of `netcatch population` and
+  `netcatch exploit`.
 - `cpu_large_anchor`: the large arena from a fresh start: DAgger warm start of both sides (PP, APF), the PP
   anchor against Hover and APF from iteration 0 (the pursuer meets them in 40 % of its environments).
 - `smoke`, `smoke_anchor`: a few iterations of a tiny configuration, for tests (well under 2 minutes); the
@@ -88,6 +93,7 @@ class TrainConfig:
     heuristic_weights_pursuer: tuple[float, ...] = (0.5, 0.5)
     snapshot_weights_evader: tuple[float, ...] = ()
     snapshot_weights_pursuer: tuple[float, ...] = ()
+    caught_costs_evader_a_crash: bool = False  # envs.PursuitEnv: being caught costs the evader r_crash, not r_catch
 
     def to_dict(self) -> dict[str, typing.Any]:
         return dataclasses.asdict(self)
@@ -161,6 +167,10 @@ CONFIGS = {
 }
 
 
+# cpu_best_response: see the module docstring.
+CONFIGS["cpu_best_response"] = dataclasses.replace(
+    CONFIGS["cpu"], name="cpu_best_response", caught_costs_evader_a_crash=True,
+    ppo=CPU_PPO.replace(gae_lambda=1.0, clip_value_loss=False, learning_rate=1e-4))
 # cpu_ppa_response_wide: see the module docstring.
 CONFIGS["cpu_ppa_response_wide"] = dataclasses.replace(
     CONFIGS["cpu_ppa_response"], name="cpu_ppa_response_wide",
@@ -173,7 +183,7 @@ def make_env(p: params_mod.Params, cfg: TrainConfig, arena: str) -> typing.Any:
     return envs.PursuitEnv(p, arena, cfg.p_heuristic_evader, cfg.p_heuristic_pursuer, cfg.p_snapshot_evader,
                            cfg.p_snapshot_pursuer, cfg.pp_demonstrations, cfg.demonstrator,
                            cfg.heuristic_weights_evader, cfg.heuristic_weights_pursuer, cfg.snapshot_weights_evader,
-                           cfg.snapshot_weights_pursuer, cfg.ppo.snapshot_pool_size)
+                           cfg.snapshot_weights_pursuer, cfg.ppo.snapshot_pool_size, cfg.caught_costs_evader_a_crash)
 
 
 @functools.cache
