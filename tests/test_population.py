@@ -29,6 +29,12 @@ def test_nash_of_known_matrix_games(payoff, row, col, value):
     assert v == pytest.approx(value, abs=1e-9)
 
 
+def test_most_secure_single_policies():
+    payoff = np.asarray([[0.9, 0.2, 0.6], [0.5, 0.4, 0.45], [0.1, 0.95, 0.3]])
+    # Row 1's worst (0.4) beats rows 0 (0.2) and 2 (0.1); column 2 concedes at most 0.6 (columns 0, 1: 0.9, 0.95).
+    assert population.most_secure(payoff) == (1, 2)
+
+
 def test_nash_mixtures_are_mutual_best_responses_on_random_games():
     rng = np.random.default_rng(0)
     for shape in ((6, 4), (3, 7), (1, 5), (5, 5)):

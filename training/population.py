@@ -84,6 +84,13 @@ def nash(payoff: np.ndarray) -> tuple[np.ndarray, np.ndarray, float]:
     return mixture(row.x[:m]), mixture(col.x[:n]), float(-row.fun)
 
 
+def most_secure(payoff: np.ndarray) -> tuple[int, int]:
+    """(row, column) of the pure strategies with the best guarantee: the row whose worst payoff is highest, the
+    column whose worst (highest) payoff conceded is lowest; a population's single policy per side to ship."""
+    a = np.asarray(payoff, np.float64)
+    return int(np.argmax(a.min(axis=1))), int(np.argmin(a.max(axis=0)))
+
+
 # ----------------------------------------------------------------------------------------------
 # Best responses
 # ----------------------------------------------------------------------------------------------
@@ -425,4 +432,8 @@ def format_matrix(pop: Population, x: np.ndarray, y: np.ndarray, value: float) -
         lines.append(f"{member['name']:<14}" + "".join(f"{v:>{width}.3f}" for v in pop.payoff()[i])
                      + f"{x[i]:>{width}.3f}")
     lines.append(f"{'mixture':<14}" + "".join(f"{w:>{width}.3f}" for w in y))
+    i, j = most_secure(pop.payoff())
+    lines.append(f"most secure single policies: pursuer {pop.members['pursuer'][i]['name']} (wins at least "
+                 f"{pop.payoff()[i].min():.3f} against every evader), evader {pop.members['evader'][j]['name']} "
+                 f"(no pursuer wins more than {pop.payoff()[:, j].max():.3f})")
     return "\n".join(lines)
