@@ -181,6 +181,22 @@ def test_given_members_fly_from_the_folders_own_copies(params, two_rounds, tmp_p
     assert not (tmp_path / "other").exists()
 
 
+def test_the_command_prints_the_matrix_and_the_most_secure_policies(two_rounds, capsys):
+    before = (two_rounds / population.FILE_NAME).read_bytes()
+    assert population.main(["--config", "smoke", "--out", str(two_rounds), "--rounds", "2", "--steps-per-round",
+                            str(SMOKE_ROUND_STEPS), "--episodes", str(EPISODES), "--resume"]) == 0
+    assert (two_rounds / population.FILE_NAME).read_bytes() == before  # nothing left to play: nothing written
+    out = capsys.readouterr().out
+    pop = population.Population.read(two_rounds / population.FILE_NAME)
+    i, j = population.most_secure(pop.payoff())
+    assert f"pursuer {pop.members['pursuer'][i]['name']} (wins at least {pop.payoff()[i].min():.3f}" in out
+    assert f"evader {pop.members['evader'][j]['name']} (no pursuer wins more than" in out
+    assert all(m["name"] in out for side in population.SIDES for m in pop.members[side])
+    with pytest.raises(SystemExit) as exit_info:  # argparse's error: a member without its checkpoint
+        population.main(["--out", str(two_rounds), "--rounds", "2", "--steps-per-round", "1", "--member", "evader"])
+    assert exit_info.value.code == 2 and "SIDE=CKPT" in capsys.readouterr().err
+
+
 def test_plot_draws_the_matrix_and_the_mixtures(two_rounds, tmp_path):
     from netcatch.training import plot_run
 
