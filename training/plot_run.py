@@ -126,19 +126,24 @@ def plot_population(folder: Path, out: Path) -> int:
     written = [_save(fig, out / "payoff.png")]
     plt.close(fig)
 
-    fig, axes = plt.subplots(1, 2, figsize=(11, 4))
+    fig, axes = plt.subplots(1, 2, figsize=(13, 4))
     for ax, side in zip(axes, population.SIDES, strict=True):
         rounds = [0] + [r["round"] for r in pop.rounds]
         weights = np.zeros((len(rounds), len(names[side])))
-        heuristic = population.nash(payoff[:2, :2])
-        weights[0, :2] = heuristic[0] if side == "pursuer" else heuristic[1]
+        # Round 0: the members at the start (the heuristics and any given ones), before any response joined.
+        start = [len(names[s]) - sum(r["side"] == s for r in pop.rounds) for s in population.SIDES]
+        weights[0, :start[population.SIDES.index(side)]] = population.nash(
+            payoff[:start[0], :start[1]])[population.SIDES.index(side)]
         for k, r in enumerate(pop.rounds, start=1):
             mixture = r[f"{side}_mixture"]
             weights[k, :len(mixture)] = mixture
-        ax.stackplot(rounds, weights.T, labels=names[side], step="post")
+        bottom = np.zeros(len(rounds))
+        for m, name in enumerate(names[side]):
+            ax.bar(rounds, weights[:, m], bottom=bottom, label=name, width=0.8)
+            bottom += weights[:, m]
         ax.set(xlabel="round (the mixture after it)", ylabel="Nash weight", ylim=(0, 1), title=f"{side} mixture",
                xticks=rounds)
-        ax.legend(fontsize=7, loc="upper left")
+        ax.legend(fontsize=7, loc="upper left", bbox_to_anchor=(1.0, 1.0))
     fig.tight_layout()
     written.append(_save(fig, out / "mixtures.png"))
     plt.close(fig)
