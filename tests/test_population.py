@@ -197,6 +197,33 @@ def test_the_command_prints_the_matrix_and_the_most_secure_policies(two_rounds, 
     assert exit_info.value.code == 2 and "SIDE=CKPT" in capsys.readouterr().err
 
 
+def test_a_response_continuing_a_policy_explores_as_a_warm_start_does(params, two_rounds, tmp_path):
+    """best_response_config resets the log std of a policy it continues (ppo.reset_log_std); the mean is kept."""
+    from netcatch.training import ppo, task
+
+    source = two_rounds / "round_01_pursuer" / train.CHECKPOINT_NAME
+    _, src_cfg, src = train.load_run(source, params)
+    shrunk = {**src.params, "actor": jax.tree_util.tree_map_with_path(  # a source whose std PPO had shrunk
+        lambda path, x: x - 2.0 if "Dense_3']['bias" in jax.tree_util.keystr(path) else x, src.params["actor"])}
+    shrunk_ckpt = tmp_path / "shrunk" / train.CHECKPOINT_NAME
+    checkpoint.save(shrunk_ckpt, src.replace(params=shrunk), checkpoint.read(source)[0])
+    cfg = population.best_response_config(train.CONFIGS["smoke"], "pursuer", [("apf", 1.0)], SMOKE_ROUND_STEPS,
+                                          src_cfg.ppo.hidden, warm_start=False, name="response")
+    assert cfg.reset_log_std_on_init
+    state = train.train(cfg, "small", tmp_path / "run", resume=False, seed=0, p=params, max_iterations=0,
+                        show_progress=False, init_from=shrunk_ckpt)
+    _, obs = jax.vmap(lambda k: task.reset(params, "small", k))(jax.random.split(jax.random.PRNGKey(0), 64))
+    actor = ppo.actor_of(cfg.ppo)
+    for agent in range(2):
+        def one(params_actor, agent=agent):
+            return actor.apply(jax.tree_util.tree_map(lambda x: x[agent], params_actor), obs[:, agent])
+
+        (mean, log_std), (mean_src, log_std_src) = one(state.params["actor"]), one(shrunk["actor"])
+        np.testing.assert_array_equal(np.asarray(mean), np.asarray(mean_src))
+        np.testing.assert_array_equal(np.asarray(log_std), cfg.ppo.log_std_init)
+        assert np.all(np.asarray(log_std_src) < cfg.ppo.log_std_init - 1.5)
+
+
 def test_plot_draws_the_matrix_and_the_mixtures(two_rounds, tmp_path):
     from netcatch.training import plot_run
 

@@ -17,8 +17,10 @@ whether and where the loop beats it); its checkpoint is copied into OUT/members/
 stays what it was when the original changes. A side's first best response starts from its last
 given member, or where it has none from the configuration's warm start (behaviour cloning of PP or
 APF; no anchor or demonstration is used afterwards), each later one from that side's previous best
-response. OUT/population.json holds the members, every pairing's outcome counts, each round's
-mixtures and wall time, written atomically after every round; OUT/round_RR_SIDE/ is that round's
+response; a response started from a policy gets the configuration's initial exploration noise
+back (PPO shrinks the std as it trains; continued as it was, the next response hardly explored).
+OUT/population.json holds the members, every pairing's outcome counts, each round's mixtures and
+wall time, written atomically after every round; OUT/round_RR_SIDE/ is that round's
 `netcatch train` run. `--resume` continues where a stopped run was, within a round bit for bit like
 `netcatch train --resume`; `--rounds` may then be raised. `netcatch plot OUT` draws the matrix as a
 heatmap and the mixtures over rounds.
@@ -130,7 +132,8 @@ def best_response_config(base: typing.Any, side: str, opponents: typing.Sequence
     """The TrainConfig of `side`'s best response to a mixture of the other side's `opponents` ((heuristic name or
     checkpoint path, weight)): every environment's opponent a stand-in drawn from the mixture, the learned ones
     from a fixed pool in the order given, PPO alone (no demonstrations, no imitation loss) for `steps` steps, the
-    warm start of `base` for `side` only when `warm_start`."""
+    warm start of `base` for `side` only when `warm_start`; a response started from a policy (not warm-started)
+    explores as a warm start does (its log std back to log_std_init: the previous response's std had shrunk)."""
     foe = other(side)
     total = sum(w for _, w in opponents)
     if total <= 0 or any(w < 0 for _, w in opponents):
@@ -148,6 +151,7 @@ def best_response_config(base: typing.Any, side: str, opponents: typing.Sequence
                                deterministic_snapshots=True)
     return dataclasses.replace(
         base, name=name, ppo=ppo_cfg, imitation=imitation, pp_demonstrations="none", eval_every_iterations=0,
+        reset_log_std_on_init=True,
         **{f"p_heuristic_{foe}": p_heuristic, f"p_snapshot_{foe}": 1.0 - p_heuristic if learned else 0.0,
            f"heuristic_weights_{foe}": tuple(w / p_heuristic for w in heuristic) if p_heuristic else (0.5, 0.5),
            f"snapshot_weights_{foe}": tuple(w / sum(learned) for w in learned) if learned else (),

@@ -134,6 +134,22 @@ class Actor(nn.Module):
         return mean, jnp.clip(log_std, LOG_STD_MIN, self.log_std_max)
 
 
+def reset_log_std(actor_params: typing.Any, cfg: PPOConfig) -> typing.Any:
+    """The actors' log std back to `cfg.log_std_init` on every input, their means untouched: the log-std head's
+    kernel zero and its bias log_std_init (or the state-independent vector log_std_init). Without an entropy bonus
+    PPO shrinks the std as it trains; a run continuing such a policy then hardly explores (docs/training.md)."""
+    def one(path: tuple, x: typing.Any) -> np.ndarray:
+        key = jax.tree_util.keystr(path)
+        x = np.asarray(x)
+        if cfg.state_independent_log_std and key.endswith("['log_std']"):
+            return np.full_like(x, cfg.log_std_init)
+        if not cfg.state_independent_log_std and f"['Dense_{len(cfg.hidden) + 1}']" in key:
+            return np.full_like(x, cfg.log_std_init) if key.endswith("['bias']") else np.zeros_like(x)
+        return x
+
+    return jax.tree_util.tree_map_with_path(one, actor_params)
+
+
 def actor_of(cfg: PPOConfig) -> Actor:
     """The actor module a configuration trains (every user of its weights builds it here)."""
     return Actor(cfg.hidden, log_std_init=cfg.log_std_init, log_std_max=cfg.log_std_max,

@@ -94,6 +94,7 @@ class TrainConfig:
     snapshot_weights_evader: tuple[float, ...] = ()
     snapshot_weights_pursuer: tuple[float, ...] = ()
     caught_costs_evader_a_crash: bool = False  # envs.PursuitEnv: being caught costs the evader r_crash, not r_catch
+    reset_log_std_on_init: bool = False  # --init-from: the actors' log std back to log_std_init (ppo.reset_log_std)
 
     def to_dict(self) -> dict[str, typing.Any]:
         return dataclasses.asdict(self)
@@ -408,6 +409,9 @@ def _train(cfg: TrainConfig, arena: str, out: Path, resume: bool, seed: int, p: 
         state = init(jax.random.PRNGKey(seed))
         if init_from is not None:
             state = init_from_run(state, cfg, arena, init_from, p)
+            if cfg.reset_log_std_on_init:
+                state = state.replace(params={**state.params,
+                                              "actor": ppo.reset_log_std(state.params["actor"], cfg.ppo)})
             (out / "init_from.txt").parent.mkdir(parents=True, exist_ok=True)
             (out / "init_from.txt").write_text(f"{init_from}\n")
         if cfg.imitation is not None:
