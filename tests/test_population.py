@@ -80,7 +80,7 @@ def test_a_catch_can_cost_the_evader_its_crash_penalty(params):
         env = envs.PursuitEnv(params, "small", caught_costs_evader_a_crash=flag)
         state, _ = env.reset(jax.random.PRNGKey(0))
         state = state.replace(task_state=task.TaskState(drones=drones, step_count=jnp.zeros((), jnp.int32)))
-        out = jax.jit(env.step)(state, hover, jax.random.PRNGKey(1), jnp.zeros((1, 2, 4)))
+        out = env.step(state, hover, jax.random.PRNGKey(1), jnp.zeros((1, 2, 4)))  # eager: one step, no compile
         assert bool(out.info["catch"]) and bool(out.done)
         rewards[flag] = np.asarray(out.reward)
     assert rewards[True][0] == rewards[False][0]
