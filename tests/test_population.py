@@ -14,6 +14,7 @@ from netcatch.training import checkpoint, envs, exploit, population, train
 
 SMOKE_ROUND_STEPS = 64 * 16 * 2  # two smoke iterations per round
 EPISODES = 16
+FLOOR = 0.25  # the populations here spread a quarter of every response's opponents over all members
 
 
 @pytest.mark.parametrize(("payoff", "row", "col", "value"), [
@@ -33,6 +34,14 @@ def test_most_secure_single_policies():
     payoff = np.asarray([[0.9, 0.2, 0.6], [0.5, 0.4, 0.45], [0.1, 0.95, 0.3]])
     # Row 1's worst (0.4) beats rows 0 (0.2) and 2 (0.1); column 2 concedes at most 0.6 (columns 0, 1: 0.9, 0.95).
     assert population.most_secure(payoff) == (1, 2)
+
+
+def test_the_training_mixture_keeps_a_floor_on_every_member():
+    np.testing.assert_allclose(population.training_mixture(np.asarray([1.0, 0.0, 0.0, 0.0]), 0.2),
+                               [0.85, 0.05, 0.05, 0.05])
+    np.testing.assert_array_equal(population.training_mixture(np.asarray([0.3, 0.7]), 0.0), [0.3, 0.7])
+    with pytest.raises(ValueError, match="floor"):
+        population.training_mixture(np.asarray([0.5, 0.5]), 1.5)
 
 
 def test_nash_mixtures_are_mutual_best_responses_on_random_games():
@@ -89,7 +98,7 @@ def test_a_catch_can_cost_the_evader_its_crash_penalty(params):
 
 def play(params, out: Path, rounds: int, resume: bool = False, max_iterations: int | None = None):
     return population.run(train.CONFIGS["smoke"], "small", out, rounds, SMOKE_ROUND_STEPS, EPISODES, 0, params,
-                          resume, show_progress=False, max_iterations=max_iterations)
+                          resume, show_progress=False, max_iterations=max_iterations, opponent_floor=FLOOR)
 
 
 @pytest.fixture(scope="module")
@@ -132,17 +141,20 @@ def test_each_round_answers_the_other_sides_nash_mixture_and_joins_the_matrix(pa
     assert [m["name"] for m in pop.members["evader"]] == ["hover", "apf", "evader_r02"]
     payoff = pop.payoff()
     assert payoff.shape == (3, 3) and np.all((payoff >= 0) & (payoff <= 1))
-    # Round 1 answered the evaders' Nash mixture of the heuristics' game, round 2 the pursuers' of the 3 x 2 game.
+    # Round 1 answered the evaders' Nash mixture of the heuristics' game, round 2 the pursuers' of the 3 x 2 game,
+    # each with the floor spread over every member.
     _, y, _ = population.nash(payoff[:2, :2])
     x, _, _ = population.nash(payoff[:, :2])
+    y, x = population.training_mixture(y, FLOOR), population.training_mixture(x, FLOOR)
+    assert min(x) >= FLOOR / 3 and pop.settings["opponent_floor"] == FLOOR
     np.testing.assert_allclose(pop.rounds[0]["opponent_mixture"], y)
     np.testing.assert_allclose(pop.rounds[1]["opponent_mixture"], x)
     cfg = train.config_from_meta(checkpoint.read(two_rounds / "round_01_pursuer" / train.CHECKPOINT_NAME)[0])
     assert cfg.p_heuristic_evader == pytest.approx(1.0) and cfg.p_heuristic_pursuer == 0 and cfg.ppo.imitation_coef == 0
     assert cfg.heuristic_weights_evader == pytest.approx(tuple(y)) and cfg.pp_demonstrations == "none"
-    # The evader's round met the learned pursuer where the mixture gives it weight: it flies from the pool.
+    # The evader's round met the learned pursuer, whatever its Nash weight: it flies from the pool.
     cfg2 = train.config_from_meta(checkpoint.read(two_rounds / "round_02_evader" / train.CHECKPOINT_NAME)[0])
-    assert cfg2.p_snapshot_pursuer == pytest.approx(x[2]) and cfg2.ppo.snapshot_pool_size == (x[2] > 0)
+    assert cfg2.p_snapshot_pursuer == pytest.approx(x[2]) and cfg2.ppo.snapshot_pool_size == 1
     # The matrix's rows are the members' catch rates on the same seeded episodes, played again here.
     again = population.outcomes(params, "small", population.load_member("frpn", "pursuer", params, "small"),
                                 population.load_member(str(two_rounds / "round_02_evader" / "checkpoint.ckpt"),
@@ -184,7 +196,8 @@ def test_given_members_fly_from_the_folders_own_copies(params, two_rounds, tmp_p
 def test_the_command_prints_the_matrix_and_the_most_secure_policies(two_rounds, capsys):
     before = (two_rounds / population.FILE_NAME).read_bytes()
     assert population.main(["--config", "smoke", "--out", str(two_rounds), "--rounds", "2", "--steps-per-round",
-                            str(SMOKE_ROUND_STEPS), "--episodes", str(EPISODES), "--resume"]) == 0
+                            str(SMOKE_ROUND_STEPS), "--episodes", str(EPISODES), "--resume",
+                            "--opponent-floor", str(FLOOR)]) == 0
     assert (two_rounds / population.FILE_NAME).read_bytes() == before  # nothing left to play: nothing written
     out = capsys.readouterr().out
     pop = population.Population.read(two_rounds / population.FILE_NAME)
@@ -195,6 +208,9 @@ def test_the_command_prints_the_matrix_and_the_most_secure_policies(two_rounds, 
     with pytest.raises(SystemExit) as exit_info:  # argparse's error: a member without its checkpoint
         population.main(["--out", str(two_rounds), "--rounds", "2", "--steps-per-round", "1", "--member", "evader"])
     assert exit_info.value.code == 2 and "SIDE=CKPT" in capsys.readouterr().err
+    with pytest.raises(SystemExit) as exit_info:
+        population.main(["--out", str(two_rounds), "--rounds", "2", "--steps-per-round", "1", "--opponent-floor", "2"])
+    assert exit_info.value.code == 2 and "--opponent-floor" in capsys.readouterr().err
 
 
 def test_a_response_continuing_a_policy_explores_as_a_warm_start_does(params, two_rounds, tmp_path):

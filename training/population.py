@@ -9,7 +9,10 @@ Nash equilibrium, by linear programming (the game is zero-sum: the pursuer's pay
 the evader's the complement), gives each side's mixture. Round r trains a best response of one side
 (pursuers in odd rounds, evaders in even ones) against the other side's mixture: every environment
 draws its opponent from the mixture at each reset, the opponent flies deterministically (tanh of its
-mean, as deployed and as evaluated) and never learns. The new policy joins its population, its row
+mean, as deployed and as evaluated) and never learns. `--opponent-floor` spreads a share of that mixture
+evenly over all of the other side's members, so that a response does not forget the opponents the Nash
+mixture leaves out (with the Nash mixture alone the rounds came to a pure saddle point and each response
+lost to the heuristics it no longer met, docs/training.md). The new policy joins its population, its row
 or column of the matrix is played, and the next round solves the larger game.
 
 `--member SIDE=CKPT` adds a learned policy to a side from the start (e.g. the shipped pair, to see
@@ -84,6 +87,15 @@ def nash(payoff: np.ndarray) -> tuple[np.ndarray, np.ndarray, float]:
         return x / x.sum()
 
     return mixture(row.x[:m]), mixture(col.x[:n]), float(-row.fun)
+
+
+def training_mixture(nash_mixture: np.ndarray, floor: float) -> np.ndarray:
+    """The mixture a best response trains against: `floor` of the weight spread evenly over all of the other
+    side's members, the rest as the Nash mixture has it. A response trained against the Nash mixture alone
+    forgets what that mixture leaves out (a pure saddle point: one policy), and the next round exploits that."""
+    if not 0.0 <= floor <= 1.0:
+        raise ValueError(f"the opponent floor must be in [0, 1], not {floor}")
+    return (1.0 - floor) * np.asarray(nash_mixture, float) + floor / len(nash_mixture)
 
 
 def most_secure(payoff: np.ndarray) -> tuple[int, int]:
@@ -248,6 +260,7 @@ class Population:
             if data.pop("kind", None) != "netcatch-population":
                 raise PopulationError(f"{path}: not a netcatch population file")
             data["settings"].setdefault("members", [])  # folders from before --member
+            data["settings"].setdefault("opponent_floor", 0.0)  # folders from before --opponent-floor
             return cls(**data)
         except (OSError, json.JSONDecodeError, TypeError) as err:
             raise PopulationError(f"{path}: cannot be read as a population ({err})") from None
@@ -296,10 +309,11 @@ def given_members(members: typing.Sequence[tuple[str, Path]], arena: str) -> lis
 def run(base: typing.Any, arena: str, out: Path, rounds: int, steps_per_round: int, episodes: int, seed: int,
         p: params_mod.Params, resume: bool, show_progress: bool = True,
         stall_timeout_s: float | None = 900.0, max_iterations: int | None = None,
-        members: typing.Sequence[tuple[str, Path]] = ()) -> Population:
+        members: typing.Sequence[tuple[str, Path]] = (), opponent_floor: float = 0.0) -> Population:
     """Play the population game in `out` up to `rounds` rounds (see the module docstring), stopping after
     `max_iterations` training iterations (a round left unfinished is continued by a resumed run). `members`:
-    (side, checkpoint) of learned policies in the population from the start, after the heuristics."""
+    (side, checkpoint) of learned policies in the population from the start, after the heuristics;
+    `opponent_floor`: the share of every response's opponents spread evenly over all members (training_mixture)."""
     from netcatch.codegen import write_atomic
 
     def log(message: str) -> None:
@@ -308,7 +322,8 @@ def run(base: typing.Any, arena: str, out: Path, rounds: int, steps_per_round: i
 
     path = out / FILE_NAME
     settings = {"config": base.name, "arena": arena, "seed": seed, "steps_per_round": steps_per_round,
-                "episodes": episodes, "members": [f"{side}={source}" for side, source in members]}
+                "episodes": episodes, "members": [f"{side}={source}" for side, source in members],
+                "opponent_floor": opponent_floor}
     if resume:
         if not path.exists():
             raise PopulationError(f"{path} not found: nothing to --resume (leave --resume out to start)")
@@ -338,7 +353,7 @@ def run(base: typing.Any, arena: str, out: Path, rounds: int, steps_per_round: i
         side = SIDES[(r - 1) % 2]
         t0 = time.monotonic()
         x, y, value = nash(pop.payoff())
-        mixture = {"pursuer": x, "evader": y}[other(side)]
+        mixture = training_mixture({"pursuer": x, "evader": y}[other(side)], opponent_floor)
         foes = pop.members[other(side)]
         opponents = [(spec_path(out, m["spec"]), float(w)) for m, w in zip(foes, mixture, strict=True) if w > 0]
         log(f"population round {r}: the {side}'s best response to "
@@ -400,6 +415,9 @@ def main(argv: list[str] | None = None) -> int:
                         help="as for netcatch train; 0: never (default: %(default)s)")
     parser.add_argument("--ppo", action="append", default=[], metavar="KEY=VALUE",
                         help="set a PPO setting of --config (repeatable), e.g. learning_rate=5e-5")
+    parser.add_argument("--opponent-floor", type=float, default=0.25, metavar="SHARE",
+                        help="share of every response's opponents spread evenly over all of the other side's "
+                             "members, the rest as the Nash mixture; 0: the Nash mixture alone (default: %(default)s)")
     parser.add_argument("--member", action="append", default=[], metavar="SIDE=CKPT",
                         help="a learned member from the start (repeatable; give the same ones with --resume), "
                              "e.g. evader=policies/small.ckpt")
@@ -412,12 +430,14 @@ def main(argv: list[str] | None = None) -> int:
         members.append((side, Path(source)))
     if args.rounds < 0 or args.episodes < 1 or args.steps_per_round < 1:
         parser.error("--rounds must be >= 0, --episodes and --steps-per-round >= 1")
+    if not 0.0 <= args.opponent_floor <= 1.0:
+        parser.error(f"--opponent-floor must be in [0, 1], not {args.opponent_floor}")
     try:
         p = params_mod.load(args.params)
         base = override_ppo(train.CONFIGS[args.config], args.ppo)
         pop = run(base, args.arena, args.out, args.rounds, int(args.steps_per_round), args.episodes, args.seed, p,
                   args.resume, stall_timeout_s=args.stall_timeout_s or None, max_iterations=args.iterations,
-                  members=members)
+                  members=members, opponent_floor=args.opponent_floor)
     except (params_mod.ParamsError, checkpoint.CheckpointError, PopulationError, policies.PolicyLoadError) as err:
         print(f"netcatch population: error: {err}", file=sys.stderr)
         return 2
