@@ -19,6 +19,7 @@ commands:
   train         competitive PPO of the pursuer and the evader (configs paper, cpu, smoke)
   population    a population game: best responses to Nash mixtures of both sides (PSRO)
   exploit       how beatable a pursuer or evader is: a best response trained against it
+  pair          one checkpoint of the pursuer of one run and the evader of another (to ship a pair)
   plot          learning curves of a training run, or a population's matrix and mixtures (PNG)
   diagnose      split-half policy-gradient cosines at a checkpoint: signal or noise
   diagnose step a run's change of a policy against its reverse and random changes of its size: uphill or not
@@ -106,6 +107,10 @@ def main(argv: list[str] | None = None) -> int:
         from netcatch.training import exploit
 
         return exploit.main(rest)
+    if command == "pair":
+        from netcatch.training import pair
+
+        return pair.main(rest)
     if command == "diagnose" and rest[:1] == ["step"]:
         from netcatch.training import step_probe
 

@@ -37,7 +37,7 @@ def aggressive(n: int, seed: int = 0) -> np.ndarray:
 @pytest.mark.parametrize(
     "command",
     [[], ["sim", "rollout"], ["bench", "sim"], ["demo"], ["params"], ["params", "header"], ["eval"], ["table"],
-     ["train"], ["plot"], ["diagnose"], ["diagnose", "step"], ["population"], ["exploit"], ["bench", "train"],
+     ["train"], ["plot"], ["diagnose"], ["diagnose", "step"], ["population"], ["exploit"], ["pair"], ["bench", "train"],
      ["export"], ["sil"], ["sim", "rmse"], ["bench", "policy"], ["bench", "sil"], ["gs", "run"], ["gs", "analyse"],
      ["gs", "replay"], ["bench", "gs"]],
 )

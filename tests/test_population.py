@@ -10,7 +10,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from netcatch.training import checkpoint, envs, exploit, population, train
+from netcatch.training import checkpoint, envs, exploit, pair, population, train
 
 SMOKE_ROUND_STEPS = 64 * 16 * 2  # two smoke iterations per round
 EPISODES = 16
@@ -211,6 +211,35 @@ def test_the_command_prints_the_matrix_and_the_most_secure_policies(two_rounds, 
     with pytest.raises(SystemExit) as exit_info:
         population.main(["--out", str(two_rounds), "--rounds", "2", "--steps-per-round", "1", "--opponent-floor", "2"])
     assert exit_info.value.code == 2 and "--opponent-floor" in capsys.readouterr().err
+
+
+def test_a_pair_flies_the_pursuer_of_one_run_and_the_evader_of_another(params, two_rounds, tmp_path, capsys):
+    pursuer = two_rounds / "round_01_pursuer" / train.CHECKPOINT_NAME
+    evader = two_rounds / "round_02_evader" / train.CHECKPOINT_NAME
+    out = tmp_path / "pair.ckpt"
+    assert pair.main(["--pursuer", str(pursuer), "--evader", str(evader), "--out", str(out)]) == 0
+    for role, source, left_out in (("pursuer", pursuer, evader), ("evader", evader, pursuer)):
+        got = jax.tree_util.tree_leaves(train.LearnedPolicy(out, role, params, "small").actor_params)
+        want = jax.tree_util.tree_leaves(train.LearnedPolicy(source, role, params, "small").actor_params)
+        other = jax.tree_util.tree_leaves(train.LearnedPolicy(left_out, role, params, "small").actor_params)
+        assert all(np.array_equal(a, b) for a, b in zip(got, want, strict=True))
+        assert not all(np.array_equal(a, b) for a, b in zip(got, other, strict=True))
+    # The same pair on the same seeds as the matrix played it.
+    pop = population.Population.read(two_rounds / population.FILE_NAME)
+    flown = population.outcomes(params, "small", population.load_member(str(out), "pursuer", params, "small"),
+                                population.load_member(str(out), "evader", params, "small"), EPISODES, 1_000_000)
+    assert flown == pop.outcomes[2][2]
+    meta, _ = checkpoint.read(out)
+    assert meta["paired_from"]["evader"]["path"] == str(evader) and meta["arena"] == "small"
+    before = out.read_bytes()
+    capsys.readouterr()
+    assert pair.main(["--pursuer", str(evader), "--evader", str(pursuer), "--out", str(out)]) == 2
+    assert "--force" in capsys.readouterr().err and out.read_bytes() == before
+    assert pair.main(["--pursuer", str(out), "--evader", str(evader), "--out", str(out), "--force"]) == 2
+    assert "one of the sources" in capsys.readouterr().err and out.read_bytes() == before
+    assert pair.main(["--pursuer", str(tmp_path / "missing.ckpt"), "--evader", str(evader), "--out",
+                      str(tmp_path / "b.ckpt")]) == 2
+    assert "cannot read" in capsys.readouterr().err and not (tmp_path / "b.ckpt").exists()
 
 
 def test_a_response_continuing_a_policy_explores_as_a_warm_start_does(params, two_rounds, tmp_path):
