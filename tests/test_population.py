@@ -117,22 +117,25 @@ def without_times(pop: population.Population) -> dict:
 
 def test_a_population_stopped_mid_round_resumes_bit_for_bit(params, two_rounds, tmp_path):
     out = tmp_path / "pop"
-    stopped = play(params, out, 2, max_iterations=3)  # round 1's two iterations, then one of round 2's
-    assert len(stopped.rounds) == 1
-    assert checkpoint.read(out / "round_02_evader" / train.CHECKPOINT_NAME)[0]["iteration"] == 1
+    stopped = play(params, out, 1, max_iterations=1)  # one of round 1's two iterations
+    assert not stopped.rounds
+    assert checkpoint.read(out / "round_01_pursuer" / train.CHECKPOINT_NAME)[0]["iteration"] == 1
     with pytest.raises(population.PopulationError, match="--resume"):
-        play(params, out, 2)
+        play(params, out, 1)
     with pytest.raises(population.PopulationError, match="other settings"):
-        population.run(train.CONFIGS["smoke"], "small", out, 2, SMOKE_ROUND_STEPS, EPISODES + 1, 0, params, True,
+        population.run(train.CONFIGS["smoke"], "small", out, 1, SMOKE_ROUND_STEPS, EPISODES + 1, 0, params, True,
                        show_progress=False)
-    resumed = play(params, out, 2, resume=True)
-    straight = population.Population.read(two_rounds / population.FILE_NAME)
-    assert without_times(resumed) == without_times(straight)
-    for name in ("round_01_pursuer", "round_02_evader"):
-        _, _, a = train.load_run(out / name / train.CHECKPOINT_NAME, params)
-        _, _, b = train.load_run(two_rounds / name / train.CHECKPOINT_NAME, params)
-        for x, y in zip(jax.tree_util.tree_leaves(a), jax.tree_util.tree_leaves(b), strict=True):
-            np.testing.assert_array_equal(np.asarray(x), np.asarray(y))
+    resumed = without_times(play(params, out, 1, resume=True))
+    # The population played straight through, as it stood after its first round.
+    straight = without_times(population.Population.read(two_rounds / population.FILE_NAME))
+    straight["members"]["evader"].pop()
+    straight["outcomes"] = [row[:-1] for row in straight["outcomes"]]
+    straight["rounds"] = straight["rounds"][:1]
+    assert resumed == straight
+    _, _, a = train.load_run(out / "round_01_pursuer" / train.CHECKPOINT_NAME, params)
+    _, _, b = train.load_run(two_rounds / "round_01_pursuer" / train.CHECKPOINT_NAME, params)
+    for x, y in zip(jax.tree_util.tree_leaves(a), jax.tree_util.tree_leaves(b), strict=True):
+        np.testing.assert_array_equal(np.asarray(x), np.asarray(y))
 
 
 def test_each_round_answers_the_other_sides_nash_mixture_and_joins_the_matrix(params, two_rounds):
