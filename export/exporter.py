@@ -38,6 +38,8 @@ from netcatch.export import fixed_point
 
 REPO = Path(__file__).resolve().parents[1]
 KERNEL_DIR = REPO / "firmware" / "policy"
+# The int8 kernel's headers: the dense layer's choice and the optimised layers nc_policy_int8.c includes.
+KERNEL_EXTRA_FILES = {"int8": ("nc_policy_int8.h", "nc_policy_int8_arm_dsp.h", "nc_policy_int8_avx2.h")}
 VARIANTS = ("float", "int8")
 SELFTEST_N = 8
 FLT_MIN = np.float32(1.17549435e-38)
@@ -65,6 +67,16 @@ class FloatActor:
 def flush_denormals(x: np.ndarray) -> np.ndarray:
     x = np.asarray(x, np.float32)
     return np.where(np.abs(x) < FLT_MIN, np.float32(0.0) * x, x).astype(np.float32)
+
+
+def min_safe_input(weights: np.ndarray) -> np.float32:
+    """nc_dense_f32.min_safe_input (firmware/policy/nc_policy.h) of a layer: 2^(-79 - e), e the binary exponent of
+    its smallest nonzero weight, at least FLT_MIN."""
+    nonzero = np.abs(weights[weights != 0]).astype(np.float32)
+    if nonzero.size == 0:
+        return FLT_MIN
+    exponent = int(np.frexp(nonzero.min())[1]) - 1  # floor(log2 |w|)
+    return np.float32(max(2.0 ** (-79 - exponent), float(FLT_MIN)))
 
 
 def shipped_export_folder(arena: str, name: str) -> str:
@@ -208,7 +220,8 @@ def build_float(actor: FloatActor, p: params_mod.Params, selftest_obs: np.ndarra
         body.append(_array("float", f"nc_model_w{i}", _hex_floats(w)))
         body.append(_array("float", f"nc_model_b{i}", _hex_floats(b)))
         relu = int(i < len(weights) - 1)
-        layer_entries.append(f"    {{{w.shape[1]}, {w.shape[0]}, {relu}, nc_model_w{i}, nc_model_b{i}}},")
+        layer_entries.append(f"    {{{w.shape[1]}, {w.shape[0]}, {relu}, nc_model_w{i}, nc_model_b{i}, "
+                             f"{_hex_floats(min_safe_input(w))[0]}}},")
     body.append(_array("float", "nc_model_command_low", _hex_floats(low)))
     body.append(_array("float", "nc_model_command_span", _hex_floats(span)))
     body.append(_array("float", "nc_model_command_high", _hex_floats(high)))
@@ -312,7 +325,7 @@ def _assemble(variant: str, actor: FloatActor, weights: list[np.ndarray], blobs:
     files = {"nc_model.h": header, "model.json": json.dumps(model_json, indent=1, sort_keys=True) + "\n"}
     if calibration is not None:
         files["calibration.json"] = json.dumps(calibration, indent=1, sort_keys=True) + "\n"
-    for name in ("nc_policy.h", f"nc_policy_{variant}.c", "nc_crc32.c"):
+    for name in ("nc_policy.h", f"nc_policy_{variant}.c", "nc_crc32.c", *KERNEL_EXTRA_FILES.get(variant, ())):
         files[name] = (KERNEL_DIR / name).read_text()
     return Export(files, flash, ram, fingerprint)
 

@@ -34,7 +34,7 @@ FW_SRC := $(if $(MODEL_DIR),$(FIRMWARE)/policy/nc_policy_$(VARIANT).c $(FIRMWARE
 FW_FLAGS := -O2 -march=native -I$(FIRMWARE)/policy -I$(FIRMWARE)/core
 EVADER_RENAME := -Dnc_policy_command=nc_evader_command -Dnc_policy_command_q16=nc_evader_command_q16 \
 	-Dnc_policy_selftest=nc_evader_selftest -Dnc_policy_fingerprint=nc_evader_fingerprint \
-	-Dnc_policy_variant=nc_evader_variant
+	-Dnc_policy_variant=nc_evader_variant -Dnc_policy_kernel=nc_evader_kernel
 SIL_OUT ?= $(OUT)/sil
 .PHONY: sil
 sil: $(SIL_OUT)/libnc_sil.so

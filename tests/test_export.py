@@ -24,6 +24,7 @@ import numpy as np
 import pytest
 
 from netcatch.export import calibration, exporter, fixed_point, goldens, target
+from netcatch.machine import cpu_info
 from netcatch.training import quadrotor, task
 
 from .conftest import NETCATCH, REPO
@@ -78,6 +79,7 @@ def test_int8_exact_host_qemu_twin(built, params, arena):
     host = target.run_host(FIRMWARE / folder / "host" / "nc_policy", "int8", inputs)
     qemu = target.run_qemu(FIRMWARE / folder / "m4f" / "nc_firmware.elf", "int8", inputs)
     assert qemu.selftest_ok, qemu.stdout
+    assert "kernel arm-dsp" in qemu.stdout  # the optimised SMLAD layer is what meets the twin here
     np.testing.assert_array_equal(host, twin)
     np.testing.assert_array_equal(qemu.outputs, twin)
     assert goldens.sha256(twin) == golden["int8_outputs_sha256"], "int8 outputs changed: `make goldens` if meant"
@@ -228,6 +230,97 @@ def test_m4f_build_reports_size_and_boots(built, variant, arena):
     assert 0 < text < 1 << 20 and bss < 1 << 20
     run = target.run_qemu(FIRMWARE / folder / "m4f" / "nc_firmware.elf", variant, np.zeros((1, 24)))
     assert run.selftest_ok and f"variant {variant}" in run.stdout
+    assert run.instructions_per_inference and 1_000 < run.instructions_per_inference < 1_000_000
+
+
+# ----------------------------------------------------------------------------------------------
+# The optimised int8 layers against the reference; the FPU-free Cortex-M3 image
+# ----------------------------------------------------------------------------------------------
+
+
+def _kernel_of(binary: Path) -> str:
+    info = subprocess.run([binary, "info"], capture_output=True, text=True, check=True, timeout=30).stdout
+    m = re.search(r"^kernel (\S+)$", info, re.M)
+    assert m, info
+    return m.group(1)
+
+
+@pytest.mark.parametrize("arena", ARENAS)
+def test_int8_optimised_layer_equals_the_reference_layer(built, params, arena):
+    """The host build (the AVX2 layer where this machine has AVX2) and the host-reference build (-DNC_KERNEL_REFERENCE)
+    of the same export on the same inputs: equal outputs. (The Cortex-M4F's SMLAD layer meets the twin, and so
+    the reference, in test_int8_exact_host_qemu_twin.)"""
+    folder = exporter.shipped_export_folder(arena, "int8")
+    optimised, reference = (FIRMWARE / folder / build / "nc_policy" for build in ("host", "host-reference"))
+    assert _kernel_of(optimised) == ("avx2" if "avx2" in cpu_info().flags else "reference")
+    assert _kernel_of(reference) == "reference"
+    inputs = goldens.int8_inputs(arena_obs(arena, params.task.observation_clip))
+    outputs = [target.run_host(binary, "int8", inputs) for binary in (optimised, reference)]
+    np.testing.assert_array_equal(*outputs)
+
+
+# Soft-float routines: the ARM run-time ABI's (__aeabi_fadd, __aeabi_d2iz, __aeabi_i2f, __aeabi_cfcmple ...) and
+# libgcc's (__addsf3, __floatsidf, __extendsfdf2 ...).
+SOFT_FLOAT = re.compile(r"^__aeabi_(?:[fd]|c[fd]|u?l?[il]2[fd])|^__\w+[sd]f\d$")
+
+
+def _disassembly(elf: Path) -> dict[str, list[tuple[str, str]]]:
+    """Function -> its (mnemonic, operands), from arm-none-eabi-objdump (literal pools left out)."""
+    text = subprocess.run(["arm-none-eabi-objdump", "-d", "--no-show-raw-insn", elf], capture_output=True, text=True,
+                          check=True, timeout=60).stdout
+    functions: dict[str, list[tuple[str, str]]] = {}
+    current: list[tuple[str, str]] = []
+    for line in text.splitlines():
+        if head := re.match(r"^[0-9a-f]+ <([^>]+)>:$", line):
+            current = functions.setdefault(head.group(1), [])
+        elif (ins := re.match(r"^\s+[0-9a-f]+:\s+(\S+)\s*(.*)$", line)) and not ins.group(1).startswith("."):
+            current.append((ins.group(1), ins.group(2)))
+    return functions
+
+
+def _call_graph_from(functions: dict[str, list[tuple[str, str]]], root: str) -> tuple[set[str], list[str]]:
+    """Every function `root` reaches by calls and branches to other functions, and the indirect branches on the way
+    (whose targets the disassembly does not name)."""
+    reached, indirect, todo = set(), [], [root]
+    while todo:
+        name = todo.pop()
+        if name in reached:
+            continue
+        reached.add(name)
+        for mnemonic, operands in functions[name]:
+            if mnemonic.startswith(("blx", "bx")) and operands != "lr":
+                indirect.append(f"{name}: {mnemonic} {operands}")
+            elif mnemonic.startswith("b") and (target_name := re.search(r"<([^>+]+)>$", operands)):
+                todo.append(target_name.group(1))
+    return reached, indirect
+
+
+def _float_use(functions: dict[str, list[tuple[str, str]]], names: set[str]) -> list[str]:
+    """The FPU instructions (VFP: v...) in `names` and the soft-float routines among them."""
+    return ([f"{n}: {m} {o}" for n in sorted(names) for m, o in functions[n] if m.startswith("v")]
+            + sorted(n for n in names if SOFT_FLOAT.match(n)))
+
+
+@pytest.mark.parametrize("arena", ARENAS)
+def test_m3_int8_image_is_fpu_free_on_the_inference_path_and_exact(built, params, arena):
+    """The int8 image for Cortex-M3 (no FPU, soft-float ABI): nc_policy_command_q16 and every function it reaches
+    hold no FPU instruction and call no soft-float routine (the same holds for the Cortex-M4F image's SMLAD path),
+    while the test runner's printf does reach soft-float routines and the M4F's main FPU instructions (the check
+    sees them where they are). Under QEMU mps2-an385 its self-test passes and inputs meet the twin."""
+    folder = exporter.shipped_export_folder(arena, "int8")
+    for core in ("m3", "m4f"):
+        functions = _disassembly(FIRMWARE / folder / core / "nc_firmware.elf")
+        inference, indirect = _call_graph_from(functions, "nc_policy_command_q16")
+        assert not indirect, f"{core}: the inference path's call graph is not closed: {indirect}"
+        assert not _float_use(functions, inference), f"{core}: {_float_use(functions, inference)}"
+        assert _float_use(functions, _call_graph_from(functions, "main")[0]), f"{core}: the check finds nothing"
+    size = (FIRMWARE / folder / "m3" / "size.txt").read_text()
+    text, _data, bss = (int(v) for v in size.splitlines()[1].split()[:3])
+    assert 0 < text < 1 << 20 and bss < 1 << 20
+    inputs = goldens.int8_inputs(arena_obs(arena, params.task.observation_clip))[::50]
+    run = target.run_qemu(FIRMWARE / folder / "m3" / "nc_firmware.elf", "int8", inputs, core="m3")
+    assert run.selftest_ok and "kernel reference" in run.stdout, run.stdout
+    np.testing.assert_array_equal(run.outputs, goldens.int8_outputs(EXPORT / folder, inputs))
     assert run.instructions_per_inference and 1_000 < run.instructions_per_inference < 1_000_000
 
 

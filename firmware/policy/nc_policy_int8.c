@@ -1,9 +1,11 @@
 /* Integer-only reference kernel: int8 weights and activations, int32 accumulators, single-rounding
- * requantisation, Q15 tanh table, Q16 action mapping (export/fixed_point.py is its twin, bit for bit).
+ * requantisation, Q15 tanh table, Q16 action mapping (export/fixed_point.py is its twin, bit for bit). The
+ * dense layer is the portable reference below or, chosen at build time, the target's optimised one
+ * (nc_policy_int8.h), which gives the same integers.
  * No float instruction on the inference path (nc_policy_command_q16); nc_policy_command converts at the
  * edges for float callers.
  */
-#include "nc_policy.h"
+#include "nc_policy_int8.h"
 #include "nc_model.h"
 
 #if !NC_MODEL_VARIANT_INT8
@@ -13,26 +15,17 @@
 static int32_t nc_activation_a[NC_MODEL_MAX_WIDTH];
 static int32_t nc_activation_b[NC_MODEL_MAX_WIDTH];
 
-/* (acc * M0 + 2^(shift - 1)) >> shift: one rounding (half up), 64-bit. */
-static int64_t nc_requantise(int64_t acc, int32_t m0, int32_t shift)
-{
-    return nc_shift_right_floor(acc * (int64_t)m0 + ((int64_t)1 << (shift - 1)), shift);
-}
-
-static int64_t nc_clamp64(int64_t v, int64_t lo, int64_t hi) { return v < lo ? lo : (v > hi ? hi : v); }
-
-static int32_t nc_finish(const nc_dense_i8 *layer, int32_t acc, uint16_t o, int last)
-{
-    int64_t y = nc_requantise(acc, layer->m0[o], layer->shift[o]);
-    return last ? (int32_t)nc_clamp64(y, -((int64_t)1 << 30), (int64_t)1 << 30)
-                : (int32_t)nc_clamp64(y + layer->output_zero, layer->output_zero, 127);
-}
-
-/* As in the float kernel: blocks of independent accumulators, each output summed in order (integers are
- * exact in any order anyway; the blocking is for speed). The input is centred on its zero point once. */
+#if NC_INT8_KERNEL_ARM_DSP
+#include "nc_policy_int8_arm_dsp.h"
+#elif NC_INT8_KERNEL_AVX2
+#include "nc_policy_int8_avx2.h"
+#else
+/* The reference layer. As in the float kernel: blocks of independent accumulators, each output summed in order
+ * (integers are exact in any order anyway; the blocking is for speed). The input is centred on its zero point
+ * once. */
 #define NC_DENSE_BLOCK 8
 
-static void nc_dense(const nc_dense_i8 *layer, const int32_t *in, int32_t *out, int last)
+static void nc_int8_dense_reference(const nc_dense_i8 *layer, const int32_t *in, int32_t *out, int last)
 {
     static int16_t centred[NC_MODEL_MAX_WIDTH];
     const uint16_t n_in = layer->n_in, n_out = layer->n_out;
@@ -44,15 +37,17 @@ static void nc_dense(const nc_dense_i8 *layer, const int32_t *in, int32_t *out, 
         const int8_t *w = layer->weights + (size_t)o * n_in;
         for (uint16_t k = 0; k < n_in; k++)
             for (int j = 0; j < NC_DENSE_BLOCK; j++) acc[j] += (int32_t)w[(size_t)j * n_in + k] * centred[k];
-        for (int j = 0; j < NC_DENSE_BLOCK; j++) out[o + j] = nc_finish(layer, acc[j], (uint16_t)(o + j), last);
+        for (int j = 0; j < NC_DENSE_BLOCK; j++)
+            out[o + j] = nc_int8_finish(layer, acc[j], (uint16_t)(o + j), last);
     }
     for (; o < n_out; o++) {
         const int8_t *w = layer->weights + (size_t)o * n_in;
         int32_t acc = layer->bias[o];
         for (uint16_t k = 0; k < n_in; k++) acc += (int32_t)w[k] * centred[k];
-        out[o] = nc_finish(layer, acc, o, last);
+        out[o] = nc_int8_finish(layer, acc, o, last);
     }
 }
+#endif
 
 /* Q12 -> Q15 by linear interpolation in the 257-entry table over [0, 8]; odd symmetry. */
 static int32_t nc_tanh_q15(int32_t pre_q12)
@@ -77,7 +72,7 @@ void nc_policy_command_q16(const int32_t obs_q16[NC_OBS_SIZE], int32_t command_q
         in[k] = (int32_t)nc_clamp64(x, -127, 127);
     }
     for (int l = 0; l < NC_MODEL_N_LAYERS; l++) {
-        nc_dense(&nc_model_layers[l], in, out, l == NC_MODEL_N_LAYERS - 1);
+        NC_INT8_DENSE(&nc_model_layers[l], in, out, l == NC_MODEL_N_LAYERS - 1);
         int32_t *t = in;
         in = out;
         out = t;
@@ -115,3 +110,4 @@ nc_selftest_result nc_policy_selftest(uint32_t max_ulp, uint32_t *worst_ulp)
 
 const char *nc_policy_fingerprint(void) { return NC_MODEL_FINGERPRINT; }
 const char *nc_policy_variant(void) { return "int8"; }
+const char *nc_policy_kernel(void) { return NC_INT8_KERNEL; }

@@ -1,7 +1,7 @@
 /* Host port of the policy runtime for tests and benchmarks:
  *   nc_policy selftest            boot self-test (checksum + embedded vectors), exit 0 when it passes
  *   nc_policy vectors IN OUT      golden vectors (see core/nc_vectors.c)
- *   nc_policy info                variant, fingerprint, sizes
+ *   nc_policy info                variant, fingerprint, sizes, kernel (int8: the dense layer this build runs)
  */
 #include <stdio.h>
 #include <string.h>
@@ -9,6 +9,9 @@
 #include "nc_model.h"
 #include "nc_policy.h"
 #include "nc_vectors.h"
+#if NC_MODEL_VARIANT_INT8
+#include "nc_policy_int8.h"
+#endif
 
 int main(int argc, char **argv)
 {
@@ -30,6 +33,9 @@ int main(int argc, char **argv)
     if (argc == 2 && strcmp(argv[1], "info") == 0) {
         printf("variant %s\nfingerprint %s\nmacs %d\nflash_bytes %d\nram_bytes %d\n", nc_policy_variant(),
                nc_policy_fingerprint(), NC_MODEL_MACS, NC_MODEL_FLASH_BYTES, NC_MODEL_RAM_BYTES);
+#if NC_MODEL_VARIANT_INT8
+        printf("kernel %s\n", nc_policy_kernel());
+#endif
         return 0;
     }
     fprintf(stderr, "usage: %s selftest | vectors IN OUT | info\n", argv[0]);

@@ -1,11 +1,15 @@
-/* Cortex-M4F port (QEMU mps2-an386, semihosting): boot self-test, then the golden vectors of
- * nc_vectors_in.bin (in QEMU's working directory, read through semihosting) into nc_vectors_out.bin, and
- * the instruction-count estimate of one inference from SysTick under -icount. Prints one line per result. */
+/* Cortex-M4F port (QEMU mps2-an386, semihosting; the int8 image also for the FPU-free Cortex-M3, mps2-an385):
+ * boot self-test, then the golden vectors of nc_vectors_in.bin (in QEMU's working directory, read through
+ * semihosting) into nc_vectors_out.bin, and the instruction-count estimate of one inference from SysTick under
+ * -icount. Prints one line per result. */
 #include <stdio.h>
 
 #include "nc_model.h"
 #include "nc_policy.h"
 #include "nc_vectors.h"
+#if NC_MODEL_VARIANT_INT8
+#include "nc_policy_int8.h"
+#endif
 
 extern void initialise_monitor_handles(void);
 
@@ -25,7 +29,11 @@ static unsigned int nc_ticks_of(void (*fn)(void))
     return (start - stop) & 0x00FFFFFFu; /* counts down */
 }
 
+#if NC_MODEL_VARIANT_INT8
+static volatile int32_t nc_sink; /* an integer: no float conversion in the count of an FPU-free image */
+#else
 static volatile float nc_sink;
+#endif
 
 #define NC_TIMING_REPS 16
 
@@ -39,7 +47,7 @@ static void nc_timed_inferences(void)
         float command[NC_CMD_SIZE];
         nc_policy_command(nc_model_selftest_obs[rep % NC_MODEL_SELFTEST_N], command);
 #endif
-        nc_sink = (float)command[0];
+        nc_sink = command[0];
     }
 }
 
@@ -56,6 +64,9 @@ int main(void)
     nc_selftest_result r = nc_policy_selftest(NC_POLICY_SELFTEST_MAX_ULP, &worst);
     printf("selftest %s result %d worst %lu variant %s fingerprint %s\n", r == NC_SELFTEST_OK ? "ok" : "FAILED",
            (int)r, (unsigned long)worst, nc_policy_variant(), nc_policy_fingerprint());
+#if NC_MODEL_VARIANT_INT8
+    printf("kernel %s\n", nc_policy_kernel());
+#endif
     printf("ticks calibration_4000_instructions %u inferences_%d %u\n", nc_ticks_of(nc_calibration_loop),
            NC_TIMING_REPS, nc_ticks_of(nc_timed_inferences));
     long n = nc_vectors_run("nc_vectors_in.bin", "nc_vectors_out.bin");

@@ -1,4 +1,5 @@
-/* Cortex-M4F start-up (every board of ports/m4f): vector table, .data/.bss set-up, FPU enable, main. */
+/* Cortex-M4F start-up (every board of ports/m4f; also the FPU-free Cortex-M3 image): vector table, .data/.bss
+ * set-up, FPU enable where there is one, main. */
 #include <stdint.h>
 #include <stdlib.h>
 
@@ -32,9 +33,11 @@ void nc_fault_handler(void)
 
 void nc_reset_handler(void)
 {
+#ifdef __ARM_FP /* not on a soft-float build: a Cortex-M3 has no CPACR */
     volatile uint32_t *cpacr = (volatile uint32_t *)0xE000ED88u;
     *cpacr |= 0xFu << 20; /* CP10 and CP11 full access: the FPU, before any float instruction */
     __asm__ volatile("dsb\n\tisb");
+#endif
     const uint32_t *src = &_data_load;
     for (uint32_t *dst = &_data_start; dst < &_data_end;) *dst++ = *src++;
     for (uint32_t *dst = &_bss_start; dst < &_bss_end;) *dst++ = 0;

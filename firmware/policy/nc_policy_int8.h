@@ -1,0 +1,68 @@
+/* The int8 kernel's dense layer, chosen at build time from the compiler's target macros, and the requantisation
+ * every layer shares. nc_policy_int8.c holds the portable reference layer and includes the optimised one of the
+ * target beside it (one translation unit: its symbols stay nc_policy_int8.c's):
+ *   nc_policy_int8_arm_dsp.h  Cortex-M4/M7 with the DSP extension (__ARM_FEATURE_DSP): SMLAD
+ *   nc_policy_int8_avx2.h     x86-64 with AVX2 (__AVX2__, e.g. the host build's -march=native): _mm256_madd_epi16
+ * -DNC_KERNEL_REFERENCE builds the reference layer everywhere. Integer sums are exact in any order, so every
+ * layer gives the reference's outputs bit for bit (tests/test_export.py).
+ */
+#ifndef NC_POLICY_INT8_H
+#define NC_POLICY_INT8_H
+
+#include "nc_policy.h"
+
+#if !defined(NC_KERNEL_REFERENCE) && defined(__ARM_FEATURE_DSP)
+#define NC_INT8_KERNEL_ARM_DSP 1
+#define NC_INT8_KERNEL "arm-dsp"
+#define NC_INT8_DENSE nc_int8_dense_arm_dsp
+#elif !defined(NC_KERNEL_REFERENCE) && defined(__AVX2__) && defined(__x86_64__)
+#define NC_INT8_KERNEL_AVX2 1
+#define NC_INT8_KERNEL "avx2"
+#define NC_INT8_DENSE nc_int8_dense_avx2
+#else
+#define NC_INT8_KERNEL_REFERENCE 1
+#define NC_INT8_KERNEL "reference"
+#define NC_INT8_DENSE nc_int8_dense_reference
+#endif
+
+/* The dense layer this build runs, for logs and tests: "reference", "arm-dsp" or "avx2". */
+const char *nc_policy_kernel(void);
+
+/* (acc * M0 + 2^(shift - 1)) >> shift: one rounding (half up), 64-bit. */
+static inline int64_t nc_requantise(int64_t acc, int32_t m0, int32_t shift)
+{
+    return nc_shift_right_floor(acc * (int64_t)m0 + ((int64_t)1 << (shift - 1)), shift);
+}
+
+static inline int64_t nc_clamp64(int64_t v, int64_t lo, int64_t hi) { return v < lo ? lo : (v > hi ? hi : v); }
+
+/* An output's accumulator -> its activation (hidden layer) or its Q12 pre-activation (the mean head). */
+static inline int32_t nc_int8_finish(const nc_dense_i8 *layer, int32_t acc, uint16_t o, int last)
+{
+    int64_t y = nc_requantise(acc, layer->m0[o], layer->shift[o]);
+    return last ? (int32_t)nc_clamp64(y, -((int64_t)1 << 30), (int64_t)1 << 30)
+                : (int32_t)nc_clamp64(y + layer->output_zero, layer->output_zero, 127);
+}
+
+/* nc_shift_right_floor in 32 bits. */
+static inline int32_t nc_shift_right_floor32(int32_t v, int s)
+{
+    return v >= 0 ? (v >> s) : -(((-(v + 1)) >> s) + 1);
+}
+
+/* nc_int8_finish in 32-bit steps where the shift exceeds 32 (every hidden layer of the shipped exports), for the
+ * optimised layers: with P = acc * M0 = H 2^32 + L (0 <= L < 2^32) and d = 2^(shift - 32) >= 2,
+ * floor((P + 2^(shift - 1)) / 2^shift) = floor((H + d / 2 + L / 2^32) / d) = floor((H + d / 2) / d), because
+ * L / 2^32 < 1 cannot carry an integer over a multiple of d; |H| <= 2^30, so H + d / 2 fits. */
+static inline int32_t nc_int8_finish_fast(const nc_dense_i8 *layer, int32_t acc, uint16_t o, int last)
+{
+    const int32_t shift = layer->shift[o];
+    if (shift <= 32) return nc_int8_finish(layer, acc, o, last);
+    const int32_t high = (int32_t)nc_shift_right_floor((int64_t)acc * layer->m0[o], 32);
+    const int32_t y = nc_shift_right_floor32(high + ((int32_t)1 << (shift - 33)), shift - 32);
+    if (last) return y; /* |y| < 2^30: inside the mean head's clamp */
+    const int32_t z = y + layer->output_zero;
+    return z < layer->output_zero ? layer->output_zero : (z > 127 ? 127 : z);
+}
+
+#endif
