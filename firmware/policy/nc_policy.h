@@ -14,12 +14,16 @@
 #define NC_OBS_SIZE 24
 #define NC_CMD_SIZE 4
 
-/* One dense layer, weights row-major [n_out][n_in] so each output's dot product is contiguous. */
+/* One dense layer, weights row-major [n_out][n_in] so each output's dot product is contiguous. min_safe_input:
+ * 2^(-79 - e), e the binary exponent of the layer's smallest nonzero weight (at least FLT_MIN): a product of such
+ * a weight and a nonzero input this large or larger is a multiple of 2^-125, so every partial sum is 0 or normal
+ * (nc_policy_float.c then needs no flush in the sums). */
 typedef struct {
     uint16_t n_in, n_out;
     uint8_t relu;
     const float *weights;
     const float *bias;
+    float min_safe_input;
 } nc_dense_f32;
 
 typedef struct {

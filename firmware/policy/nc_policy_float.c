@@ -3,8 +3,11 @@
  * The recipe (export.md section 4): each output is a sequential dot product from 0 with fmaf, the bias
  * added after it; ReLU as max(x, 0); tanh as XLA's rational approximation (fmaf Horner steps, its clamp
  * and small/large-argument branches); the box mapping as fmaf(0.5 (a + 1), high - low, low) then a clip.
- * Inputs are flushed to zero below FLT_MIN like XLA:CPU (denormals-are-zero); the exporter flushes the
- * weights. Build with -ffp-contract=off, never -ffast-math: the compiler must not re-fuse or reorder.
+ * XLA:CPU runs with x86's flush-to-zero and denormals-are-zero bits set, so every operation of the dense
+ * layers flushes here as it does there, in code, whatever the FPU's own mode: the inputs (the exporter
+ * flushes the weights), each fmaf partial sum, the bias add. The tanh and the box mapping need no flush:
+ * their arguments are normal or zero and XLA's tanh returns a small argument unchanged.
+ * Build with -ffp-contract=off, never -ffast-math: the compiler must not re-fuse or reorder.
  */
 #include <math.h>
 #include <string.h>
@@ -19,9 +22,29 @@
 static float nc_activation_a[NC_MODEL_MAX_WIDTH];
 static float nc_activation_b[NC_MODEL_MAX_WIDTH];
 
+#define NC_FLT_MIN 0x1p-126f
+
+/* Exact below FLT_MIN (inputs, and sums of two floats, which are exact there). */
 static float nc_flush_denormal(float x)
 {
-    return fabsf(x) < 1.17549435e-38f ? 0.0f * x : x;
+    return fabsf(x) < NC_FLT_MIN ? copysignf(0.0f, x) : x;
+}
+
+/* fmaf(a, b, c) as x86 computes it under flush-to-zero: a result is tiny, and becomes a zero of its sign, when
+ * it rounds below FLT_MIN at full precision (x86 detects tininess after rounding). Gradual underflow rounds
+ * the exact values in [FLT_MIN - 2^-150, FLT_MIN - 2^-151) up to FLT_MIN instead; for those the same fmaf
+ * 2^24 higher (exact scaling: such operands are far from overflow, and an overflow compares false) decides.
+ * r = fmaf(a, b, c) is at most FLT_MIN in magnitude, or NaN (kept). */
+static float nc_flush_fma_result(float a, float b, float c, float r)
+{
+    if (r != r || (fabsf(r) == NC_FLT_MIN && !(fabsf(fmaf(a * 0x1p24f, b, c * 0x1p24f)) < 0x1p-102f))) return r;
+    return copysignf(0.0f, r);
+}
+
+static inline float nc_fma_ftz(float a, float b, float c)
+{
+    float r = fmaf(a, b, c);
+    return fabsf(r) > NC_FLT_MIN ? r : nc_flush_fma_result(a, b, c, r);
 }
 
 static float nc_bits_to_float(uint32_t bits)
@@ -59,27 +82,44 @@ static float nc_finish(const nc_dense_f32 *layer, float acc, uint16_t o)
     return layer->relu ? (acc > 0.0f ? acc : 0.0f) : acc;
 }
 
-/* Outputs in blocks of NC_DENSE_BLOCK independent accumulators (instruction-level parallelism instead of
- * one serial fmaf chain); each output still sums k = 0, 1, ... in order, so the result is unchanged. */
+/* One output's dot product, every partial sum flushed (nc_fma_ftz). */
+static float nc_dot_ftz(const nc_dense_f32 *layer, const float *in, uint16_t o)
+{
+    const float *w = layer->weights + (size_t)o * layer->n_in;
+    float acc = 0.0f;
+    for (uint16_t k = 0; k < layer->n_in; k++) acc = nc_fma_ftz(in[k], w[k], acc);
+    return acc;
+}
+
+/* Whether no partial sum of the layer can reach (0, FLT_MIN], where flushing would matter: every nonzero input at
+ * least min_safe_input in magnitude (nc_policy.h). Inputs are flushed, normal or zero; NaN and inf compare safe. */
+static int nc_sums_stay_normal(const nc_dense_f32 *layer, const float *in)
+{
+    int tiny = 0;
+    for (uint16_t k = 0; k < layer->n_in; k++) tiny |= (in[k] != 0.0f) & (fabsf(in[k]) < layer->min_safe_input);
+    return !tiny;
+}
+
+/* Outputs in blocks of NC_DENSE_BLOCK independent accumulators, unrolled so that they stay in registers
+ * (instruction-level parallelism instead of one serial fmaf chain); each output still sums k = 0, 1, ... in
+ * order, so the result is unchanged. Plain fmaf there equals the flushed sum, as no partial sum can be tiny;
+ * otherwise (tiny inputs only) and for the outputs after the last block, each output sums with the flushes. */
 #define NC_DENSE_BLOCK 8
 
 static void nc_dense(const nc_dense_f32 *layer, const float *in, float *out)
 {
     const uint16_t n_in = layer->n_in, n_out = layer->n_out;
     uint16_t o = 0;
-    for (; o + NC_DENSE_BLOCK <= n_out; o += NC_DENSE_BLOCK) {
-        float acc[NC_DENSE_BLOCK] = {0.0f};
-        const float *w = layer->weights + (size_t)o * n_in;
-        for (uint16_t k = 0; k < n_in; k++)
-            for (int j = 0; j < NC_DENSE_BLOCK; j++) acc[j] = fmaf(in[k], w[(size_t)j * n_in + k], acc[j]);
-        for (int j = 0; j < NC_DENSE_BLOCK; j++) out[o + j] = nc_finish(layer, acc[j], (uint16_t)(o + j));
-    }
-    for (; o < n_out; o++) {
-        const float *w = layer->weights + (size_t)o * n_in;
-        float acc = 0.0f;
-        for (uint16_t k = 0; k < n_in; k++) acc = fmaf(in[k], w[k], acc);
-        out[o] = nc_finish(layer, acc, o);
-    }
+    if (nc_sums_stay_normal(layer, in))
+        for (; o + NC_DENSE_BLOCK <= n_out; o += NC_DENSE_BLOCK) {
+            float acc[NC_DENSE_BLOCK] = {0.0f};
+            const float *w = layer->weights + (size_t)o * n_in;
+            for (uint16_t k = 0; k < n_in; k++)
+#pragma GCC unroll 8
+                for (int j = 0; j < NC_DENSE_BLOCK; j++) acc[j] = fmaf(in[k], w[(size_t)j * n_in + k], acc[j]);
+            for (int j = 0; j < NC_DENSE_BLOCK; j++) out[o + j] = nc_finish(layer, acc[j], (uint16_t)(o + j));
+        }
+    for (; o < n_out; o++) out[o] = nc_finish(layer, nc_dot_ftz(layer, in, o), o);
 }
 
 void nc_policy_command(const float obs[NC_OBS_SIZE], float command[NC_CMD_SIZE])
@@ -93,7 +133,9 @@ void nc_policy_command(const float obs[NC_OBS_SIZE], float command[NC_CMD_SIZE])
         out = t;
     }
     for (int j = 0; j < NC_CMD_SIZE; j++) {
-        float a = nc_tanh_xla(in[j]);
+        /* A NaN mean (only from huge finite or non-finite inputs: inf - inf in the sums, where jax.jit's output
+         * is NaN too) acts as a zero mean, the box's centre: the kernel never writes NaN. */
+        float a = in[j] == in[j] ? nc_tanh_xla(in[j]) : 0.0f;
         float c = fmaf(0.5f * (a + 1.0f), nc_model_command_span[j], nc_model_command_low[j]);
         c = c < nc_model_command_low[j] ? nc_model_command_low[j] : c;
         command[j] = c > nc_model_command_high[j] ? nc_model_command_high[j] : c;
