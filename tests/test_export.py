@@ -6,6 +6,7 @@ The shipped policy's exports and firmware builds come from `make firmware` (run 
 
 from __future__ import annotations
 
+import dataclasses
 import functools
 import json
 import math
@@ -322,6 +323,41 @@ def test_m3_int8_image_is_fpu_free_on_the_inference_path_and_exact(built, params
     assert run.selftest_ok and "kernel reference" in run.stdout, run.stdout
     np.testing.assert_array_equal(run.outputs, goldens.int8_outputs(EXPORT / folder, inputs))
     assert run.instructions_per_inference and 1_000 < run.instructions_per_inference < 1_000_000
+
+
+def test_int8_layers_agree_on_odd_widths_and_every_shift(built, params, tmp_path):
+    """A synthetic int8 network 24 -> 37 -> 13 -> 4 (widths no multiple of 4 or 8: the column tails and partial row
+    blocks of both optimised layers) with its requantisation shifts moved per channel over 25..62 (hidden layers
+    then mix both finishing paths in one row block, the head takes the 32-bit one too): the host's optimised and
+    reference builds and the Cortex-M4F's SMLAD build under QEMU meet the twin on random inputs."""
+    rng = np.random.default_rng(21)
+    shapes = ((24, 37), (37, 13), (13, 4))
+    kernels = [rng.normal(0, 1 / math.sqrt(n), (n, m)).astype(np.float32) for n, m in shapes]
+    biases = [rng.normal(0, 0.1, m).astype(np.float32) for _, m in shapes]
+    model = fixed_point.quantise(kernels, biases, rng.normal(0, 2, (2000, 24)), (-1.0,) * 4, (1.0,) * 4, "nearest")
+    shifts = [np.clip(s + rng.integers(-8, 9, s.shape), 25, 62).astype(np.int32) for s in model.shift]
+    shifts[0][:3], shifts[1][:3], shifts[2][:2] = (33, 62, 32), (33, 62, 32), (33, 32)
+    model = dataclasses.replace(model, shift=tuple(shifts))
+    assert all((s <= 32).any() and (s > 32).any() for s in shifts)
+    actor = exporter.FloatActor(tuple(kernels), tuple(biases), (37, 13),
+                                {"checkpoint": "synthetic", "arena": "small", "export_params_fingerprint": "none"})
+    export = exporter.build_int8(actor, params, model, rng.normal(0, 2, (exporter.SELFTEST_N, 24)), {})
+    (tmp_path / "model").mkdir()
+    for name, text in export.files.items():
+        (tmp_path / "model" / name).write_text(text)
+    fw = tmp_path / "fw"
+    build = subprocess.run(["make", "-s", "-C", REPO / "firmware", f"MODEL_DIR={tmp_path / 'model'}", f"OUT={fw}",
+                            *(fw / b / "nc_policy" for b in ("host", "host-reference")), fw / "m4f" / "nc_firmware.elf"],
+                           capture_output=True, text=True, timeout=300)
+    assert build.returncode == 0, build.stderr
+    inputs = goldens.int8_inputs(rng.normal(0, 3, (3000, 24)).astype(np.float32))
+    twin = fixed_point.forward(model, inputs)
+    assert len(np.unique(twin[:, 0])) > 100
+    for build_dir in ("host", "host-reference"):
+        np.testing.assert_array_equal(target.run_host(fw / build_dir / "nc_policy", "int8", inputs), twin)
+    qemu = target.run_qemu(fw / "m4f" / "nc_firmware.elf", "int8", inputs)
+    assert qemu.selftest_ok and "kernel arm-dsp" in qemu.stdout, qemu.stdout
+    np.testing.assert_array_equal(qemu.outputs, twin)
 
 
 # ----------------------------------------------------------------------------------------------

@@ -2,8 +2,9 @@
  * defined: the host build's -march=native on a CPU that has it, so the choice is made at build time (a CPU
  * without AVX2 builds the reference layer). The centred inputs are int16 once per layer; _mm256_madd_epi16
  * multiplies sixteen of them by a row's weights, sign-extended from int8, and adds neighbouring products into
- * eight int32 partial sums. Eight rows' partial sums reduce together (horizontal adds) to eight outputs. The int32
- * sums are the reference's (integers are exact in any order; the vector adds wrap as int32 addition does).
+ * eight int32 partial sums. Eight rows' partial sums reduce together (horizontal adds) to eight outputs, which are
+ * requantised together where every shift of them exceeds 32 (nc_int8_finish_fast's steps). The int32 sums are the
+ * reference's (integers are exact in any order; the vector adds wrap as int32 addition does).
  */
 #ifndef NC_POLICY_INT8_AVX2_H
 #define NC_POLICY_INT8_AVX2_H
@@ -48,6 +49,29 @@ static inline __m256i nc_totals8(const __m256i s[NC_AVX2_ROWS])
     return _mm256_add_epi32(_mm256_permute2x128_si256(a, b, 0x20), _mm256_permute2x128_si256(a, b, 0x31));
 }
 
+#define NC_AVX2_LOAD(p) _mm256_loadu_si256((const __m256i *)(const void *)(p))
+
+/* nc_int8_finish_fast of eight outputs from o at once, every shift of them above 32 (nc_shifts_above32): the high
+ * words of the 64-bit products acc * M0 (even lanes, then the odd ones), then the same 32-bit steps. */
+static inline __m256i nc_finish8(const nc_dense_i8 *layer, __m256i acc, uint16_t o, int last)
+{
+    const __m256i m0 = NC_AVX2_LOAD(layer->m0 + o), one = _mm256_set1_epi32(1);
+    const __m256i even = _mm256_mul_epi32(acc, m0);
+    const __m256i odd = _mm256_mul_epi32(_mm256_srli_epi64(acc, 32), _mm256_srli_epi64(m0, 32));
+    const __m256i high = _mm256_blend_epi32(_mm256_srli_epi64(even, 32), odd, 0xAA);
+    const __m256i shift = _mm256_sub_epi32(NC_AVX2_LOAD(layer->shift + o), _mm256_set1_epi32(32));
+    const __m256i y = _mm256_srav_epi32(_mm256_add_epi32(high, _mm256_sllv_epi32(one, _mm256_sub_epi32(shift, one))),
+                                        shift);
+    if (last) return y;
+    const __m256i zero = _mm256_set1_epi32(layer->output_zero);
+    return _mm256_min_epi32(_mm256_max_epi32(_mm256_add_epi32(y, zero), zero), _mm256_set1_epi32(127));
+}
+
+static inline int nc_shifts_above32(const nc_dense_i8 *layer, uint16_t o)
+{
+    return _mm256_movemask_epi8(_mm256_cmpgt_epi32(NC_AVX2_LOAD(layer->shift + o), _mm256_set1_epi32(32))) == -1;
+}
+
 static void nc_int8_dense_avx2(const nc_dense_i8 *layer, const int32_t *in, int32_t *out, int last)
 {
     static int16_t centred[NC_AVX2_PADDED];
@@ -61,8 +85,14 @@ static void nc_int8_dense_avx2(const nc_dense_i8 *layer, const int32_t *in, int3
             row[j] = layer->weights + (size_t)(o + j < n_out ? o + j : n_out - 1) * n_in;
             partial[j] = nc_row_partial(row[j], centred, n_vector);
         }
+        const __m256i totals = nc_totals8(partial);
+        if (o + NC_AVX2_ROWS <= n_out && n_vector == n_in && nc_shifts_above32(layer, o)) {
+            const __m256i acc = _mm256_add_epi32(totals, NC_AVX2_LOAD(layer->bias + o));
+            _mm256_storeu_si256((__m256i *)(void *)(out + o), nc_finish8(layer, acc, o, last));
+            continue;
+        }
         int32_t acc[NC_AVX2_ROWS];
-        _mm256_storeu_si256((__m256i *)(void *)acc, nc_totals8(partial));
+        _mm256_storeu_si256((__m256i *)(void *)acc, totals);
         for (int j = 0; j < NC_AVX2_ROWS && o + j < n_out; j++) {
             acc[j] += layer->bias[o + j];
             for (uint16_t k = n_vector; k < n_in; k++) acc[j] += (int32_t)row[j][k] * centred[k];
