@@ -1,7 +1,8 @@
 """The regression inputs of export.md section 4 and the goldens that pin their outputs.
 
 Inputs (the same for every tier): seeded random observations at several scales, edge cases (zeros,
-signed zeros, denormals, the clip limits, one feature at a time at its extremes) and observations
+signed zeros, denormals, the clip limits, one feature at a time at its extremes), tiny-normal rows (partial
+sums of the first layer in the subnormal range, where XLA:CPU's flush-to-zero decides the bits) and observations
 recorded from evaluation rollouts of the shipped policy in its arena (stored in
 tests/goldens/recorded_obs.f32, or recorded_obs_large.f32 for the large arena's pursuer, so the set does
 not depend on this machine's simulator). int8 tiers take the same observations in Q16 plus raw int32
@@ -43,6 +44,7 @@ def golden_name(arena: str) -> str:
 
 RECORDED_N = 4096
 RANDOM_N = 100_000
+TINY_N = 2000
 SEED = 20261214
 OBS_SIZE = 24
 
@@ -67,10 +69,24 @@ def random_obs(n: int, clip: float, seed: int = SEED) -> np.ndarray:
     return normal.astype(np.float32)
 
 
+def tiny_normal_obs(n: int, clip: float, seed: int = SEED + 1) -> np.ndarray:
+    """Rows whose first 1-3 features are tiny (normals in [2^-126, 2^-119), a subnormal now and then), so that the
+    first layer's partial sums start subnormal, then values of two significant bits (1 or 1.5 times a power of two),
+    whose products with the weights often fall on a rounding tie: a subnormal left in the sum breaks the tie, a
+    flushed one does not (about 4 % of these rows told the kernel that did not flush its sums from XLA)."""
+    rng = np.random.default_rng(seed)
+    sign = rng.choice([-1.0, 1.0], size=(n, OBS_SIZE))
+    tiny = np.ldexp(rng.uniform(1, 2, (n, OBS_SIZE)), rng.integers(-127, -119, (n, OBS_SIZE))) * sign
+    two_bits = np.ldexp(rng.integers(2, 4, (n, OBS_SIZE)) / 2, rng.integers(-6, 3, (n, OBS_SIZE))) * sign
+    lead = rng.integers(1, 4, size=(n, 1))
+    rows = np.where(np.arange(OBS_SIZE) < lead, tiny, two_bits)
+    return np.clip(rows, -clip, clip).astype(np.float32)
+
+
 def regression_obs(directory: Path = GOLDEN_DIR, clip: float = 10.0, n_random: int = RANDOM_N,
                    arena: str = "small") -> np.ndarray:
     recorded = np.fromfile(directory / recorded_name(arena), np.float32).reshape(-1, OBS_SIZE)
-    return np.concatenate([edge_cases(clip), recorded, random_obs(n_random, clip)])
+    return np.concatenate([edge_cases(clip), recorded, random_obs(n_random, clip), tiny_normal_obs(TINY_N, clip)])
 
 
 def int8_inputs(obs: np.ndarray) -> np.ndarray:

@@ -129,6 +129,69 @@ def test_float_portable_qemu_ulp_bound(built, params, arena):
 
 
 # ----------------------------------------------------------------------------------------------
+# The float kernel where XLA:CPU's flush-to-zero decides, and beyond the range that overflows
+# ----------------------------------------------------------------------------------------------
+
+
+def test_float_flush_at_the_tininess_boundary_host_and_qemu_equal_jax(built, params, tmp_path):
+    """A crafted 24 -> 8 -> 8 -> 4 network whose first unit sums FLT_MIN - d (d = 2^-152 * {3, 1, 2}): gradual
+    underflow rounds all three to FLT_MIN; x86's flush-to-zero (tininess after rounding, as XLA:CPU computes) flushes
+    the first only; Cortex-M4's own flush-to-zero mode (tininess before rounding) would flush all three. The second
+    layer scales the unit's FLT_MIN by 2^120 into the outputs. Rows are mirrored in sign through a second unit."""
+    k0, k1, k2 = np.zeros((24, 8), np.float32), np.zeros((8, 8), np.float32), np.zeros((8, 4), np.float32)
+    k0[:2, 0], k0[:2, 1] = (1.0, -2.0**-76), (-1.0, 2.0**-76)
+    k1[0, 0] = k1[1, 1] = 2.0**120
+    k2[0, 0] = k2[1, 1] = 1.0
+    shipped = exporter.load_float(EXPORT / "float")
+    actor = dataclasses.replace(shipped, kernels=(k0, k1, k2), hidden=(8, 8),
+                                biases=tuple(np.zeros(k.shape[1], np.float32) for k in (k0, k1, k2)))
+    obs = np.zeros((8, 24), np.float32)
+    for row, (sign, x1) in enumerate((s, x) for s in (1, -1) for x in (3 * 2.0**-76, 2.0**-76, 2.0**-75)):
+        obs[row, :2] = sign * 2.0**-126, sign * x1
+    reference = exporter.float_reference(actor, params)
+    expected = np.stack([reference(o) for o in obs])
+    flushed = reference(np.zeros(24, np.float32))
+    # XLA flushes the sum that rounds below FLT_MIN at full precision, and only that one (the rows are not vacuous).
+    assert [bool(np.array_equal(bits(expected[r]), bits(flushed))) for r in range(6)] == [True, False, False] * 2
+    model = tmp_path / "model"
+    model.mkdir()
+    for name, text in exporter.build_float(actor, params, obs).files.items():
+        (model / name).write_text(text)
+    fw = tmp_path / "fw"
+    build = subprocess.run(["make", "-s", "-C", REPO / "firmware", f"MODEL_DIR={model}", f"OUT={fw}",
+                            f"{fw}/host/nc_policy", f"{fw}/m4f/nc_firmware.elf"], capture_output=True, text=True,
+                           timeout=300)
+    assert build.returncode == 0, build.stderr
+    host = target.run_host(fw / "host" / "nc_policy", "float", obs)
+    qemu = target.run_qemu(fw / "m4f" / "nc_firmware.elf", "float", obs)
+    assert qemu.selftest_ok, qemu.stdout
+    np.testing.assert_array_equal(bits(host), bits(expected))
+    np.testing.assert_array_equal(bits(qemu.outputs), bits(expected))
+
+
+@pytest.mark.parametrize("arena", ARENAS)
+def test_float_kernel_never_writes_nan_on_huge_finite_inputs(built, params, arena):
+    """+-3.4e38 overflows the sums to inf - inf: jax.jit's output is NaN, the kernel's a number in the box (the box
+    centre where its own mean is NaN); every output jax.jit gives as a number is equal bit for bit. (The firmware
+    clamps its observations to the observation clip before the policy, nc_fc.c, so it never gets here.)"""
+    rng = np.random.default_rng(11)
+    big = np.float32(3.4e38)
+    obs = np.concatenate([np.full((1, 24), big), np.full((1, 24), -big), np.diag(np.full(24, big)),
+                          np.diag(np.full(24, -big)),
+                          rng.choice([-1, 1], (64, 24)) * big * rng.uniform(0, 1, (64, 24)) ** 8]).astype(np.float32)
+    folder = exporter.shipped_export_folder(arena, "float")
+    reference = goldens.float_outputs(EXPORT / folder, obs, params)
+    low, high = (np.asarray(v, np.float32) for v in quadrotor.action_low_high(params))
+    assert np.isnan(reference).any(axis=1).sum() > len(obs) // 4  # jax.jit's NaN: the case is not vacuous
+    for build in ("host", "host-sanitize"):
+        out = target.run_host(FIRMWARE / folder / build / "nc_policy", "float", obs)
+        assert not np.isnan(out).any(), f"{build}: NaN in {np.isnan(out).any(axis=1).sum()} of {len(obs)} rows"
+        assert np.all((out >= low) & (out <= high))
+        number = ~np.isnan(reference)
+        np.testing.assert_array_equal(bits(out)[number], bits(reference)[number])
+
+
+# ----------------------------------------------------------------------------------------------
 # The full observation -> action step beyond the network
 # ----------------------------------------------------------------------------------------------
 
