@@ -49,8 +49,9 @@ typedef enum {
     NC_SELFTEST_VECTOR_MISMATCH = 2
 } nc_selftest_result;
 
-/* The deployed, deterministic policy: command = box(tanh(mean(obs))). Never writes NaN: a non-finite
- * input is the caller's failsafe to catch (nc_fc.c), and the output is clipped into the action box. */
+/* The deployed, deterministic policy: command = box(tanh(mean(obs))). Never writes NaN, whatever the input (the
+ * float kernel's ReLU maps NaN to 0, and a NaN mean, from sums overflowing to inf - inf, gives the box's centre);
+ * a non-finite input is still the caller's failsafe to catch (nc_fc.c). The output is clipped into the action box. */
 void nc_policy_command(const float obs[NC_OBS_SIZE], float command[NC_CMD_SIZE]);
 
 /* The float kernel's self-test bound in ulp on targets other than the x86-64 reference (export.md section 4:
