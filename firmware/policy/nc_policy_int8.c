@@ -67,10 +67,8 @@ static int32_t nc_tanh_q15(int32_t pre_q12)
 void nc_policy_command_q16(const int32_t obs_q16[NC_OBS_SIZE], int32_t command_q16[NC_CMD_SIZE])
 {
     int32_t *in = nc_activation_a, *out = nc_activation_b;
-    for (int k = 0; k < NC_OBS_SIZE; k++) {
-        int64_t x = nc_requantise(obs_q16[k], nc_model_input_m0[k], nc_model_input_shift[k]);
-        in[k] = (int32_t)nc_clamp64(x, -127, 127);
-    }
+    for (int k = 0; k < NC_OBS_SIZE; k++)
+        in[k] = nc_int8_input(obs_q16[k], nc_model_input_m0[k], nc_model_input_shift[k]);
     for (int l = 0; l < NC_MODEL_N_LAYERS; l++) {
         NC_INT8_DENSE(&nc_model_layers[l], in, out, l == NC_MODEL_N_LAYERS - 1);
         int32_t *t = in;

@@ -50,19 +50,42 @@ static inline int32_t nc_shift_right_floor32(int32_t v, int s)
     return v >= 0 ? (v >> s) : -(((-(v + 1)) >> s) + 1);
 }
 
-/* nc_int8_finish in 32-bit steps where the shift exceeds 32 (every hidden layer of the shipped exports), for the
- * optimised layers: with P = acc * M0 = H 2^32 + L (0 <= L < 2^32) and d = 2^(shift - 32) >= 2,
- * floor((P + 2^(shift - 1)) / 2^shift) = floor((H + d / 2 + L / 2^32) / d) = floor((H + d / 2) / d), because
- * L / 2^32 < 1 cannot carry an integer over a multiple of d; |H| <= 2^30, so H + d / 2 fits. */
+/* nc_requantise(acc, m0, shift) for shift > 32 in 32-bit steps, for the optimised builds. With P = acc * M0 =
+ * H 2^32 + L (0 <= L < 2^32) and d = 2^(shift - 32) >= 2: floor((P + 2^(shift - 1)) / 2^shift)
+ * = floor((H + d / 2 + L / 2^32) / d) = floor((H + d / 2) / d), because L / 2^32 < 1 cannot carry an integer over a
+ * multiple of d; and that is floor((floor(H / (d / 2)) + 1) / 2), the remainder of H below d / 2 adding less than a
+ * half. |H| <= 2^30: all of it fits in 32 bits. */
+static inline int32_t nc_requantise_above32(int32_t acc, int32_t m0, int32_t shift)
+{
+    const int32_t high = (int32_t)nc_shift_right_floor((int64_t)acc * m0, 32);
+    return nc_shift_right_floor32(nc_shift_right_floor32(high, shift - 33) + 1, 1);
+}
+
+/* clamp(nc_requantise(acc, m0, shift), lo, hi), through nc_requantise_above32 where the shift exceeds 32 (every
+ * hidden layer and the observation of the shipped exports). */
+static inline int32_t nc_requantise_clamp(int32_t acc, int32_t m0, int32_t shift, int32_t lo, int32_t hi)
+{
+    if (shift <= 32) return (int32_t)nc_clamp64(nc_requantise(acc, m0, shift), lo, hi);
+    const int32_t y = nc_requantise_above32(acc, m0, shift);
+    return y < lo ? lo : (y > hi ? hi : y);
+}
+
+/* nc_int8_finish through nc_requantise_clamp (a hidden layer's clamp to [zero, 127] taken before adding zero). */
 static inline int32_t nc_int8_finish_fast(const nc_dense_i8 *layer, int32_t acc, uint16_t o, int last)
 {
-    const int32_t shift = layer->shift[o];
-    if (shift <= 32) return nc_int8_finish(layer, acc, o, last);
-    const int32_t high = (int32_t)nc_shift_right_floor((int64_t)acc * layer->m0[o], 32);
-    const int32_t y = nc_shift_right_floor32(high + ((int32_t)1 << (shift - 33)), shift - 32);
-    if (last) return y; /* |y| < 2^30: inside the mean head's clamp */
-    const int32_t z = y + layer->output_zero;
-    return z < layer->output_zero ? layer->output_zero : (z > 127 ? 127 : z);
+    const int32_t m0 = layer->m0[o], shift = layer->shift[o], zero = layer->output_zero;
+    return last ? nc_requantise_clamp(acc, m0, shift, -((int32_t)1 << 30), (int32_t)1 << 30)
+                : nc_requantise_clamp(acc, m0, shift, 0, 127 - zero) + zero;
+}
+
+/* The observation's int8 inputs: the reference's steps, or in an optimised build nc_requantise_clamp's. */
+static inline int32_t nc_int8_input(int32_t obs_q16, int32_t m0, int32_t shift)
+{
+#if NC_INT8_KERNEL_REFERENCE
+    return (int32_t)nc_clamp64(nc_requantise(obs_q16, m0, shift), -127, 127);
+#else
+    return nc_requantise_clamp(obs_q16, m0, shift, -127, 127);
+#endif
 }
 
 #endif
