@@ -1,6 +1,7 @@
-"""`netcatch bench policy`: latency of one policy call (batch 1) on this host, float and int8 C, beside
-onnxruntime running the same float network single-sample; the multiply-accumulates per second against
-a roof; and the QEMU instruction count per inference of the Cortex-M4F build with a 168 MHz estimate.
+"""`netcatch bench policy`: latency of one policy call (batch 1) on this host, float and int8 C (the int8 kernel's
+optimised dense layer and its portable reference), beside onnxruntime running the same float network
+single-sample; the multiply-accumulates per second against a roof; and the QEMU instruction count per inference
+of the Cortex-M4F build with a 168 MHz estimate, and of the int8 export's FPU-free Cortex-M3 build.
 
 Uses the shipped policy's firmware builds (`make firmware`; `--arena large`: `make firmware-large`). The
 QEMU figure is an instruction count from SysTick under -icount (calibrated on a loop of known length), not
@@ -26,13 +27,20 @@ REPO = Path(__file__).resolve().parents[1]
 M4F_HZ = 168e6
 
 
-def host_latency(firmware_dir: str) -> dict[str, float]:
-    out = subprocess.run([str(REPO / "build" / "firmware" / firmware_dir / "host" / "nc_bench"), "20000", "21"],
+def host_latency(firmware_dir: str, build: str = "host") -> dict[str, float]:
+    """Median and minimum ns per call of `build`'s nc_bench (host, or host-reference: the int8 reference layer)."""
+    out = subprocess.run([str(REPO / "build" / "firmware" / firmware_dir / build / "nc_bench"), "20000", "21"],
                          check=True, capture_output=True, text=True, timeout=300).stdout
     m = re.search(r"macs (\d+) ns_per_call_median ([\d.]+) ns_per_call_min ([\d.]+)", out)
     if not m:
         raise RuntimeError(f"unexpected nc_bench output: {out}")
     return {"macs": int(m.group(1)), "median_ns": float(m.group(2)), "min_ns": float(m.group(3))}
+
+
+def kernel_of(output: str) -> str:
+    """The int8 dense layer a build runs, from its `kernel NAME` line (nc_policy info, the QEMU runner)."""
+    m = re.search(r"^kernel (\S+)$", output, re.M)
+    return m.group(1) if m else "float"
 
 
 def onnx_latency(export_dir: Path, calls: int = 20000, repeats: int = 11) -> float:
@@ -90,28 +98,49 @@ def main(argv: list[str] | None = None) -> int:
         rows[variant] = host_latency(folder)
         elf = REPO / "build" / "firmware" / folder / "m4f" / "nc_firmware.elf"
         inputs = np.zeros((1, 24), np.int32 if variant == "int8" else np.float32)
-        rows[variant]["m4f_instructions"] = target.run_qemu(elf, variant, inputs).instructions_per_inference
+        run = target.run_qemu(elf, variant, inputs)
+        rows[variant]["m4f_instructions"] = run.instructions_per_inference
+        m4f_kernel = kernel_of(run.stdout)  # the loop ends with the int8 run
+    int8_folder = exporter.shipped_export_folder(args.arena, "int8")
+    int8_reference = host_latency(int8_folder, "host-reference")
+    m3 = target.run_qemu(REPO / "build" / "firmware" / int8_folder / "m3" / "nc_firmware.elf", "int8",
+                         np.zeros((1, 24), np.int32), core="m3")
+    kernel = kernel_of(subprocess.run([str(REPO / "build" / "firmware" / int8_folder / "host" / "nc_policy"), "info"],
+                                      check=True, capture_output=True, text=True).stdout)
     ort_ns = None if args.skip_onnx else onnx_latency(REPO / "build" / "export" /
                                                       exporter.shipped_export_folder(args.arena, "float"))
     macs = rows["float"]["macs"]
     print(f"policy: {macs:,} multiply-accumulates per call (batch 1)")
-    print(f"{'':34s}{'float C':>12s}{'int8 C':>12s}{'onnxruntime':>14s}")
+    int8_name = f"int8 {kernel}"
+    print(f"{'':34s}{'float C':>12s}{int8_name:>14s}{'int8 reference':>16s}{'onnxruntime':>14s}")
     ort_text = f"{ort_ns / 1000:13.2f}" if ort_ns else f"{'-':>13s}"
     print(f"{'host latency median (us)':34s}{rows['float']['median_ns'] / 1000:12.2f}"
-          f"{rows['int8']['median_ns'] / 1000:12.2f} {ort_text}")
-    print(f"{'host MAC/s (G)':34s}{macs / rows['float']['median_ns']:12.2f}{macs / rows['int8']['median_ns']:12.2f}"
-          + (f" {macs / ort_ns:13.2f}" if ort_ns else ""))
+          f"{rows['int8']['median_ns'] / 1000:14.2f}{int8_reference['median_ns'] / 1000:16.2f} {ort_text}")
+    print(f"{'host MAC/s (G)':34s}{macs / rows['float']['median_ns']:12.2f}{macs / rows['int8']['median_ns']:14.2f}"
+          f"{macs / int8_reference['median_ns']:16.2f}" + (f" {macs / ort_ns:13.2f}" if ort_ns else ""))
+    print(f"host int8 {kernel} / float: {rows['int8']['median_ns'] / rows['float']['median_ns']:.2f} of the latency")
     mhz = cpu_info().mhz
     if mhz:
         roof = 2 * 8 * mhz / 1e3  # GMAC/s: two 8-wide FP32 FMA pipes per cycle (AVX2), one core
         print(f"roof: one core's FP32 FMA peak ~{roof:.0f} GMAC/s (2 x 8-wide FMA at {mhz:.0f} MHz); float C reaches "
               f"{100 * macs / rows['float']['median_ns'] / roof:.1f} % (batch 1: one pass over the weights, "
               "4 B per MAC from L1, each output a serial sum in a fixed order for bit-exactness)")
-    for variant in ("float", "int8"):
-        n = rows[variant]["m4f_instructions"]
+        int_roof = 2 * 16 * mhz / 1e3  # GMAC/s: two 16-wide int16 multiply-adds (vpmaddwd) per cycle, one core
+        print(f"roof: ~{int_roof:.0f} GMAC/s of int16 multiply-adds (2 x 16-wide vpmaddwd per cycle assumed); "
+              f"int8 {kernel} reaches {100 * macs / rows['int8']['median_ns'] / int_roof:.1f} % (requantisation, "
+              "tanh and the observation's scaling are a fixed cost beside the MACs)")
+    # MACs per instruction against the most a core's multiply-accumulate instruction does: SMLAD 2, MLA 1.
+    targets = [("Cortex-M4F", "float", rows["float"]["m4f_instructions"], 1),
+               ("Cortex-M4F", f"int8 {m4f_kernel}", rows["int8"]["m4f_instructions"], 2),
+               ("Cortex-M3", f"int8 {kernel_of(m3.stdout)} (no FPU)", m3.instructions_per_inference, 1)]
+    for core, what, n, macs_per_instruction in targets:
         if n:
-            print(f"Cortex-M4F {variant:5s}: {n:,.0f} instructions per inference (QEMU -icount); "
-                  f"ESTIMATE at {M4F_HZ / 1e6:.0f} MHz, 1 instruction/cycle: {n / M4F_HZ * 1e3:.3f} ms")
+            print(f"{core} {what}: {n:,.0f} instructions per inference (QEMU -icount), {macs / n:.2f} MAC per "
+                  f"instruction ({100 * macs / n / macs_per_instruction:.0f} % of {macs_per_instruction} per "
+                  f"instruction); ESTIMATE at {M4F_HZ / 1e6:.0f} MHz, 1 instruction/cycle: {n / M4F_HZ * 1e3:.3f} ms")
+    if rows["float"]["m4f_instructions"] and rows["int8"]["m4f_instructions"]:
+        print(f"Cortex-M4F int8 / float: {rows['int8']['m4f_instructions'] / rows['float']['m4f_instructions']:.2f} "
+              "of the instructions")
     if ort_ns:
         print("onnxruntime: InferenceSession.run from Python (1 thread), which includes its per-call overhead")
     return 0
