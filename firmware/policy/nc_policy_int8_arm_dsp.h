@@ -22,16 +22,18 @@ static inline int16x2_t nc_pair(int32_t low, int32_t high)
     return (int16x2_t)(((uint32_t)low & 0xFFFFu) | (uint32_t)high << 16); /* PKHBT */
 }
 
-/* out[j] = bias[j] + row j . (the packed inputs [x, x_end)) for four consecutive rows (w + j stride). The loop is
- * assembly: GCC 12 spills its thirteen live values and cannot fold a rotation into SXTB16 (there is no ACLE form).
- * Per four inputs of the four rows: one LDRD of the two pairs, four LDRs of weight words (rows 1 and 3 at rows 0 and
- * 2 plus the stride; the M4 and M7 load unaligned words), eight SXTB16, eight SMLAD: 16 multiply-accumulates in
- * 21 instructions, and a compare and a branch per eight inputs. Not inlined: the loop takes nearly every register,
- * and the call saves the caller's with one push and one pop (inlined, GCC spilled them one by one every block). */
+/* out[j] = bias[j] + row j . (the n_pairs packed input pairs at x) for four consecutive rows (w + j stride). The
+ * loop is assembly: GCC 12 spills its thirteen live values and cannot fold a rotation into SXTB16 (no ACLE form).
+ * Per four inputs of the four rows: one LDRD of the two pairs, four LDRs of weight words (rows 1 and 3 at rows 0
+ * and 2 plus the stride; the M4 and M7 load unaligned words), eight SXTB16, eight SMLAD: 16 multiply-accumulates
+ * in 21 instructions, and a compare and a branch per sixteen inputs (per eight where their number is no multiple
+ * of 16). Not inlined: the loop takes nearly every register, and the call saves the caller's with one push and
+ * one pop (inlined, GCC spilled them one by one every block). */
 __attribute__((noinline)) static void nc_block4(const int8_t *w, size_t stride, const int16x2_t *x,
-                                                const int16x2_t *x_end, const int32_t *bias, int32_t *out)
+                                                unsigned n_pairs, const int32_t *bias, int32_t *out)
 {
     const int8_t *w2 = w + 2 * stride;
+    const int16x2_t *const x_end = x + n_pairs;
     int32_t s0 = bias[0], s1 = bias[1], s2 = bias[2], s3 = bias[3], x02, x13, word, half;
 #define NC_ROW(acc, address)                       \
     "ldr    %[word], " address "\n\t"              \
@@ -48,11 +50,16 @@ __attribute__((noinline)) static void nc_block4(const int8_t *w, size_t stride, 
       [x02] "=&r"(x02), [x13] "=&r"(x13), [word] "=&r"(word), [half] "=&r"(half)                               \
     : [stride] "r"(stride), [x_end] "r"(x_end)                                                                 \
     : "cc", "memory"
-    if ((x_end - x) & 2) /* an odd group of four inputs first */
-        __asm__(NC_FOUR_INPUTS NC_OPERANDS);
-    if (x != x_end)
-        __asm__("1:\n\t" NC_FOUR_INPUTS NC_FOUR_INPUTS "cmp    %[x], %[x_end]\n\t"
+    if (n_pairs && (n_pairs & 6) == 0) { /* sixteen inputs a turn */
+        __asm__("1:\n\t" NC_FOUR_INPUTS NC_FOUR_INPUTS NC_FOUR_INPUTS NC_FOUR_INPUTS "cmp    %[x], %[x_end]\n\t"
                 "bne    1b" NC_OPERANDS);
+    } else {
+        if (n_pairs & 2) /* an odd group of four inputs first */
+            __asm__(NC_FOUR_INPUTS NC_OPERANDS);
+        if (x != x_end)
+            __asm__("1:\n\t" NC_FOUR_INPUTS NC_FOUR_INPUTS "cmp    %[x], %[x_end]\n\t"
+                    "bne    1b" NC_OPERANDS);
+    }
 #undef NC_OPERANDS
 #undef NC_FOUR_INPUTS
 #undef NC_ROW
@@ -92,7 +99,7 @@ static void nc_int8_dense_arm_dsp(const nc_dense_i8 *layer, const int32_t *in, i
      * the registers it needs. */
     const unsigned blocked = n_out & ~3u; /* rows in blocks of four */
     for (unsigned o = 0; o < blocked; o += 4)
-        nc_block4(layer->weights + (size_t)o * n_in, n_in, pairs, pairs + n_in4 / 2, layer->bias + o, out + o);
+        nc_block4(layer->weights + (size_t)o * n_in, n_in, pairs, n_in4 / 2, layer->bias + o, out + o);
     if (n_in4 < n_in) /* the columns past the packed ones */
         for (unsigned o = 0; o < blocked; o++)
             out[o] += nc_dot_scalar(layer->weights + (size_t)o * n_in, in, zero, n_in4, n_in);
