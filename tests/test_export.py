@@ -324,8 +324,9 @@ def test_int8_optimised_layer_equals_the_reference_layer(built, params, arena):
 
 
 # Soft-float routines: the ARM run-time ABI's (__aeabi_fadd, __aeabi_d2iz, __aeabi_i2f, __aeabi_cfcmple ...) and
-# libgcc's (__addsf3, __floatsidf, __extendsfdf2 ...).
-SOFT_FLOAT = re.compile(r"^__aeabi_(?:[fd]|c[fd]|u?l?[il]2[fd])|^__\w+[sd]f\d$")
+# libgcc's names for them, which the disassembly may show instead (__addsf3, __floatsidf, __fixdfsi, __ltsf2 ...).
+SOFT_FLOAT = re.compile(r"^__aeabi_(?:[fd]|c[fd]|u?l?[il]2[fd])|^__(?:(?:add|sub|mul|div|neg)[sd]f[23]|extendsfdf2|"
+                        r"truncdfsf2|float(?:un)?[sd]i[sd]f|fix(?:uns)?[sd]f[sd]i|(?:eq|ne|lt|le|gt|ge|unord|cmp)[sd]f2)$")
 
 
 def _disassembly(elf: Path) -> dict[str, list[tuple[str, str]]]:
@@ -352,7 +353,9 @@ def _call_graph_from(functions: dict[str, list[tuple[str, str]]], root: str) -> 
             continue
         reached.add(name)
         for mnemonic, operands in functions[name]:
-            if mnemonic.startswith(("blx", "bx")) and operands != "lr":
+            register_branch = mnemonic.startswith(("blx", "bx")) and operands != "lr"
+            pc_written = re.match(r"(ldr|mov)\S*$", mnemonic) and operands.startswith("pc,")
+            if register_branch or pc_written:
                 indirect.append(f"{name}: {mnemonic} {operands}")
             elif mnemonic.startswith("b") and (target_name := re.search(r"<([^>+]+)>$", operands)):
                 todo.append(target_name.group(1))
@@ -409,9 +412,9 @@ def test_int8_layers_agree_on_odd_widths_and_every_shift(built, params, tmp_path
     for name, text in export.files.items():
         (tmp_path / "model" / name).write_text(text)
     fw = tmp_path / "fw"
+    binaries = [fw / "host" / "nc_policy", fw / "host-reference" / "nc_policy", fw / "m4f" / "nc_firmware.elf"]
     build = subprocess.run(["make", "-s", "-C", REPO / "firmware", f"MODEL_DIR={tmp_path / 'model'}", f"OUT={fw}",
-                            *(fw / b / "nc_policy" for b in ("host", "host-reference")), fw / "m4f" / "nc_firmware.elf"],
-                           capture_output=True, text=True, timeout=300)
+                            *binaries], capture_output=True, text=True, timeout=300)
     assert build.returncode == 0, build.stderr
     inputs = goldens.int8_inputs(rng.normal(0, 3, (3000, 24)).astype(np.float32))
     twin = fixed_point.forward(model, inputs)
