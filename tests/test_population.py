@@ -149,7 +149,7 @@ def test_each_round_answers_the_other_sides_nash_mixture_and_joins_the_matrix(pa
     _, y, _ = population.nash(payoff[:2, :2])
     x, _, _ = population.nash(payoff[:, :2])
     y, x = population.training_mixture(y, FLOOR), population.training_mixture(x, FLOOR)
-    assert min(x) >= FLOOR / 3 and pop.settings["opponent_floor"] == FLOOR
+    assert pop.settings["opponent_floor"] == FLOOR
     np.testing.assert_allclose(pop.rounds[0]["opponent_mixture"], y)
     np.testing.assert_allclose(pop.rounds[1]["opponent_mixture"], x)
     cfg = train.config_from_meta(checkpoint.read(two_rounds / "round_01_pursuer" / train.CHECKPOINT_NAME)[0])

@@ -49,6 +49,7 @@ FILE_NAME = "population.json"
 MEMBERS_DIR = "members"  # OUT's copies of the members given at the start
 SIDES = ("pursuer", "evader")
 HEURISTICS = {"pursuer": ("pp", "frpn"), "evader": ("hover", "apf")}  # the order of envs' heuristic index
+OPPONENT_FLOOR = 0.25  # DEFAULT share of every response's opponents spread over all members (training_mixture)
 PURSUER_WINS = ("catch", "evader_crash")  # the outcomes (task.DONE_REASONS) that are the pursuer's payoff
 
 
@@ -309,7 +310,7 @@ def given_members(members: typing.Sequence[tuple[str, Path]], arena: str) -> lis
 def run(base: typing.Any, arena: str, out: Path, rounds: int, steps_per_round: int, episodes: int, seed: int,
         p: params_mod.Params, resume: bool, show_progress: bool = True,
         stall_timeout_s: float | None = 900.0, max_iterations: int | None = None,
-        members: typing.Sequence[tuple[str, Path]] = (), opponent_floor: float = 0.0) -> Population:
+        members: typing.Sequence[tuple[str, Path]] = (), opponent_floor: float = OPPONENT_FLOOR) -> Population:
     """Play the population game in `out` up to `rounds` rounds (see the module docstring), stopping after
     `max_iterations` training iterations (a round left unfinished is continued by a resumed run). `members`:
     (side, checkpoint) of learned policies in the population from the start, after the heuristics;
@@ -415,7 +416,7 @@ def main(argv: list[str] | None = None) -> int:
                         help="as for netcatch train; 0: never (default: %(default)s)")
     parser.add_argument("--ppo", action="append", default=[], metavar="KEY=VALUE",
                         help="set a PPO setting of --config (repeatable), e.g. learning_rate=5e-5")
-    parser.add_argument("--opponent-floor", type=float, default=0.25, metavar="SHARE",
+    parser.add_argument("--opponent-floor", type=float, default=OPPONENT_FLOOR, metavar="SHARE",
                         help="share of every response's opponents spread evenly over all of the other side's "
                              "members, the rest as the Nash mixture; 0: the Nash mixture alone (default: %(default)s)")
     parser.add_argument("--member", action="append", default=[], metavar="SIDE=CKPT",
