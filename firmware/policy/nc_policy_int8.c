@@ -49,19 +49,21 @@ static void nc_int8_dense_reference(const nc_dense_i8 *layer, const int32_t *in,
 }
 #endif
 
-/* Q12 -> Q15 by linear interpolation in the 257-entry table over [0, 8]; odd symmetry. */
+/* Q12 -> Q15 by linear interpolation in the 257-entry table over [0, 8]; odd symmetry. 32-bit throughout (the
+ * M4 and M3 have no 64-bit ALU): the magnitude is clamped to the table's 2^15 Q12 units before any product, so
+ * (hi - lo) * frac stays below 2^15 * 2^7. */
 static int32_t nc_tanh_q15(int32_t pre_q12)
 {
     const int step_bits = 7; /* Q12 units per table step (1/32) */
-    int64_t mag = pre_q12 < 0 ? -(int64_t)pre_q12 : (int64_t)pre_q12;
-    const int64_t top = (int64_t)(NC_MODEL_TANH_TABLE_SIZE - 1) << step_bits;
+    const uint32_t top = (uint32_t)(NC_MODEL_TANH_TABLE_SIZE - 1) << step_bits;
+    uint32_t mag = pre_q12 < 0 ? 0u - (uint32_t)pre_q12 : (uint32_t)pre_q12; /* exact for INT32_MIN too */
     mag = mag > top ? top : mag;
-    int64_t idx = mag >> step_bits;
+    uint32_t idx = mag >> step_bits;
     if (idx > NC_MODEL_TANH_TABLE_SIZE - 2) idx = NC_MODEL_TANH_TABLE_SIZE - 2;
-    int64_t frac = mag - (idx << step_bits);
-    int64_t lo = nc_model_tanh_q15[idx], hi = nc_model_tanh_q15[idx + 1];
-    int64_t y = lo + (((hi - lo) * frac + (1 << (step_bits - 1))) >> step_bits); /* >= 0 here */
-    return (int32_t)(pre_q12 < 0 ? -y : y);
+    const int32_t frac = (int32_t)(mag - (idx << step_bits));
+    const int32_t lo = nc_model_tanh_q15[idx], hi = nc_model_tanh_q15[idx + 1];
+    const int32_t y = lo + (((hi - lo) * frac + (1 << (step_bits - 1))) >> step_bits); /* >= 0 here */
+    return pre_q12 < 0 ? -y : y;
 }
 
 void nc_policy_command_q16(const int32_t obs_q16[NC_OBS_SIZE], int32_t command_q16[NC_CMD_SIZE])

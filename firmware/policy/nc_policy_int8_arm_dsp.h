@@ -91,9 +91,10 @@ static void nc_int8_dense_arm_dsp(const nc_dense_i8 *layer, const int32_t *in, i
     const unsigned n_in = layer->n_in, n_out = layer->n_out, n_in4 = n_in & ~3u;
     const int32_t zero = layer->input_zero;
     const int16x2_t zeros = nc_pair(zero, zero);
-    for (unsigned k = 0; k < n_in4; k += 4) { /* both halves centred at once: |in - zero| <= 255 */
-        pairs[k / 2] = __ssub16(nc_pair(in[k], in[k + 2]), zeros);
-        pairs[k / 2 + 1] = __ssub16(nc_pair(in[k + 1], in[k + 3]), zeros);
+    int16x2_t *pair = pairs; /* pointers, not indices: two instructions fewer per four inputs */
+    for (const int32_t *x = in, *const x_end = in + n_in4; x != x_end; x += 4, pair += 2) {
+        pair[0] = __ssub16(nc_pair(x[0], x[2]), zeros); /* both halves centred at once: |in - zero| <= 255 */
+        pair[1] = __ssub16(nc_pair(x[1], x[3]), zeros);
     }
     /* The accumulators first (out holds them), then their requantisation in a loop of its own: each loop then has
      * the registers it needs. */
