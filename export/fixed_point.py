@@ -167,6 +167,11 @@ def upper_cholesky_of_inverse(h: np.ndarray) -> np.ndarray:
 
 def forward(model: Int8Model, obs_q16: np.ndarray) -> np.ndarray:
     """(..., 24) int32 Q16 observations -> (..., 4) int32 Q16 commands: the C kernel's arithmetic."""
+    return action_to_command_q16(model, tanh_q15(head_q12(model, obs_q16), model.tanh_table))
+
+
+def head_q12(model: Int8Model, obs_q16: np.ndarray) -> np.ndarray:
+    """(..., 24) int32 Q16 observations -> (..., 4) int64 Q12 pre-activations of the mean head (forward's layers)."""
     x = requantise(obs_q16, model.input_m0, model.input_shift)
     x = np.clip(x, -INT8_MAX, INT8_MAX)  # symmetric input: zero point 0
     n_layers = len(model.weights)
@@ -177,7 +182,12 @@ def forward(model: Int8Model, obs_q16: np.ndarray) -> np.ndarray:
             x = np.clip(y + model.output_zero[layer], model.output_zero[layer], INT8_MAX)  # ReLU = clamp at Z
         else:
             x = np.clip(y, -(1 << 30), 1 << 30)
-    action_q15 = tanh_q15(x[..., :4], model.tanh_table)
+    return x[..., :4]
+
+
+def action_to_command_q16(model: Int8Model, action_q15: np.ndarray) -> np.ndarray:
+    """(..., 4) Q15 actions in [-1, 1] -> (..., 4) int32 Q16 commands: the action box mapping (forward's last step)."""
+    action_q15 = np.asarray(action_q15, np.int64)
     cmd = model.command_low_q16 + (((action_q15 + (1 << 15)) * model.command_span_q16 + (1 << 15)) >> 16)
     return np.clip(cmd, model.command_low_q16, model.command_high_q16).astype(np.int32)
 
