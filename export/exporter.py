@@ -231,7 +231,12 @@ def build_float(actor: FloatActor, p: params_mod.Params, selftest_obs: np.ndarra
                 + "\n};\n")
     names = [f"nc_model_{k}{i}" for i in range(len(weights)) for k in ("w", "b")]
     names += ["nc_model_command_low", "nc_model_command_span", "nc_model_command_high"]
-    return _assemble("float", actor, weights, blobs, names, body, selftest_obs, selftest_cmd, {}, 4)
+    shapes, safe = layer_shapes(weights), np.array([min_safe_input(w) for w in weights], np.float32)
+    body.append(_array("int32_t", "nc_model_layer_shape", _ints(shapes), 3))
+    body.append(_array("float", "nc_model_layer_min_safe_input", _hex_floats(safe)))
+    descriptors = [(shapes, "nc_model_layer_shape"), (safe, "nc_model_layer_min_safe_input")]
+    return _assemble("float", actor, weights, blobs, names, body, selftest_obs, selftest_cmd, {}, 4,
+                     descriptors=descriptors)
 
 
 def build_int8(actor: FloatActor, p: params_mod.Params, model: fixed_point.Int8Model, selftest_obs: np.ndarray,
@@ -268,20 +273,37 @@ def build_int8(actor: FloatActor, p: params_mod.Params, model: fixed_point.Int8M
     body.append("static const nc_dense_i8 nc_model_layers[NC_MODEL_N_LAYERS] = {\n" + "\n".join(layer_entries)
                 + "\n};\n")
     defines = {"NC_MODEL_TANH_TABLE_SIZE": fixed_point.TANH_TABLE_SIZE}
+    zeros = np.array([[model.input_zero[i], model.output_zero[i] if i < n_layers - 1 else 0] for i in range(n_layers)],
+                     np.int32)
+    shapes = layer_shapes(list(model.weights))
+    body.append(_array("int32_t", "nc_model_layer_shape", _ints(shapes), 3))
+    body.append(_array("int32_t", "nc_model_layer_zero", _ints(zeros), 2))
+    descriptors = [(shapes, "nc_model_layer_shape"), (zeros, "nc_model_layer_zero")]
     return _assemble("int8", actor, list(model.weights), blobs, names, body, selftest_obs, selftest_cmd, defines, 4,
-                     model=model, calibration=calibration)
+                     model=model, calibration=calibration, descriptors=descriptors)
+
+
+def layer_shapes(weights: list[np.ndarray]) -> np.ndarray:
+    """(n_in, n_out, relu) of every layer of (n_out, n_in) weights: the checksummed copy of nc_model_layers' shape
+    fields that the self-test compares them with."""
+    return np.array([[w.shape[1], w.shape[0], int(i < len(weights) - 1)] for i, w in enumerate(weights)], np.int32)
 
 
 def _assemble(variant: str, actor: FloatActor, weights: list[np.ndarray], blobs: list[np.ndarray], names: list[str],
               body: list[str], selftest_obs: np.ndarray, selftest_cmd: np.ndarray, defines: dict[str, int],
               activation_bytes: int, model: fixed_point.Int8Model | None = None,
-              calibration: dict[str, typing.Any] | None = None) -> Export:
+              calibration: dict[str, typing.Any] | None = None,
+              descriptors: typing.Sequence[tuple[np.ndarray, str]] = ()) -> Export:
+    """`descriptors`: (values, C name) of the layer descriptors' scalars (shapes, zero points, flush bounds), which
+    the CRC covers beside the tables but the fingerprint, the tables' identity, leaves out (the tables imply them)."""
     blob = _blob_bytes(blobs)
-    crc = zlib.crc32(blob)
     fingerprint = hashlib.sha256(variant.encode() + blob).hexdigest()[:16]
+    names = [*names, *(n for _, n in descriptors)]
+    checked = blob + _blob_bytes([v for v, _ in descriptors])
+    crc = zlib.crc32(checked)
     max_width = max(max(w.shape) for w in weights)
     macs = sum(int(w.size) for w in weights)
-    flash = len(blob) + selftest_obs.nbytes + selftest_cmd.nbytes
+    flash = len(checked) + selftest_obs.nbytes + selftest_cmd.nbytes
     ram = 2 * max_width * activation_bytes
     source = json.dumps(actor.source, sort_keys=True)
     widths = " ".join(str(w.shape[1]) for w in weights) + f" {weights[-1].shape[0]}"

@@ -276,6 +276,30 @@ def test_selftest_fails_when_one_weight_flips(built, variant, tmp_path):
     assert out.returncode == 1 and "FAILED: result 2" in out.stdout, out.stdout
 
 
+@pytest.mark.parametrize("variant", VARIANTS)
+def test_selftest_fails_when_a_layer_descriptor_changes(built, variant, tmp_path):
+    """The descriptors' scalars (widths, ReLU, zero points, flush bound) are checked against their checksummed copy
+    before any vector runs (under ASan: a first layer 40 inputs wider would read past its weights otherwise)."""
+    original = (EXPORT / variant / "nc_model.h").read_text()
+    open_brace = original.index("{\n    {", original.index("nc_model_layers[NC_MODEL_N_LAYERS] = {")) + 6
+    close_brace = original.index("}", open_brace)
+    fields = original[open_brace + 1:close_brace].split(", ")
+    # (field, value): n_in, n_out, relu, then int8's zero points or float's flush bound (the entry's last field)
+    changes = [(0, str(int(fields[0]) + 40)), (1, str(int(fields[1]) + 1)), (2, "0")]
+    changes += [(3, str(int(fields[3]) + 1)), (4, str(int(fields[4]) + 1))] if variant == "int8" else \
+        [(len(fields) - 1, "0x1p-60f")]
+    for index, value in changes:
+        changed = fields.copy()
+        changed[index] = value
+        model, fw = tmp_path / f"model_{index}", tmp_path / f"fw_{index}"
+        shutil.copytree(EXPORT / variant, model)
+        (model / "nc_model.h").write_text(original[:open_brace + 1] + ", ".join(changed) + original[close_brace:])
+        build = _build_host_policy(model, fw, "-O1 -fsanitize=address,undefined -fno-sanitize-recover=all")
+        assert build.returncode == 0, build.stderr
+        out = subprocess.run([fw / "host" / "nc_policy", "selftest"], capture_output=True, text=True, timeout=60)
+        assert out.returncode == 1 and "FAILED: result 1" in out.stdout, (index, value, out.stdout, out.stderr)
+
+
 @pytest.mark.parametrize("opt", ["-O0", "-O2"])
 def test_host_builds_warning_free_at_each_optimisation(built, opt, tmp_path):
     for variant in VARIANTS:

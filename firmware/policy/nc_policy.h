@@ -60,8 +60,9 @@ void nc_policy_command(const float obs[NC_OBS_SIZE], float command[NC_CMD_SIZE])
 #define NC_POLICY_SELFTEST_MAX_ULP 0
 #endif
 
-/* Checksum of the constant tables, then the embedded vectors; 0 when both pass. max_ulp bounds the float
- * kernel's difference from the recorded outputs (0 = bit-exact); the int8 kernel is always exact. */
+/* Checksum of the constant tables and of the layer descriptors' scalars (checked against their checksummed copy),
+ * then, only where those pass, the embedded vectors (worst_ulp 0 otherwise); 0 when all pass. max_ulp bounds the
+ * float kernel's difference from the recorded outputs (0 = bit-exact); the int8 kernel is always exact. */
 nc_selftest_result nc_policy_selftest(uint32_t max_ulp, uint32_t *worst_ulp);
 
 /* Model identity, for logs and for matching a firmware build against an export. */

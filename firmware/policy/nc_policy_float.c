@@ -142,10 +142,27 @@ void nc_policy_command(const float obs[NC_OBS_SIZE], float command[NC_CMD_SIZE])
     }
 }
 
+/* Whether every layer descriptor's scalars equal their checksummed copy (nc_model_layer_shape and
+ * nc_model_layer_min_safe_input, in the CRC): a flipped width would otherwise send the kernel past its buffers. */
+static int nc_layers_intact(void)
+{
+    for (int l = 0; l < NC_MODEL_N_LAYERS; l++) {
+        const nc_dense_f32 *layer = &nc_model_layers[l];
+        if (layer->n_in != nc_model_layer_shape[l][0] || layer->n_out != nc_model_layer_shape[l][1]
+            || layer->relu != nc_model_layer_shape[l][2]
+            || layer->min_safe_input != nc_model_layer_min_safe_input[l])
+            return 0;
+    }
+    return 1;
+}
+
 nc_selftest_result nc_policy_selftest(uint32_t max_ulp, uint32_t *worst_ulp)
 {
     uint32_t crc = nc_crc32_blobs(nc_model_blobs, sizeof nc_model_blobs / sizeof nc_model_blobs[0]);
     uint32_t worst = 0;
+    if (worst_ulp) *worst_ulp = 0;
+    /* The tables and descriptors first: the vectors run only through a model known to be intact. */
+    if (crc != NC_MODEL_CRC32 || !nc_layers_intact()) return NC_SELFTEST_CRC_MISMATCH;
     for (int v = 0; v < NC_MODEL_SELFTEST_N; v++) {
         float command[NC_CMD_SIZE];
         nc_policy_command(nc_model_selftest_obs[v], command);
@@ -155,7 +172,6 @@ nc_selftest_result nc_policy_selftest(uint32_t max_ulp, uint32_t *worst_ulp)
         }
     }
     if (worst_ulp) *worst_ulp = worst;
-    if (crc != NC_MODEL_CRC32) return NC_SELFTEST_CRC_MISMATCH;
     return worst > max_ulp ? NC_SELFTEST_VECTOR_MISMATCH : NC_SELFTEST_OK;
 }
 

@@ -93,18 +93,34 @@ void nc_policy_command(const float obs[NC_OBS_SIZE], float command[NC_CMD_SIZE])
     for (int j = 0; j < NC_CMD_SIZE; j++) command[j] = (float)command_q16[j] / 65536.0f;
 }
 
+/* Whether every layer descriptor's scalars equal their checksummed copy (nc_model_layer_shape and
+ * nc_model_layer_zero, in the CRC): a flipped width would otherwise send the kernel past its buffers. */
+static int nc_layers_intact(void)
+{
+    for (int l = 0; l < NC_MODEL_N_LAYERS; l++) {
+        const nc_dense_i8 *layer = &nc_model_layers[l];
+        if (layer->n_in != nc_model_layer_shape[l][0] || layer->n_out != nc_model_layer_shape[l][1]
+            || layer->relu != nc_model_layer_shape[l][2] || layer->input_zero != nc_model_layer_zero[l][0]
+            || layer->output_zero != nc_model_layer_zero[l][1])
+            return 0;
+    }
+    return 1;
+}
+
 nc_selftest_result nc_policy_selftest(uint32_t max_ulp, uint32_t *worst_ulp)
 {
     (void)max_ulp; /* integers: always exact */
     uint32_t crc = nc_crc32_blobs(nc_model_blobs, sizeof nc_model_blobs / sizeof nc_model_blobs[0]);
     uint32_t mismatches = 0;
+    if (worst_ulp) *worst_ulp = 0;
+    /* The tables and descriptors first: the vectors run only through a model known to be intact. */
+    if (crc != NC_MODEL_CRC32 || !nc_layers_intact()) return NC_SELFTEST_CRC_MISMATCH;
     for (int v = 0; v < NC_MODEL_SELFTEST_N; v++) {
         int32_t command_q16[NC_CMD_SIZE];
         nc_policy_command_q16(nc_model_selftest_obs_q16[v], command_q16);
         for (int j = 0; j < NC_CMD_SIZE; j++) mismatches += command_q16[j] != nc_model_selftest_command_q16[v][j];
     }
     if (worst_ulp) *worst_ulp = mismatches;
-    if (crc != NC_MODEL_CRC32) return NC_SELFTEST_CRC_MISMATCH;
     return mismatches ? NC_SELFTEST_VECTOR_MISMATCH : NC_SELFTEST_OK;
 }
 
