@@ -183,7 +183,7 @@ def main(argv: list[str] | None = None) -> int:
                   f"instruction ({100 * macs / n / macs_per_instruction:.0f} % of {macs_per_instruction} per "
                   f"instruction); ESTIMATE at {M4F_HZ / 1e6:.0f} MHz, 1 instruction/cycle: {n / M4F_HZ * 1e3:.3f} ms")
     if rows["float"]["m4f_instructions"] and rows["int8"]["m4f_instructions"]:
-        print(f"Cortex-M4F int8 / float: {rows['int8']['m4f_instructions'] / rows['float']['m4f_instructions']:.2f} "
+        print(f"Cortex-M4F int8 / float: {rows['int8']['m4f_instructions'] / rows['float']['m4f_instructions']:.3f} "
               "of the instructions")
     if ort:
         print(f"onnxruntime (float network): InferenceSession.run from Python, 1 thread, {ort['raw_ns'] / 1000:.2f} us "
