@@ -27,9 +27,9 @@ from pathlib import Path
 import numpy as np
 
 from netcatch.export import calibration, exporter, fixed_point, litert, target
+from netcatch.layout import REPO
 from netcatch.machine import cpu_info, cpu_name
 
-REPO = Path(__file__).resolve().parents[1]
 M4F_HZ = 168e6
 COMMAND_UNITS = ("thrust (m/s^2)", "roll rate (rad/s)", "pitch rate (rad/s)", "yaw rate (rad/s)")
 

@@ -33,8 +33,9 @@ from pathlib import Path
 import numpy as np
 
 from netcatch import params as params_mod
-from netcatch.codegen import params_fingerprint, write_atomic
+from netcatch.codegen import params_fingerprint
 from netcatch.export import exporter
+from netcatch.layout import write_atomic
 from netcatch.machine import cpu_name
 
 STORE = Path(__file__).resolve().parent / "calibration_sets"

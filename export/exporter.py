@@ -35,8 +35,8 @@ import numpy as np
 from netcatch import params as params_mod
 from netcatch.codegen import params_fingerprint
 from netcatch.export import fixed_point
+from netcatch.layout import REPO, OutputPathError, check_writable_folder
 
-REPO = Path(__file__).resolve().parents[1]
 KERNEL_DIR = REPO / "firmware" / "policy"
 # The int8 kernel's headers: the dense layer's choice and the optimised layers nc_policy_int8.c includes.
 KERNEL_EXTRA_FILES = {"int8": ("nc_policy_int8.h", "nc_policy_int8_arm_dsp.h", "nc_policy_int8_avx2.h")}
@@ -401,8 +401,6 @@ def check_destination(out: Path, force: bool = False, checkpoint_path: Path | No
 
 
 def _check_destination(out: Path, force: bool, checkpoint_path: Path | None) -> None:
-    from netcatch.cli import OutputPathError, check_writable_folder
-
     target = Path(os.path.abspath(out))
     if os.path.lexists(out) and not out.is_dir():
         raise ExportError(f"--out {out}: exists and is not a folder (an export is a folder; it is left alone)")

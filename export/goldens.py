@@ -28,7 +28,7 @@ from pathlib import Path
 import numpy as np
 
 from netcatch import params as params_mod
-from netcatch.codegen import write_atomic
+from netcatch.layout import write_atomic
 
 GOLDEN_DIR = Path(__file__).resolve().parents[1] / "tests" / "goldens"
 ARENAS = ("small", "large")

@@ -23,8 +23,8 @@ from pathlib import Path
 import numpy as np
 
 from netcatch import params as params_mod
-from netcatch.codegen import write_atomic
 from netcatch.groundstation import landing, messages
+from netcatch.layout import write_atomic
 
 OUTCOMES = ("catch", "pursuer_crash", "evader_crash", "double_crash", "timeout", "aborted")
 EXPECTED_HZ = {"NC_MOCAP": 200.0, "NC_ESTIMATE": 200.0, "NC_VEHICLE_TRUTH": 200.0, "NC_EVADER": 100.0,

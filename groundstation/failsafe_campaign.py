@@ -17,10 +17,9 @@ import time
 import typing
 from pathlib import Path
 
-from netcatch.codegen import write_atomic
 from netcatch.groundstation import landing
+from netcatch.layout import REPO, write_atomic
 
-REPO = Path(__file__).resolve().parents[1]
 FAULTS = ("link-drop", "mocap-dropout", "kill-evader", "kill-estimator")
 
 

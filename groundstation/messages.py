@@ -13,9 +13,9 @@ import subprocess
 import sys
 import typing
 from dataclasses import dataclass, field
-from pathlib import Path
 
-REPO = Path(__file__).resolve().parents[1]
+from netcatch.layout import REPO
+
 PYTHON_BINDINGS = REPO / "build" / "lcm" / "python"
 SESSION_URL = "udpm://239.255.76.67:7667?ttl=0"
 

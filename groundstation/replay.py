@@ -17,12 +17,10 @@ from pathlib import Path
 import numpy as np
 
 from netcatch import params as params_mod
-from netcatch.codegen import write_atomic
 from netcatch.groundstation import analyse
 from netcatch.groundstation import supervisor_states as ss
 from netcatch.groundstation.can import frames
-
-REPO = Path(__file__).resolve().parents[1]
+from netcatch.layout import REPO, write_atomic
 
 
 def command_raw(db: typing.Any, command: typing.Sequence[float], motors: bool) -> tuple[int, ...]:

@@ -43,10 +43,9 @@ import numpy as np
 
 from netcatch import machine
 from netcatch import params as params_mod
-from netcatch.codegen import write_atomic
 from netcatch.groundstation import messages
+from netcatch.layout import REPO, write_atomic
 
-REPO = Path(__file__).resolve().parents[1]
 BUILD = REPO / "build"
 NAMESPACE_SETUP = "ip link set lo up && ip route add 224.0.0.0/4 dev lo"
 FIRMWARE_PORT = 29536

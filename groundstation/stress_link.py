@@ -25,12 +25,10 @@ import can
 import numpy as np
 
 from netcatch import params as params_mod
-from netcatch.codegen import write_atomic
 from netcatch.groundstation import fc_link
 from netcatch.groundstation import supervisor_states as ss
 from netcatch.groundstation.can import frames
-
-REPO = Path(__file__).resolve().parents[1]
+from netcatch.layout import REPO, write_atomic
 
 
 class Link:

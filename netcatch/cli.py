@@ -2,9 +2,7 @@
 
 from __future__ import annotations
 
-import os
 import sys
-from pathlib import Path
 
 USAGE = """usage: netcatch COMMAND [ARGS]   (netcatch COMMAND --help for each)
 
@@ -33,47 +31,6 @@ commands:
   gs analyse    the summary, report, RMSE and PNGs of a session log
   gs replay     a session's recorded firmware inputs through a policy again: command differences
 """
-
-
-class OutputPathError(ValueError):
-    """An output path that cannot be written; the message names the path and the problem."""
-
-
-def nearest_existing(path: Path) -> Path:
-    """`path` itself, or the closest folder above it that exists (what a later mkdir -p would start from)."""
-    path = Path(os.path.abspath(path))
-    while not os.path.lexists(path) and path != path.parent:
-        path = path.parent
-    return path
-
-
-def check_writable_folder(folder: Path, path: Path, flag: str) -> None:
-    """Refuse `path` unless `folder` (its parent, created if missing) can hold new files: every existing part of it
-    must be a folder we may write in."""
-    try:
-        existing = nearest_existing(folder)
-        if not existing.is_dir():
-            raise OutputPathError(f"{flag} {path}: {existing} is a file, not a folder")
-    except OSError as err:
-        raise OutputPathError(f"{flag} {path}: cannot reach {err.filename or folder} ({err.strerror or err})"
-                              ) from None
-    if not os.access(existing, os.W_OK | os.X_OK):
-        raise OutputPathError(f"{flag} {path}: cannot write in {existing} (no write permission, or a read-only "
-                              "file system)")
-
-
-def check_output_file(path: Path, flag: str = "--out") -> None:
-    """Refuse, before any work is done, an output file that cannot be written (atomically, by a temporary sibling and
-    a rename): a folder, something other than a regular file (a device, a pipe), or a place we may not write in.
-    An existing regular file is replaced, as the user asked."""
-    try:
-        if path.is_dir():
-            raise OutputPathError(f"{flag} {path}: is a folder; give the name of a file to write")
-        if os.path.lexists(path) and not path.is_file():
-            raise OutputPathError(f"{flag} {path}: exists and is not a regular file (it is left alone)")
-    except OSError as err:
-        raise OutputPathError(f"{flag} {path}: cannot reach it ({err.strerror or err})") from None
-    check_writable_folder(path.parent, path, flag)
 
 
 def main(argv: list[str] | None = None) -> int:

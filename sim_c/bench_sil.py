@@ -12,10 +12,9 @@ import time
 import numpy as np
 
 from netcatch import params as params_mod
+from netcatch.layout import REPO
 from netcatch.machine import cpu_name
 from netcatch.sim_c import sil
-
-REPO = sil.REPO
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -15,7 +15,8 @@ from pathlib import Path
 
 import numpy as np
 
-REPO = Path(__file__).resolve().parents[1]
+from netcatch.layout import REPO
+
 BUILD = REPO / "build" / "sim_c"
 STATE_SIZE = 17
 NON_FINITE = -2

@@ -24,9 +24,9 @@ import numpy as np
 
 from netcatch import __version__
 from netcatch import params as params_mod
-from netcatch.codegen import params_fingerprint, write_atomic
+from netcatch.codegen import params_fingerprint
+from netcatch.layout import REPO, write_atomic
 
-REPO = Path(__file__).resolve().parents[1]
 BUILD = REPO / "build" / "sim_c"
 FIRMWARE_KIND = -1
 EXPORTED_EVADER_KIND = -2

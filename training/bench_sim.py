@@ -26,6 +26,7 @@ from pathlib import Path
 import numpy as np
 
 from netcatch import params as params_mod
+from netcatch.layout import write_atomic
 from netcatch.machine import cpu_info
 
 DEFAULT_ENVS = (1, 64, 1024, 8192)
@@ -203,8 +204,6 @@ def main(argv: list[str] | None = None) -> int:
         print(f"{n:>6} {r['two_drone_steps_per_s']:>18,.0f} {r['drone_inner_steps_per_s']:>20,.0f} "
               f"{gflops:>8.1f} {pct:>7} {gbytes:>6.2f} {r['compile_plus_first_call_s']:>9.2f}", flush=True)
     if args.json:
-        from netcatch.codegen import write_atomic
-
         write_atomic(args.json, json.dumps({"machine": machine, "flops_per_inner_step": flops,
                                             "transcendentals_per_inner_step": trans,
                                             "state_bytes_per_drone": state_bytes,

@@ -18,6 +18,7 @@ import typing
 from pathlib import Path
 
 from netcatch import params as params_mod
+from netcatch.layout import write_atomic
 
 
 def mlp_flops(sizes: list[int]) -> int:
@@ -96,8 +97,6 @@ def main(argv: list[str] | None = None) -> int:
               f"{cfg.ppo.steps_per_iteration:,} steps; first {compile_s:.1f} s)  network {flops / 1e6:.2f} MFLOP/step "
               f"= {r['network_gflop_per_s']:.1f} GFLOP/s, {100 * r['fraction_of_matmul']:.0f} % of matmul", flush=True)
     if args.json:
-        from netcatch.codegen import write_atomic
-
         write_atomic(args.json, json.dumps({"machine": machine, "matmul_flops_per_s": roof, "results": results},
                                            indent=2) + "\n")
     return 0

@@ -10,15 +10,15 @@ from __future__ import annotations
 
 import hashlib
 import json
-import os
 import subprocess
-import tempfile
 import typing
 from pathlib import Path
 
 import jax
 import numpy as np
 from flax import serialization
+
+from netcatch.layout import write_atomic
 
 MAGIC = b"NETCATCH-CHECKPOINT 1\n"
 
@@ -42,30 +42,14 @@ def save(path: Path, tree: typing.Any, meta: dict[str, typing.Any]) -> None:
     payload = serialization.msgpack_serialize(state)
     header = {"format": 1, "sha256": hashlib.sha256(payload).hexdigest(), "payload_bytes": len(payload),
               "meta": meta}
-    _write_atomic(path, MAGIC + json.dumps(header, sort_keys=True).encode() + b"\n" + payload)
+    write_atomic(path, MAGIC + json.dumps(header, sort_keys=True).encode() + b"\n" + payload, durable=True)
 
 
 def copy(source: Path, path: Path) -> dict[str, typing.Any]:
     """Copy a checkpoint byte for byte, atomically, after checking it as `read` does; returns its metadata."""
     meta, _ = read(source)
-    _write_atomic(path, Path(source).read_bytes())
+    write_atomic(path, Path(source).read_bytes(), durable=True)
     return meta
-
-
-def _write_atomic(path: Path, data: bytes) -> None:
-    """Temporary file in the same folder, fsync, rename: a reader never sees half a checkpoint."""
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    try:
-        os.fchmod(fd, 0o644)  # mkstemp creates 0600; a checkpoint is shared like any output file
-        with os.fdopen(fd, "wb") as fh:
-            fh.write(data)
-            fh.flush()
-            os.fsync(fh.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
 
 
 def read(path: Path) -> tuple[dict[str, typing.Any], dict[str, typing.Any]]:

@@ -25,7 +25,7 @@ from pathlib import Path
 import numpy as np
 
 from netcatch import params as params_mod
-from netcatch.codegen import write_atomic
+from netcatch.layout import OutputPathError, check_output_file, write_atomic
 
 if typing.TYPE_CHECKING:
     from netcatch.training import ppo
@@ -212,7 +212,6 @@ def main(argv: list[str] | None = None) -> int:
     for name, value in (("--gamma", args.gamma), ("--gae-lambda", args.gae_lambda)):
         if value is not None and not 0.0 <= value <= 1.0:
             parser.error(f"{name} must be between 0 and 1")
-    from netcatch.cli import OutputPathError, check_output_file
     from netcatch.training import checkpoint
 
     try:

@@ -21,7 +21,8 @@ import numpy as np
 
 from netcatch import __version__
 from netcatch import params as params_mod
-from netcatch.codegen import params_fingerprint, write_atomic
+from netcatch.codegen import params_fingerprint
+from netcatch.layout import OutputPathError, check_output_file, check_writable_folder, write_atomic
 
 WILSON_Z_95 = 1.959963984540054
 
@@ -261,7 +262,6 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
     if args.episodes < 1 or args.chunk < 1:
         parser.error("--episodes and --chunk must be positive")
-    from netcatch.cli import OutputPathError, check_output_file, check_writable_folder
     from netcatch.training import policies
 
     try:

@@ -21,6 +21,7 @@ from pathlib import Path
 import numpy as np
 
 from netcatch import params as params_mod
+from netcatch.layout import OutputPathError, check_output_file
 from netcatch.training import checkpoint
 
 AGENT_INDEX = {"pursuer": 0, "evader": 1}  # the leading agent axis of TrainState.params and opt_state
@@ -67,8 +68,6 @@ def pair(pursuer: Path, evader: Path, out: Path, p: params_mod.Params) -> dict[s
 
 
 def main(argv: list[str] | None = None) -> int:
-    from netcatch.cli import OutputPathError, check_output_file
-
     parser = argparse.ArgumentParser(prog="netcatch pair", description=__doc__.split("\n\n")[0],
                                      epilog=__doc__.split("\n\n", 1)[1],
                                      formatter_class=argparse.RawDescriptionHelpFormatter)

@@ -3,14 +3,13 @@ distance to the net over time, and the time-to-catch histogram. Files are writte
 
 from __future__ import annotations
 
-import os
-import tempfile
 import typing
 from pathlib import Path
 
 import numpy as np
 
 from netcatch import params as params_mod
+from netcatch.layout import atomic_path
 
 
 def record_episodes(params: params_mod.Params, arena_name: str, pursuer_spec: str, evader_spec: str, seed: int,
@@ -47,15 +46,8 @@ def record_episodes(params: params_mod.Params, arena_name: str, pursuer_spec: st
 
 
 def _save(fig: typing.Any, path: Path) -> Path:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".png")
-    os.fchmod(fd, 0o644)
-    os.close(fd)
-    try:
+    with atomic_path(path) as tmp:
         fig.savefig(tmp, dpi=110, format="png")
-        os.replace(tmp, path)
-    finally:
-        Path(tmp).unlink(missing_ok=True)
     return path
 
 

@@ -43,6 +43,7 @@ from pathlib import Path
 import numpy as np
 
 from netcatch import params as params_mod
+from netcatch.layout import write_atomic
 from netcatch.training import checkpoint
 
 FILE_NAME = "population.json"
@@ -315,8 +316,6 @@ def run(base: typing.Any, arena: str, out: Path, rounds: int, steps_per_round: i
     `max_iterations` training iterations (a round left unfinished is continued by a resumed run). `members`:
     (side, checkpoint) of learned policies in the population from the start, after the heuristics;
     `opponent_floor`: the share of every response's opponents spread evenly over all members (training_mixture)."""
-    from netcatch.codegen import write_atomic
-
     def log(message: str) -> None:
         if show_progress:
             print(message, file=sys.stderr, flush=True)

@@ -20,7 +20,7 @@ from pathlib import Path
 import numpy as np
 
 from netcatch import params as params_mod
-from netcatch.codegen import write_atomic
+from netcatch.layout import OutputPathError, check_output_file, write_atomic
 
 COMMAND_COLUMNS = ("t", "c", "wx", "wy", "wz")
 TRAJ_COLUMNS = ("t", "px", "py", "pz", "vx", "vy", "vz", "qw", "qx", "qy", "qz",
@@ -237,7 +237,6 @@ def main(argv: list[str] | None = None) -> int:
         from netcatch.training import precision
 
         precision.enable_float64()
-    from netcatch.cli import OutputPathError, check_output_file
 
     try:
         check_output_file(args.out)

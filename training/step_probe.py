@@ -22,7 +22,7 @@ import jax
 import numpy as np
 
 from netcatch import params as params_mod
-from netcatch.codegen import write_atomic
+from netcatch.layout import OutputPathError, check_output_file, write_atomic
 from netcatch.training import ppo
 
 EPISODE_SEED = 3_000_000
@@ -107,7 +107,6 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
     if args.episodes < 1 or args.perturbations < 0:
         parser.error("--episodes must be >= 1 and --perturbations >= 0")
-    from netcatch.cli import OutputPathError, check_output_file
     from netcatch.training import checkpoint, policies
 
     try:

@@ -15,7 +15,7 @@ import typing
 from pathlib import Path
 
 from netcatch import params as params_mod
-from netcatch.codegen import write_atomic
+from netcatch.layout import write_atomic
 
 # Seed paper, Table "Performances of the pursuer and the evader": per (pursuer, evader, arena)
 # catch, evade, of which timeout, pursuer crash, evader crash (None where the paper prints "-"),

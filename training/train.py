@@ -69,6 +69,7 @@ import jax
 import numpy as np
 
 from netcatch import params as params_mod
+from netcatch.layout import write_atomic
 from netcatch.training import checkpoint, imitation, ppo
 
 CHECKPOINT_NAME = "checkpoint.ckpt"
@@ -286,8 +287,6 @@ def append_csv(path: Path, row: dict[str, typing.Any]) -> None:
     netcatch) rewrites the file once, atomically, with the union of the columns: no value lands under
     another's header."""
     import io
-
-    from netcatch.codegen import write_atomic
 
     header: list[str] = []
     if path.exists():

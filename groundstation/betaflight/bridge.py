@@ -13,9 +13,9 @@ from pathlib import Path
 
 import numpy as np
 
+from netcatch.layout import REPO
 from netcatch.sim_c import bindings
 
-REPO = Path(__file__).resolve().parents[2]
 LIBRARY = REPO / "build" / "groundstation" / "libnc_bf_bridge.so"
 STATE_PORT, MOTOR_PORT = 9003, 9002  # Betaflight's SITL: it listens for the state on 9003, sends motors to 9002
 LATE_BIN_EDGES_MS = (0.1, 0.5, 1.0, 2.0, 5.0, 10.0)

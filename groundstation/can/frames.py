@@ -23,7 +23,7 @@ from pathlib import Path
 
 import cantools
 
-from netcatch.codegen import write_atomic
+from netcatch.layout import write_atomic
 
 DBC = Path(__file__).resolve().parent / "netcatch.dbc"
 STATE_FRAMES = ("GS_OWN_POSITION", "GS_OWN_VELOCITY", "GS_OWN_ATTITUDE", "GS_OPPONENT_POSITION",

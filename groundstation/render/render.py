@@ -15,8 +15,9 @@ import subprocess
 import sys
 from pathlib import Path
 
+from netcatch.layout import REPO
+
 HERE = Path(__file__).resolve().parent
-REPO = HERE.parents[1]
 OUT_DIR = REPO / "build" / "groundstation"
 PARAMS_INCLUDE = REPO / "build" / "include"
 HEADER = PARAMS_INCLUDE / "netcatch_params.h"
