@@ -10,7 +10,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from netcatch.training import checkpoint, envs, exploit, pair, population, train
+from netcatch.training import checkpoint, configs, envs, exploit, pair, population, train
 
 SMOKE_ROUND_STEPS = 64 * 16 * 2  # two smoke iterations per round
 EPISODES = 16
@@ -97,7 +97,7 @@ def test_a_catch_can_cost_the_evader_its_crash_penalty(params):
 
 
 def play(params, out: Path, rounds: int, resume: bool = False, max_iterations: int | None = None):
-    return population.run(train.CONFIGS["smoke"], "small", out, rounds, SMOKE_ROUND_STEPS, EPISODES, 0, params,
+    return population.run(configs.CONFIGS["smoke"], "small", out, rounds, SMOKE_ROUND_STEPS, EPISODES, 0, params,
                           resume, show_progress=False, max_iterations=max_iterations, opponent_floor=FLOOR)
 
 
@@ -123,7 +123,7 @@ def test_a_population_stopped_mid_round_resumes_bit_for_bit(params, two_rounds, 
     with pytest.raises(population.PopulationError, match="--resume"):
         play(params, out, 1)
     with pytest.raises(population.PopulationError, match="other settings"):
-        population.run(train.CONFIGS["smoke"], "small", out, 1, SMOKE_ROUND_STEPS, EPISODES + 1, 0, params, True,
+        population.run(configs.CONFIGS["smoke"], "small", out, 1, SMOKE_ROUND_STEPS, EPISODES + 1, 0, params, True,
                        show_progress=False)
     resumed = without_times(play(params, out, 1, resume=True))
     # The population played straight through, as it stood after its first round.
@@ -152,11 +152,11 @@ def test_each_round_answers_the_other_sides_nash_mixture_and_joins_the_matrix(pa
     assert pop.settings["opponent_floor"] == FLOOR
     np.testing.assert_allclose(pop.rounds[0]["opponent_mixture"], y)
     np.testing.assert_allclose(pop.rounds[1]["opponent_mixture"], x)
-    cfg = train.config_from_meta(checkpoint.read(two_rounds / "round_01_pursuer" / train.CHECKPOINT_NAME)[0])
+    cfg = configs.config_from_meta(checkpoint.read(two_rounds / "round_01_pursuer" / train.CHECKPOINT_NAME)[0])
     assert cfg.p_heuristic_evader == pytest.approx(1.0) and cfg.p_heuristic_pursuer == 0 and cfg.ppo.imitation_coef == 0
     assert cfg.heuristic_weights_evader == pytest.approx(tuple(y)) and cfg.pp_demonstrations == "none"
     # The evader's round met the learned pursuer, whatever its Nash weight: it flies from the pool.
-    cfg2 = train.config_from_meta(checkpoint.read(two_rounds / "round_02_evader" / train.CHECKPOINT_NAME)[0])
+    cfg2 = configs.config_from_meta(checkpoint.read(two_rounds / "round_02_evader" / train.CHECKPOINT_NAME)[0])
     assert cfg2.p_snapshot_pursuer == pytest.approx(x[2]) and cfg2.ppo.snapshot_pool_size == 1
     # The matrix's rows are the members' catch rates on the same seeded episodes, played again here.
     again = population.outcomes(params, "small", population.load_member("frpn", "pursuer", params, "small"),
@@ -172,7 +172,7 @@ def test_given_members_fly_from_the_folders_own_copies(params, two_rounds, tmp_p
     evader.write_bytes((two_rounds / "round_02_evader" / train.CHECKPOINT_NAME).read_bytes())
     out = tmp_path / "pop"
     members = [("pursuer", pursuer), ("evader", evader)]
-    pop = population.run(train.CONFIGS["smoke"], "small", out, 0, SMOKE_ROUND_STEPS, EPISODES, 0, params, False,
+    pop = population.run(configs.CONFIGS["smoke"], "small", out, 0, SMOKE_ROUND_STEPS, EPISODES, 0, params, False,
                          show_progress=False, members=members)
     assert [m["name"] for m in pop.members["evader"]] == ["hover", "apf", "evader_evader"]
     assert pop.members["pursuer"][2] == {"name": "pursuer_checkpoint", "spec": "members/pursuer_checkpoint.ckpt"}
@@ -181,17 +181,17 @@ def test_given_members_fly_from_the_folders_own_copies(params, two_rounds, tmp_p
     straight = population.Population.read(two_rounds / population.FILE_NAME)
     assert pop.outcomes == straight.outcomes
     evader.unlink()  # the folder flies its own copy from now on
-    again = population.run(train.CONFIGS["smoke"], "small", out, 0, SMOKE_ROUND_STEPS, EPISODES, 0, params, True,
+    again = population.run(configs.CONFIGS["smoke"], "small", out, 0, SMOKE_ROUND_STEPS, EPISODES, 0, params, True,
                            show_progress=False, members=members)
     assert again.outcomes == pop.outcomes
     with pytest.raises(population.PopulationError, match="other settings"):
-        population.run(train.CONFIGS["smoke"], "small", out, 0, SMOKE_ROUND_STEPS, EPISODES, 0, params, True,
+        population.run(configs.CONFIGS["smoke"], "small", out, 0, SMOKE_ROUND_STEPS, EPISODES, 0, params, True,
                        show_progress=False)
     with pytest.raises(population.PopulationError, match="side"):
-        population.run(train.CONFIGS["smoke"], "small", tmp_path / "other", 0, SMOKE_ROUND_STEPS, EPISODES, 0,
+        population.run(configs.CONFIGS["smoke"], "small", tmp_path / "other", 0, SMOKE_ROUND_STEPS, EPISODES, 0,
                        params, False, show_progress=False, members=[("target", pursuer)])
     with pytest.raises(checkpoint.CheckpointError):
-        population.run(train.CONFIGS["smoke"], "small", tmp_path / "other", 0, SMOKE_ROUND_STEPS, EPISODES, 0,
+        population.run(configs.CONFIGS["smoke"], "small", tmp_path / "other", 0, SMOKE_ROUND_STEPS, EPISODES, 0,
                        params, False, show_progress=False, members=[("evader", tmp_path / "missing.ckpt")])
     assert not (tmp_path / "other").exists()
 
@@ -255,7 +255,7 @@ def test_a_response_continuing_a_policy_explores_as_a_warm_start_does(params, tw
         lambda path, x: x - 2.0 if "Dense_3']['bias" in jax.tree_util.keystr(path) else x, src.params["actor"])}
     shrunk_ckpt = tmp_path / "shrunk" / train.CHECKPOINT_NAME
     checkpoint.save(shrunk_ckpt, src.replace(params=shrunk), checkpoint.read(source)[0])
-    cfg = population.best_response_config(train.CONFIGS["smoke"], "pursuer", [("apf", 1.0)], SMOKE_ROUND_STEPS,
+    cfg = population.best_response_config(configs.CONFIGS["smoke"], "pursuer", [("apf", 1.0)], SMOKE_ROUND_STEPS,
                                           src_cfg.ppo.hidden, warm_start=False, name="response")
     assert cfg.reset_log_std_on_init
     state = train.train(cfg, "small", tmp_path / "run", resume=False, seed=0, p=params, max_iterations=0,

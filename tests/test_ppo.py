@@ -12,7 +12,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from netcatch.training import checkpoint, envs, ppo, task, train
+from netcatch.training import checkpoint, configs, envs, ppo, task, train
 from tests.conftest import run_cli
 
 
@@ -62,7 +62,7 @@ def test_tanh_gaussian_log_prob_is_the_density_of_the_squashed_sample():
 
 
 def test_a_state_independent_log_std_is_one_learned_vector():
-    cfg = train.CONFIGS["smoke"].ppo.replace(state_independent_log_std=True, log_std_init=-1.2, log_std_max=-1.0)
+    cfg = configs.CONFIGS["smoke"].ppo.replace(state_independent_log_std=True, log_std_init=-1.2, log_std_max=-1.0)
     actor = ppo.actor_of(cfg)
     weights = actor.init(jax.random.PRNGKey(0), jnp.zeros(24))
     assert set(weights["params"]) == {"Dense_0", "Dense_1", "Dense_2", "log_std"}
@@ -78,7 +78,7 @@ def test_a_state_independent_log_std_is_one_learned_vector():
 
 
 def test_clipped_losses_on_a_constructed_batch():
-    cfg = train.CONFIGS["smoke"].ppo.replace(entropy_coef=0.0, value_coef=1.0)
+    cfg = configs.CONFIGS["smoke"].ppo.replace(entropy_coef=0.0, value_coef=1.0)
     actor, critic = ppo.Actor((8,)), ppo.Critic((8,))
     obs = jnp.asarray([[0.1] * 24, [-0.2] * 24])
     crit_in = jnp.asarray([[0.3] * 34, [0.5] * 34])
@@ -142,8 +142,8 @@ def test_ppo_really_learns_the_reach_task(params):
 
 
 def smoke_cfg():
-    base = train.CONFIGS["smoke"]
-    return train.TrainConfig(**{**base.__dict__, "eval_every_iterations": 10_000, "checkpoint_every_iterations": 1})
+    base = configs.CONFIGS["smoke"]
+    return configs.TrainConfig(**{**base.__dict__, "eval_every_iterations": 10_000, "checkpoint_every_iterations": 1})
 
 
 @pytest.fixture(scope="module")
@@ -178,7 +178,7 @@ def test_checkpoint_round_trip_and_exact_resume(params, tmp_path):
 
 
 def test_init_from_carries_the_networks_into_a_new_run_and_widens_narrower_ones(params, tmp_path):
-    cfg = train.TrainConfig(**{**smoke_cfg().__dict__, "imitation": None})  # 32 x 32; a warm start would refit them
+    cfg = configs.TrainConfig(**{**smoke_cfg().__dict__, "imitation": None})  # 32 x 32; a warm start would refit them
     train.train(cfg, "small", tmp_path / "a", resume=False, seed=0, p=params, max_iterations=1, show_progress=False)
     _, _, source = train.load_run(tmp_path / "a" / train.CHECKPOINT_NAME, params)
     b = train.train(cfg, "small", tmp_path / "b", resume=False, seed=5, p=params, max_iterations=0,
@@ -187,12 +187,12 @@ def test_init_from_carries_the_networks_into_a_new_run_and_widens_narrower_ones(
         np.testing.assert_array_equal(np.asarray(x), np.asarray(y))
     assert int(b.iteration) == 0
     for hidden in ((16, 16), (64, 64, 64)):  # narrower, or deeper: refused
-        other = train.TrainConfig(**{**cfg.__dict__, "ppo": cfg.ppo.replace(hidden=hidden)})
+        other = configs.TrainConfig(**{**cfg.__dict__, "ppo": cfg.ppo.replace(hidden=hidden)})
         with pytest.raises(checkpoint.CheckpointError, match="cannot start"):
             train.train(other, "small", tmp_path / "c", resume=False, seed=0, p=params, max_iterations=0,
                         show_progress=False, init_from=tmp_path / "a" / train.CHECKPOINT_NAME)
     # Wider layers of the same depth: the same functions (ppo.widen).
-    wide_cfg = train.TrainConfig(**{**cfg.__dict__, "ppo": cfg.ppo.replace(hidden=(48, 64))})
+    wide_cfg = configs.TrainConfig(**{**cfg.__dict__, "ppo": cfg.ppo.replace(hidden=(48, 64))})
     wide = train.train(wide_cfg, "small", tmp_path / "d", resume=False, seed=5, p=params, max_iterations=0,
                        show_progress=False, init_from=tmp_path / "a" / train.CHECKPOINT_NAME)
     obs = jax.random.normal(jax.random.PRNGKey(3), (256, task.OBS_SIZE))
@@ -230,7 +230,7 @@ def test_broken_checkpoints_name_the_problem(params, smoke_run, tmp_path):
         with pytest.raises(checkpoint.CheckpointError, match=message):
             train.load_run(bad, params)
     # A tree of another configuration does not fit.
-    other = train.TrainConfig(**{**cfg.__dict__, "ppo": cfg.ppo.replace(hidden=(16, 16))})
+    other = configs.TrainConfig(**{**cfg.__dict__, "ppo": cfg.ppo.replace(hidden=(16, 16))})
     init, _ = ppo.make_train(other.ppo, train.make_env(params, other, "small"))
     with pytest.raises(checkpoint.CheckpointError, match="shape"):
         checkpoint.restore(smoke_run / train.CHECKPOINT_NAME, init(jax.random.PRNGKey(0)))
@@ -304,7 +304,7 @@ def test_network_flop_count():
     from netcatch.training import bench_train
 
     assert bench_train.mlp_flops([24, 64, 64]) == 2 * (24 * 64 + 64 * 64)
-    cfg = train.CONFIGS["cpu"]
+    cfg = configs.CONFIGS["cpu"]
     actor = 2 * (24 * 64 + 64 * 64) + 2 * 2 * 64 * 4
     critic = 2 * (34 * 64 + 64 * 64 + 64)
     expected = 2 * (actor + 2 * critic + 4 * 3 * (actor + critic))
@@ -326,7 +326,7 @@ def test_snapshot_opponents_fly_frozen_and_do_not_learn(params):
 
 
 def test_snapshot_pool_fills_with_past_actors(params):
-    cfg = train.CONFIGS["smoke"]
+    cfg = configs.CONFIGS["smoke"]
     env = train.make_env(params, cfg, "small")
     init, iteration = ppo.make_train(cfg.ppo, env)
     state = init(jax.random.PRNGKey(0))
@@ -388,7 +388,7 @@ def test_imitation_loss_pulls_the_pursuer_towards_pp_during_ppo(params):
     env = envs.PursuitEnv(params, "small", p_heuristic_evader=1.0, pp_demonstrations="heuristic_evaders")
 
     def distance_after_training(imitation_coef: float) -> tuple[float, float]:
-        cfg = train.CONFIGS["smoke"].ppo.replace(imitation_coef=imitation_coef, learning_rate=1e-3, epochs=4)
+        cfg = configs.CONFIGS["smoke"].ppo.replace(imitation_coef=imitation_coef, learning_rate=1e-3, epochs=4)
         init, iteration = ppo.make_train(cfg, env)
         state = init(jax.random.PRNGKey(0))
         actor = ppo.Actor(cfg.hidden)
@@ -415,7 +415,7 @@ def test_where_a_heuristic_flies_the_evader_the_pursuers_update_does_not_depend_
     # action instead of the heuristic's, and two evader actors then gave two different pursuer updates.
     # (the environment and settings of the imitation test above: one compiled program for both)
     env = envs.PursuitEnv(params, "small", p_heuristic_evader=1.0, pp_demonstrations="heuristic_evaders")
-    cfg = train.CONFIGS["smoke"].ppo.replace(imitation_coef=0.0, learning_rate=1e-3, epochs=4)
+    cfg = configs.CONFIGS["smoke"].ppo.replace(imitation_coef=0.0, learning_rate=1e-3, epochs=4)
     init, iteration = ppo.make_train(cfg, env)
     state = init(jax.random.PRNGKey(0))
     other = state.replace(params={**state.params, "actor": jax.tree_util.tree_map(
@@ -444,7 +444,7 @@ def test_dagger_labels_the_students_states_with_the_teacher(params):
                                atol=1e-6)
     with pytest.raises(ValueError, match="spawn point"):
         imitation.teacher_actions(policies.HeuristicPolicy("hover", params, arena), obs)
-    cfg = train.CONFIGS["smoke_anchor"]
+    cfg = configs.CONFIGS["smoke_anchor"]
     init, _ = ppo.make_train(cfg.ppo, train.make_env(params, cfg, "small"))
     messages: list[str] = []
     imitation.warm_start(init(jax.random.PRNGKey(0)), ppo.actor_of(cfg.ppo), params, "small", cfg.imitation, 0,
@@ -473,7 +473,7 @@ def test_an_agent_that_never_acts_stays_frozen(params):
     # networks nor its optimiser state may change (Adam's momentum from earlier updates included), while the
     # pursuer learns.
     env = envs.PursuitEnv(params, "small", p_snapshot_evader=1.0, pool_size=1)
-    cfg = train.CONFIGS["smoke"].ppo.replace(snapshot_pool_size=1, snapshot_every_iterations=1 << 30)
+    cfg = configs.CONFIGS["smoke"].ppo.replace(snapshot_pool_size=1, snapshot_every_iterations=1 << 30)
     init, iteration = ppo.make_train(cfg, env)
     state = init(jax.random.PRNGKey(0))
     # Give the evader's Adam a non-zero momentum, as a run continued from another (--init-from) has.
@@ -491,7 +491,7 @@ def test_an_agent_that_never_acts_stays_frozen(params):
 
 def test_a_critic_warm_up_holds_the_actors_and_their_optimiser_state(params):
     env = envs.PursuitEnv(params, "small", p_heuristic_evader=1.0)
-    cfg = train.CONFIGS["smoke"].ppo.replace(critic_warmup_iterations=2)
+    cfg = configs.CONFIGS["smoke"].ppo.replace(critic_warmup_iterations=2)
     init, iteration = ppo.make_train(cfg, env)
     step = jax.jit(iteration)
     states = [init(jax.random.PRNGKey(0))]

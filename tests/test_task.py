@@ -143,11 +143,11 @@ def test_boundary_penalty_zero_inside_threshold_growing_outside(params):
 
 def test_shipped_boundary_penalty_never_makes_crashing_pay(params):
     """Staying outside the zone forever must cost less than a crash (the evader crashed itself at 147/step)."""
-    from netcatch.training import train
+    from netcatch.training import configs
 
     arena = params.arena_small
     phi_max = float(task.boundary_penalty(params, arena, jnp.asarray([100.0, 0.0, 2.5])))
-    gamma = max(c.ppo.gamma for c in train.CONFIGS.values())
+    gamma = max(c.ppo.gamma for c in configs.CONFIGS.values())
     assert params.reward.boundary * phi_max / (1.0 - gamma) < params.reward.crash
     assert phi_max > 0.0
 

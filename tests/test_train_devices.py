@@ -15,11 +15,11 @@ SCRIPT = textwrap.dedent(
     """
     import sys, jax, numpy as np
     from netcatch import params as pm
-    from netcatch.training import train
+    from netcatch.training import configs, train
     p = pm.load()
-    base = train.CONFIGS["smoke"]
+    base = configs.CONFIGS["smoke"]
     # No warm start: it runs before the state is placed on the devices, so it is not what is compared here.
-    cfg = train.TrainConfig(**{**base.__dict__, "eval_every_iterations": 10_000, "checkpoint_every_iterations": 100,
+    cfg = configs.TrainConfig(**{**base.__dict__, "eval_every_iterations": 10_000, "checkpoint_every_iterations": 100,
                           "imitation": None})
     state = train.train(cfg, "small", __import__("pathlib").Path(sys.argv[1]), False, 0, p, max_iterations=2,
                         show_progress=False)

@@ -60,11 +60,11 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
     import jax
 
-    from netcatch.training import bench_sim, ppo, train
+    from netcatch.training import bench_sim, configs, ppo, train
 
-    unknown = [c for c in args.configs if c not in train.CONFIGS]
+    unknown = [c for c in args.configs if c not in configs.CONFIGS]
     if unknown:
-        parser.error(f"unknown configuration(s) {unknown}; choose from {sorted(train.CONFIGS)}")
+        parser.error(f"unknown configuration(s) {unknown}; choose from {sorted(configs.CONFIGS)}")
     p = params_mod.load()
     machine = bench_sim.machine_description()
     roof = matmul_flops_per_s()
@@ -72,7 +72,7 @@ def main(argv: list[str] | None = None) -> int:
           f"{machine['jax_backend']} ({len(machine['devices'])} device(s)); dense matmul {roof / 1e9:.1f} GFLOP/s")
     results = []
     for name in args.configs:
-        cfg = train.CONFIGS[name]
+        cfg = configs.CONFIGS[name]
         env = train.make_env(p, cfg, args.arena)
         init, iteration = ppo.make_train(cfg.ppo, env)
         state = train.place_on_devices(init(jax.random.PRNGKey(0)))

@@ -393,12 +393,12 @@ def run(base: typing.Any, arena: str, out: Path, rounds: int, steps_per_round: i
 
 
 def main(argv: list[str] | None = None) -> int:
-    from netcatch.training import policies, train
+    from netcatch.training import configs, policies
 
     parser = argparse.ArgumentParser(prog="netcatch population", description=__doc__.split("\n\n")[0],
                                      epilog=__doc__.split("\n\n", 1)[1],
                                      formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--config", choices=sorted(train.CONFIGS), default="cpu_best_response",
+    parser.add_argument("--config", choices=sorted(configs.CONFIGS), default="cpu_best_response",
                         help="PPO settings and warm start of every best response (default: %(default)s)")
     parser.add_argument("--arena", choices=params_mod.ARENAS, default="small")
     parser.add_argument("--out", type=Path, required=True, help="population folder")
@@ -434,7 +434,7 @@ def main(argv: list[str] | None = None) -> int:
         parser.error(f"--opponent-floor must be in [0, 1], not {args.opponent_floor}")
     try:
         p = params_mod.load(args.params)
-        base = override_ppo(train.CONFIGS[args.config], args.ppo)
+        base = override_ppo(configs.CONFIGS[args.config], args.ppo)
         pop = run(base, args.arena, args.out, args.rounds, int(args.steps_per_round), args.episodes, args.seed, p,
                   args.resume, stall_timeout_s=args.stall_timeout_s or None, max_iterations=args.iterations,
                   members=members, opponent_floor=args.opponent_floor)

@@ -1,52 +1,7 @@
 """`netcatch train`: competitive PPO of the pursuer and the evader, with checkpoints and logs.
 
-Configurations:
-- `paper`: the seed paper's hyperparameters (1024 environments, rollout 128, lr 5e-4, 15 epochs,
-  1 minibatch, clip 0.2, entropy 0.01, value 0.5, grad norm 0.5, 2 x 256 MLPs, 2e9 steps), pure
-  co-evolution (no heuristic opponents).
-- `cpu`: sized for 2 CPU cores and about 2 hours: 2 x 64 MLPs (the update costs ~16x fewer FLOPs
-  than 2 x 256), 4 epochs of 4 minibatches (PPO's usual CPU setting; 15 x 1 spends the budget
-  re-fitting one batch), 1024 x 64 steps per iteration, 3e8 steps. It gives up network capacity and
-  sample reuse for ~5x more environment steps in the budget. A quarter of the environments put the
-  pursuer against Hover/APF and a quarter the evader against PP/FRPN (the opponent pool; the paper's
-  pursuer never met a hovering target and collapsed against one).
-  Both actors start from a behaviour-cloned heuristic (pursuer: PP, evader: APF; see
-  training/imitation.py): the sparse catch reward gives a random pursuer almost nothing to learn
-  from in 3e8 steps (measured: 5 % catch against Hover after 7e7 steps from a random start).
-  Exploration noise is capped (pre-tanh std <= e^-1 = 0.37, starting at 0.22, no entropy bonus):
-  with the paper's entropy bonus and a std allowed up to e^1 the pursuer's std went to the cap
-  within 2e6 steps, the stochastic policy caught 60 % of its training episodes by saturating tanh
-  at random, and the deployed deterministic policy tanh(mean) crashed 97 % of episodes against Hover.
-- `cpu_anchor`: continues a `cpu` run (`--init-from CKPT`; for the shipped policy the v1 checkpoint, `git show
-  0ab34f9:policies/small.ckpt`) after re-teaching its pursuer Pure Pursuit by DAgger (4 rounds), then
-  co-evolves with PP's action as a demonstration wherever the pursuer meets Hover or APF (imitation_coef 2),
-  the pursuer meeting them in 40 % of the environments.
-  Why: PPO alone let the pursuer's skill against APF decay from the warm start's 43 % to 16 % while it
-  co-evolved (docs/results.md); a fine-tune with heuristics in half of the environments did not bring it
-  back (11 % after 1.3e7 steps, docs/training.md). The anchor keeps PP's 72-74 % against APF while
-  PPO works on the learned evader.
-- `cpu_pursuer_response`: continues `cpu_anchor` (`--init-from`) with the evader frozen (the snapshot pool's one
-  snapshot flies it wherever no heuristic does) and the pursuer anchored to PP against Hover and APF
-  (imitation_coef 1): during cpu_anchor the co-evolving evader learned to exploit the PP-like pursuer faster than
-  the pursuer learned against it.
-- `cpu_ppa_response`: continues `cpu_pursuer_response` the same way, but the pursuer is first re-taught by DAgger
-  and then anchored to `ppa` (Pure Pursuit with an approach-speed profile, training/policies.py), a teacher that
-  catches APF 84 % of the time where PP catches 75 %. In the large arena (`--init-from` cpu_large_anchor's
-  checkpoint, then from that run's, with ppa's lead there) it gave the 2 x 64 pursuers the wide one below started
-  from; ppa in the large arena: APF 73 % where PP catches 50 %, the large learned evader 67 % where PP catches 53 %.
-- `cpu_ppa_response_wide`: `cpu_ppa_response` with 2 x 128 units; `--init-from` a 2 x 64 run widens its networks
-  to the same functions (ppo.widen), so the frozen evader stays what it was while the pursuer gets room to imitate
-  the teacher (large arena: DAgger to ppa reaches mse 0.020 where 2 x 64 units stop at 0.035). The shipped
-  large-arena policy (`--arena large --init-from` the 2 x 64 cpu_ppa_response checkpoint, 21M steps).
-- `cpu_best_response`: `cpu` with GAE lambda 1, unclipped values and lr 1e-4, the PPO settings with which PPO
-  alone improves a warm start (docs/training.md, "Why PPO alone made a warm-started policy worse"), and the evader
-  charged r_crash when caught (`caught_costs_evader_a_crash`: the payoff counts both as its loss; with r_catch, a
-  third of r_crash, its best responses were caught more to crash less); the default of `netcatch population` and
-  `netcatch exploit`.
-- `cpu_large_anchor`: the large arena from a fresh start: DAgger warm start of both sides (PP, APF), the PP
-  anchor against Hover and APF from iteration 0 (the pursuer meets them in 40 % of its environments).
-- `smoke`, `smoke_anchor`: a few iterations of a tiny configuration, for tests (well under 2 minutes); the
-  second with cpu_anchor's pieces (DAgger, PP demonstrations, the imitation loss).
+Configurations: training/configs.py (`--config NAME`); why each one exists and what its runs measured:
+docs/training.md, "Configurations".
 
 RUN_DIR receives metrics.csv (one row per iteration), eval.csv (periodic evaluation against the
 heuristics), the same scalars for TensorBoard in tensorboard/, and checkpoint.ckpt (atomic,
@@ -62,7 +17,6 @@ import functools
 import sys
 import time
 import typing
-from dataclasses import dataclass
 from pathlib import Path
 
 import jax
@@ -70,113 +24,10 @@ import numpy as np
 
 from netcatch import params as params_mod
 from netcatch.layout import write_atomic
-from netcatch.training import checkpoint, imitation, ppo
+from netcatch.training import checkpoint, configs, imitation, ppo
+from netcatch.training.configs import CONFIGS, TrainConfig
 
 CHECKPOINT_NAME = "checkpoint.ckpt"
-
-
-@dataclass(frozen=True)
-class TrainConfig:
-    name: str
-    ppo: ppo.PPOConfig
-    p_heuristic_evader: float  # share of environments where the pursuer meets Hover or APF
-    p_heuristic_pursuer: float  # share where the evader meets PP or FRPN
-    eval_every_iterations: int  # 0: none (a best response of training/population.py is evaluated there)
-    eval_episodes: int
-    checkpoint_every_iterations: int
-    imitation: imitation.ImitationConfig | None = None  # warm start from heuristics (None: random init)
-    p_snapshot_evader: float = 0.0  # share where the pursuer meets a frozen past evader (needs a ppo pool)
-    p_snapshot_pursuer: float = 0.0  # share where the evader meets a frozen past pursuer
-    pp_demonstrations: str = "none"  # where PP's action is the pursuer's demonstration (envs.PP_DEMONSTRATIONS)
-    demonstrator: str = "pp"  # whose action that is: pp or ppa (policies.PURSUER_TEACHERS)
-    # Who among the stand-ins flies (envs.PursuitEnv): the two heuristics, and the pool's slots (() uniform).
-    heuristic_weights_evader: tuple[float, ...] = (0.5, 0.5)
-    heuristic_weights_pursuer: tuple[float, ...] = (0.5, 0.5)
-    snapshot_weights_evader: tuple[float, ...] = ()
-    snapshot_weights_pursuer: tuple[float, ...] = ()
-    caught_costs_evader_a_crash: bool = False  # envs.PursuitEnv: being caught costs the evader r_crash, not r_catch
-    reset_log_std_on_init: bool = False  # --init-from: the actors' log std back to log_std_init (ppo.reset_log_std)
-
-    def to_dict(self) -> dict[str, typing.Any]:
-        return dataclasses.asdict(self)
-
-
-PAPER_PPO = ppo.PPOConfig(num_envs=1024, rollout_steps=128, total_env_steps=2_000_000_000, learning_rate=5e-4,
-                          gamma=0.99, gae_lambda=0.95, epochs=15, minibatches=1, clip_eps=0.2, entropy_coef=0.01,
-                          value_coef=0.5, max_grad_norm=0.5, hidden=(256, 256))
-# The cpu config's PPO settings; cpu_anchor and cpu_pursuer_response continue a cpu run with the same networks.
-CPU_PPO = PAPER_PPO.replace(rollout_steps=64, total_env_steps=300_000_000, epochs=4, minibatches=4, hidden=(64, 64),
-                            entropy_coef=0.0, log_std_init=-1.5, log_std_max=-1.0)
-CONFIGS = {
-    "paper": TrainConfig("paper", PAPER_PPO, 0.0, 0.0, eval_every_iterations=500, eval_episodes=1000,
-                         checkpoint_every_iterations=100),
-    "cpu": TrainConfig("cpu", CPU_PPO,
-                       0.25, 0.25, eval_every_iterations=100, eval_episodes=500, checkpoint_every_iterations=20,
-                       imitation=imitation.ImitationConfig("pp", "apf", episodes_per_pairing=1024, fit_steps=8000,
-                                                           batch_size=4096, learning_rate=1e-3)),
-    "cpu_anchor": TrainConfig("cpu_anchor", CPU_PPO.replace(total_env_steps=150_000_000, imitation_coef=2.0),
-                              0.4, 0.2, eval_every_iterations=50, eval_episodes=500, checkpoint_every_iterations=10,
-                              imitation=imitation.ImitationConfig("pp", None, episodes_per_pairing=256,
-                                                                  fit_steps=8000, batch_size=4096,
-                                                                  learning_rate=1e-3, dagger_rounds=4),
-                              pp_demonstrations="heuristic_evaders"),
-    "smoke": TrainConfig("smoke", PAPER_PPO.replace(num_envs=64, rollout_steps=16, total_env_steps=64 * 16 * 4,
-                                                    epochs=2, minibatches=2, hidden=(32, 32), snapshot_pool_size=2,
-                                                    snapshot_every_iterations=1),
-                         0.25, 0.25, eval_every_iterations=2, eval_episodes=16, checkpoint_every_iterations=2,
-                         imitation=imitation.ImitationConfig("pp", "apf", episodes_per_pairing=4, fit_steps=20,
-                                                             batch_size=256, learning_rate=1e-3),
-                         p_snapshot_evader=0.125, p_snapshot_pursuer=0.125),
-    # The pursuer's best response after cpu_anchor (--init-from its checkpoint): the evader frozen as it was (the
-    # pool's one snapshot, taken at iteration 0, flies in every environment without a heuristic evader, so the
-    # evader itself never acts and never changes), the pursuer anchored to PP against Hover and APF.
-    "cpu_pursuer_response": TrainConfig("cpu_pursuer_response",
-                                        CPU_PPO.replace(total_env_steps=150_000_000, imitation_coef=1.0,
-                                                        snapshot_pool_size=1, snapshot_every_iterations=1 << 30),
-                                        0.4, 0.0, eval_every_iterations=50, eval_episodes=500,
-                                        checkpoint_every_iterations=10, p_snapshot_evader=0.6,
-                                        pp_demonstrations="heuristic_evaders"),
-    # The shipped run 4 (--init-from cpu_pursuer_response's checkpoint): as cpu_pursuer_response, but the teacher is
-    # ppa (PP with an approach-speed profile, 84 % against APF where PP gets 75 %), taught by DAgger first.
-    "cpu_ppa_response": TrainConfig("cpu_ppa_response",
-                                    CPU_PPO.replace(total_env_steps=120_000_000, imitation_coef=1.0,
-                                                    snapshot_pool_size=1, snapshot_every_iterations=1 << 30),
-                                    0.4, 0.0, eval_every_iterations=50, eval_episodes=500,
-                                    checkpoint_every_iterations=10, p_snapshot_evader=0.6,
-                                    imitation=imitation.ImitationConfig("ppa", None, episodes_per_pairing=256,
-                                                                        fit_steps=8000, batch_size=4096,
-                                                                        learning_rate=1e-3, dagger_rounds=4),
-                                    pp_demonstrations="heuristic_evaders", demonstrator="ppa"),
-    # The large arena in one run: the v1 recipe (cpu) let the pursuer collapse against Hover there (docs/training.md),
-    # so this one starts with DAgger for both sides and keeps PP's anchor against Hover and APF from iteration 0.
-    "cpu_large_anchor": TrainConfig("cpu_large_anchor",
-                                    CPU_PPO.replace(total_env_steps=150_000_000, imitation_coef=2.0),
-                                    0.4, 0.25, eval_every_iterations=100, eval_episodes=300,
-                                    checkpoint_every_iterations=10,
-                                    imitation=imitation.ImitationConfig("pp", "apf", episodes_per_pairing=512,
-                                                                        fit_steps=8000, batch_size=4096,
-                                                                        learning_rate=1e-3, dagger_rounds=4),
-                                    pp_demonstrations="heuristic_evaders"),
-    # smoke with the anchor's pieces: DAgger after the warm start, PP demonstrations, imitation loss.
-    "smoke_anchor": TrainConfig("smoke_anchor", PAPER_PPO.replace(num_envs=64, rollout_steps=16,
-                                                                  total_env_steps=64 * 16 * 2, epochs=2,
-                                                                  minibatches=2, hidden=(32, 32), imitation_coef=2.0),
-                                0.5, 0.25, eval_every_iterations=2, eval_episodes=16, checkpoint_every_iterations=2,
-                                imitation=imitation.ImitationConfig("pp", "apf", episodes_per_pairing=4,
-                                                                    fit_steps=20, batch_size=256,
-                                                                    learning_rate=1e-3, dagger_rounds=1),
-                                pp_demonstrations="heuristic_evaders"),
-}
-
-
-# cpu_best_response: see the module docstring.
-CONFIGS["cpu_best_response"] = dataclasses.replace(
-    CONFIGS["cpu"], name="cpu_best_response", caught_costs_evader_a_crash=True,
-    ppo=CPU_PPO.replace(gae_lambda=1.0, clip_value_loss=False, learning_rate=1e-4))
-# cpu_ppa_response_wide: see the module docstring.
-CONFIGS["cpu_ppa_response_wide"] = dataclasses.replace(
-    CONFIGS["cpu_ppa_response"], name="cpu_ppa_response_wide",
-    ppo=CONFIGS["cpu_ppa_response"].ppo.replace(total_env_steps=60_000_000, hidden=(128, 128)))
 
 
 def make_env(p: params_mod.Params, cfg: TrainConfig, arena: str) -> typing.Any:
@@ -204,25 +55,12 @@ def metadata(cfg: TrainConfig, arena: str, p: params_mod.Params, iteration: int)
             "jax_version": jax.__version__, "params_fingerprint": params_fingerprint(p)}
 
 
-def config_from_meta(meta: dict[str, typing.Any]) -> TrainConfig:
-    try:
-        c = dict(meta["config"])
-        c["ppo"] = ppo.PPOConfig(**{**c["ppo"], "hidden": tuple(c["ppo"]["hidden"])})
-        c.update({k: tuple(v) for k, v in c.items() if k.endswith("_weights_evader") or k.endswith("_weights_pursuer")})
-        if c.get("imitation") is not None:
-            c["imitation"] = imitation.ImitationConfig(**c["imitation"])
-        return TrainConfig(**c)
-    except (KeyError, TypeError) as err:
-        raise checkpoint.CheckpointError(f"checkpoint configuration does not match this netcatch version: {err}") \
-            from None
-
-
 def load_run(path: Path, p: params_mod.Params) -> tuple[dict[str, typing.Any], TrainConfig, ppo.TrainState]:
     """A checkpoint's metadata, configuration and TrainState (shapes checked against the config)."""
     meta, _ = checkpoint.read(path)
     if meta.get("kind") != "netcatch-ppo":
         raise checkpoint.CheckpointError(f"{path}: not a netcatch PPO checkpoint")
-    cfg = config_from_meta(meta)
+    cfg = configs.config_from_meta(meta)
     init, _ = programs(cfg, meta["arena"], p)
     template = jax.eval_shape(init, jax.random.PRNGKey(0))
     template = jax.tree_util.tree_map(lambda s: np.zeros(s.shape, s.dtype), template)
