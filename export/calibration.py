@@ -34,7 +34,7 @@ import numpy as np
 
 from netcatch import params as params_mod
 from netcatch.codegen import params_fingerprint
-from netcatch.export import exporter
+from netcatch.export import float_actor
 from netcatch.layout import write_atomic
 from netcatch.machine import cpu_name
 
@@ -45,7 +45,7 @@ OBS_SIZE = 24
 RECORD_XLA_FLAG = "--xla_cpu_enable_platform_dependent_math=false"
 
 
-class CalibrationError(exporter.ExportError):
+class CalibrationError(float_actor.ExportError):
     """A stored calibration set that cannot be used; the message names the file and the problem."""
 
 
@@ -106,7 +106,7 @@ def observations(checkpoint_path: Path, checkpoint_sha256: str, role: str, p: pa
             raise CalibrationError(f"{meta_path}: recorded in the {provenance.get('arena')} arena, the checkpoint "
                                    f"flies the {arena} one")
         return obs, provenance
-    obs, provenance = exporter.calibration_observations(checkpoint_path, role, p, arena, episodes, seed)
+    obs, provenance = float_actor.calibration_observations(checkpoint_path, role, p, arena, episodes, seed)
     provenance["sha256"] = _sha256(obs)
     provenance["reproducible"] = ("no: rolled out on this machine (XLA:CPU's float32 bits differ between CPUs); "
                                   "record a stored set for the same calibration on every machine")
@@ -119,9 +119,9 @@ def record(checkpoint_path: Path, role: str, p: params_mod.Params, episodes: int
     import jax
 
     store = STORE if store is None else store
-    actor = exporter.load_actor(checkpoint_path, role, p)
+    actor = float_actor.load_actor(checkpoint_path, role, p)
     arena = actor.source["arena"]
-    obs, provenance = exporter.calibration_observations(checkpoint_path, role, p, arena, episodes, seed)
+    obs, provenance = float_actor.calibration_observations(checkpoint_path, role, p, arena, episodes, seed)
     obs = np.ascontiguousarray(obs, "<f4")
     meta = {"format": FORMAT, **provenance, "checkpoint": checkpoint_path.name,
             "checkpoint_sha256": actor.source["sha256"], "sha256": _sha256(obs),
@@ -156,16 +156,16 @@ def main(argv: list[str] | None = None) -> int:
             meta_path, obs = record(args.checkpoint, args.role, p, args.episodes, args.seed, args.store)
             print(f"wrote {meta_path.with_suffix('.f32')} ({len(obs):,} observations) and {meta_path}")
             return 0
-        actor = exporter.load_actor(args.checkpoint, args.role, p)
+        actor = float_actor.load_actor(args.checkpoint, args.role, p)
         meta_path = find(actor.source["sha256"], args.role, args.episodes, args.seed, args.store)
         if meta_path is None:
             print(f"no stored set for {args.checkpoint} ({args.role}, {args.episodes} episodes, seed {args.seed})",
                   file=sys.stderr)
             return 2
         stored, _ = load(meta_path)
-        fresh, _ = exporter.calibration_observations(args.checkpoint, args.role, p, actor.source["arena"],
+        fresh, _ = float_actor.calibration_observations(args.checkpoint, args.role, p, actor.source["arena"],
                                                      args.episodes, args.seed)
-    except exporter.ExportError as err:
+    except float_actor.ExportError as err:
         print(f"calibration: error: {err}", file=sys.stderr)
         return 2
     if fresh.shape == stored.shape and np.array_equal(fresh.view(np.uint32), stored.view(np.uint32)):

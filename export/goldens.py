@@ -103,9 +103,9 @@ def sha256(a: np.ndarray) -> str:
 
 def float_outputs(export_dir: Path, obs: np.ndarray, p: params_mod.Params) -> np.ndarray:
     """Batch-1 jax.jit outputs of the float policy in an export folder (its model.json weights)."""
-    from netcatch.export import exporter
+    from netcatch.export import exporter, float_actor
 
-    reference = exporter.float_reference(exporter.load_float(export_dir), p)
+    reference = float_actor.float_reference(exporter.load_float(export_dir), p)
     return np.stack([reference(o) for o in obs]).astype(np.float32)
 
 
@@ -116,9 +116,9 @@ def int8_outputs(export_dir: Path, inputs_q16: np.ndarray) -> np.ndarray:
 
 
 def record(checkpoint_path: Path, p: params_mod.Params, arena: str, n: int = RECORDED_N) -> np.ndarray:
-    from netcatch.export import exporter
+    from netcatch.export import float_actor
 
-    obs, _ = exporter.calibration_observations(checkpoint_path, "pursuer", p, arena, 32, SEED)
+    obs, _ = float_actor.calibration_observations(checkpoint_path, "pursuer", p, arena, 32, SEED)
     return obs[np.linspace(0, len(obs) - 1, n).astype(int)]
 
 

@@ -24,7 +24,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from netcatch.export import calibration, exporter, fixed_point, goldens, target
+from netcatch.export import calibration, exporter, fixed_point, float_actor, goldens, target
 from netcatch.machine import cpu_info
 from netcatch.training import quadrotor, task
 
@@ -148,7 +148,7 @@ def test_float_flush_at_the_tininess_boundary_host_and_qemu_equal_jax(built, par
     obs = np.zeros((8, 24), np.float32)
     for row, (sign, x1) in enumerate((s, x) for s in (1, -1) for x in (3 * 2.0**-76, 2.0**-76, 2.0**-75)):
         obs[row, :2] = sign * 2.0**-126, sign * x1
-    reference = exporter.float_reference(actor, params)
+    reference = float_actor.float_reference(actor, params)
     expected = np.stack([reference(o) for o in obs])
     flushed = reference(np.zeros(24, np.float32))
     # XLA flushes the sum that rounds below FLT_MIN at full precision, and only that one (the rows are not vacuous).
@@ -429,7 +429,7 @@ def test_int8_layers_agree_on_odd_widths_and_every_shift(built, params, tmp_path
     shifts[0][:3], shifts[1][:3], shifts[2][:2] = (33, 62, 32), (33, 62, 32), (33, 32)
     model = dataclasses.replace(model, shift=tuple(shifts))
     assert all((s <= 32).any() and (s > 32).any() for s in shifts)
-    actor = exporter.FloatActor(tuple(kernels), tuple(biases), (37, 13),
+    actor = float_actor.FloatActor(tuple(kernels), tuple(biases), (37, 13),
                                 {"checkpoint": "synthetic", "arena": "small", "export_params_fingerprint": "none"})
     export = exporter.build_int8(actor, params, model, rng.normal(0, 2, (exporter.SELFTEST_N, 24)), {})
     (tmp_path / "model").mkdir()
@@ -542,9 +542,9 @@ def test_gptq_rounding_stays_on_the_grid_and_lowers_the_layers_output_error():
 def test_gptq_export_tracks_the_float_policy_closer_than_nearest_rounding(params):
     """The shipped pursuer, both roundings on the same calibration set: gptq's commands are nearer the float
     policy's, in every action, on held-out observations (another seed's episodes)."""
-    actor = exporter.load_actor(POLICY, "pursuer", params)
-    calibration, _ = exporter.calibration_observations(POLICY, "pursuer", params, "small", 16, 0)
-    held_out, _ = exporter.calibration_observations(POLICY, "pursuer", params, "small", 16, 100)
+    actor = float_actor.load_actor(POLICY, "pursuer", params)
+    calibration, _ = float_actor.calibration_observations(POLICY, "pursuer", params, "small", 16, 0)
+    held_out, _ = float_actor.calibration_observations(POLICY, "pursuer", params, "small", 16, 100)
     low, high = (np.asarray(v) for v in quadrotor.action_low_high(params))
     x = held_out.astype(np.float64)
     for k, b in zip(actor.kernels[:-1], actor.biases[:-1], strict=True):
