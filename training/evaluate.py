@@ -193,6 +193,38 @@ def record_episodes(params: params_mod.Params, arena_name: str, pursuer: typing.
     return _record_program(params, arena_name)(pursuer, evader, episode_keys(seed, jnp.arange(episodes)))
 
 
+def record_trajectories(params: params_mod.Params, arena_name: str, pursuer: typing.Any, evader: typing.Any, seed: int,
+                        count: int) -> dict[str, np.ndarray]:
+    """Episodes 0..count-1 of `netcatch eval` with the same seed, step by step over the whole 10 s: positions, the
+    net's axes, the distance to the net and the done reason (for the pictures of training/plots.py)."""
+    import jax
+    import jax.numpy as jnp
+
+    from netcatch.training import quadrotor, task
+
+    arena = params.arena(arena_name)
+
+    @jax.jit
+    def run(keys: jax.Array) -> dict[str, jax.Array]:
+        start = start_episodes(params, arena_name, pursuer, evader, keys)
+
+        def body(eps: tuple, t: jax.Array) -> tuple[tuple, dict[str, jax.Array]]:
+            eps, result = advance_episodes(params, arena_name, pursuer, evader, eps, t)
+            drones = result.state.drones
+            rot_p = quadrotor.quat_to_rotmat(drones.quaternion_wxyz[:, task.PURSUER])
+            return eps, {"position": drones.position_m, "net_axis": rot_p[..., 0], "net_up": rot_p[..., 2],
+                         "distance": result.net_distance_m, "reason": result.reason}
+
+        initial = start[0].drones.position_m
+        _, rec = jax.lax.scan(body, start, jnp.arange(params.episode_steps))
+        rec["initial"] = initial
+        return rec
+
+    rec = {k: np.asarray(v) for k, v in run(episode_keys(seed, jnp.arange(count))).items()}
+    rec["net_radius_m"] = np.asarray(arena.net_radius_m)
+    return rec
+
+
 def evaluate(params: params_mod.Params, arena_name: str, pursuer_spec: str, evader_spec: str, episodes: int,
              seed: int, chunk: int = 2000, show_progress: bool = True) -> dict[str, typing.Any]:
     """Run a pairing and return the JSON-ready metrics, with config, seed, timing and versions."""
@@ -286,8 +318,10 @@ def main(argv: list[str] | None = None) -> int:
         if args.plot:
             from netcatch.training import plots
 
-            for path in plots.write_plots(p, args.arena, args.pursuer, args.evader, args.seed, args.plot_episodes,
-                                          metrics, args.plot):
+            rec = record_trajectories(p, args.arena, policies.load_policy(args.pursuer, "pursuer", p, args.arena),
+                                      policies.load_policy(args.evader, "evader", p, args.arena), args.seed,
+                                      args.plot_episodes)
+            for path in plots.write_plots(p, args.arena, args.pursuer, args.evader, rec, metrics, args.plot):
                 print(f"wrote {path}")
     except OSError as err:
         print(f"netcatch eval: error: cannot write {err.filename or ''}: {err.strerror or err}", file=sys.stderr)

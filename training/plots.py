@@ -12,47 +12,16 @@ from netcatch import params as params_mod
 from netcatch.layout import atomic_path
 
 
-def record_episodes(params: params_mod.Params, arena_name: str, pursuer_spec: str, evader_spec: str, seed: int,
-                    count: int) -> dict[str, np.ndarray]:
-    """Episodes 0..count-1 of `netcatch eval` with the same seed, step by step over the whole 10 s."""
-    import jax
-    import jax.numpy as jnp
-
-    from netcatch.training import evaluate, policies, quadrotor, task
-
-    pursuer = policies.load_policy(pursuer_spec, "pursuer", params, arena_name)
-    evader = policies.load_policy(evader_spec, "evader", params, arena_name)
-    arena = params.arena(arena_name)
-
-    @jax.jit
-    def run(keys: jax.Array) -> dict[str, jax.Array]:
-        start = evaluate.start_episodes(params, arena_name, pursuer, evader, keys)
-
-        def body(eps: tuple, t: jax.Array) -> tuple[tuple, dict[str, jax.Array]]:
-            eps, result = evaluate.advance_episodes(params, arena_name, pursuer, evader, eps, t)
-            drones = result.state.drones
-            rot_p = quadrotor.quat_to_rotmat(drones.quaternion_wxyz[:, task.PURSUER])
-            return eps, {"position": drones.position_m, "net_axis": rot_p[..., 0], "net_up": rot_p[..., 2],
-                         "distance": result.net_distance_m, "reason": result.reason}
-
-        initial = start[0].drones.position_m
-        _, rec = jax.lax.scan(body, start, jnp.arange(params.episode_steps))
-        rec["initial"] = initial
-        return rec
-
-    rec = {k: np.asarray(v) for k, v in run(evaluate.episode_keys(seed, jnp.arange(count))).items()}
-    rec["net_radius_m"] = np.asarray(arena.net_radius_m)
-    return rec
-
-
 def _save(fig: typing.Any, path: Path) -> Path:
     with atomic_path(path) as tmp:
         fig.savefig(tmp, dpi=110, format="png")
     return path
 
 
-def write_plots(params: params_mod.Params, arena_name: str, pursuer_spec: str, evader_spec: str, seed: int,
-                count: int, metrics: dict[str, typing.Any], out_dir: Path) -> list[Path]:
+def write_plots(params: params_mod.Params, arena_name: str, pursuer_spec: str, evader_spec: str,
+                rec: dict[str, np.ndarray], metrics: dict[str, typing.Any], out_dir: Path) -> list[Path]:
+    """The first episodes of `rec` (evaluate.record_trajectories), one PNG each, and the time-to-catch histogram of
+    `metrics`, into out_dir."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -60,11 +29,10 @@ def write_plots(params: params_mod.Params, arena_name: str, pursuer_spec: str, e
 
     from netcatch.training import task
 
-    rec = record_episodes(params, arena_name, pursuer_spec, evader_spec, seed, count)
     arena = params.arena(arena_name)
     dt = params.dt_env_s
     written = []
-    for i in range(count):
+    for i in range(rec["position"].shape[1]):
         reasons = rec["reason"][:, i]
         ended = np.nonzero(reasons != task.RUNNING)[0]
         end = int(ended[0]) if ended.size else len(reasons) - 1
