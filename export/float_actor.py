@@ -49,10 +49,10 @@ def min_safe_input(weights: np.ndarray) -> np.float32:
 
 
 def load_actor(checkpoint_path: Path, role: str, p: params_mod.Params) -> FloatActor:
-    from netcatch.training import checkpoint, train
+    from netcatch.training import checkpoint, runs
 
     try:
-        meta, cfg, state = train.load_run(checkpoint_path, p)
+        meta, cfg, state = runs.load_run(checkpoint_path, p)
     except (checkpoint.CheckpointError, OSError) as err:
         raise ExportError(str(err)) from None
     actor = state.params["actor"]["params"]
@@ -101,9 +101,9 @@ def float_reference(actor: FloatActor, p: params_mod.Params) -> typing.Callable[
 def calibration_observations(checkpoint_path: Path, role: str, p: params_mod.Params, arena: str,
                              episodes: int, seed: int) -> tuple[np.ndarray, dict[str, typing.Any]]:
     """Observations the float policy sees in evaluation rollouts against both heuristics of the other role."""
-    from netcatch.training import evaluate, policies, train
+    from netcatch.training import evaluate, policies, runs
 
-    learned = train.LearnedPolicy(checkpoint_path, role, p, arena)
+    learned = runs.LearnedPolicy(checkpoint_path, role, p, arena)
     opponents = policies.EVADER_HEURISTICS if role == "pursuer" else policies.PURSUER_HEURISTICS
     column = 0 if role == "pursuer" else 1
     chunks = []

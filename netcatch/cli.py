@@ -81,13 +81,15 @@ def main(argv: list[str] | None = None) -> int:
 
         return plot_run.main(rest)
     if command == "eval":
+        from netcatch import policy_specs
         from netcatch.training import evaluate
 
-        return evaluate.main(rest)
+        return evaluate.main(rest, policy_specs.load_policy)
     if command == "table":
+        from netcatch import policy_specs
         from netcatch.training import table
 
-        return table.main(rest)
+        return table.main(rest, policy_specs.load_policy)
     if command == "bench" and rest[:1] == ["sil"]:
         from netcatch.sim_c import bench_sil
 

@@ -21,7 +21,8 @@ def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="netcatch bench sil", description=__doc__.split("\n\n")[0])
     parser.add_argument("--episodes", type=int, default=200)
     args = parser.parse_args(argv)
-    from netcatch.training import evaluate, policies
+    from netcatch import policy_specs
+    from netcatch.training import evaluate
 
     p = params_mod.load(None)
     export = REPO / "build" / "export" / "float"
@@ -43,8 +44,8 @@ def main(argv: list[str] | None = None) -> int:
         total_steps += steps.value
     c_per_1000 = (time.perf_counter() - t0) / total_steps * 1000
 
-    pursuer = policies.load_policy(str(export), "pursuer", p, "small")
-    evader = policies.load_policy("apf", "evader", p, "small")
+    pursuer = policy_specs.load_policy(str(export), "pursuer", p, "small")
+    evader = policy_specs.load_policy("apf", "evader", p, "small")
     jax_rows = {}
     for label, episodes, chunk in (("JAX, 1 environment", 20, 1), ("JAX, 1000 environments", 1000, 1000)):
         evaluate.run_episodes(p, "small", pursuer, evader, chunk, 0, chunk)  # compile

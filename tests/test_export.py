@@ -24,6 +24,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
+from netcatch import policy_specs
 from netcatch.export import calibration, exporter, fixed_point, float_actor, goldens, target
 from netcatch.machine import cpu_info
 from netcatch.training import quadrotor, task
@@ -782,7 +783,7 @@ def test_check_export_verifies_every_file_against_the_manifest(small_exports, pa
         with pytest.raises(sil.SilError, match=message):
             sil.check_export(folder, "pursuer", "small")
         with pytest.raises(policies.PolicyLoadError, match=message):  # netcatch eval --pursuer DIR
-            policies.load_policy(str(folder), "pursuer", params, "small")
+            policy_specs.load_policy(str(folder), "pursuer", params, "small")
     result = subprocess.run([*NETCATCH, "sil", "--pursuer", str(tmp_path / "header_of_another"), "--episodes", "1"],
                             capture_output=True, text=True, timeout=300, cwd=REPO)
     assert result.returncode == 2 and "Traceback" not in result.stderr and "nc_model.h: sha256" in result.stderr

@@ -11,6 +11,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
+from netcatch import policy_specs
 from netcatch.training import evaluate, policies, task
 from tests.conftest import run_cli
 
@@ -72,10 +73,10 @@ def test_ppa_catches_more_apf_episodes_than_pp_and_crashes_less(params, arena):
     # The reason the teacher exists (policies.py): same seeds, 1,000 episodes; measured (seed 777) 83.8 vs 74.7 %
     # catches and 3.6 vs 6.3 % pursuer crashes on 2,000 in the small arena, 70.9 vs 52.5 % and 3.4 vs 6.9 % on
     # 1,000 in the large one.
-    apf = policies.load_policy("apf", "evader", params, arena)
+    apf = policy_specs.load_policy("apf", "evader", params, arena)
     rates = {}
     for name in ("pp", "ppa"):
-        pursuer = policies.load_policy(name, "pursuer", params, arena)
+        pursuer = policy_specs.load_policy(name, "pursuer", params, arena)
         reasons, _ = evaluate.run_episodes(params, arena, pursuer, apf, 1000, 5, 1000)
         rates[name] = (np.mean(reasons == task.CATCH), np.mean(reasons == task.PURSUER_CRASH))
     assert rates["ppa"][0] > rates["pp"][0] + 0.04
@@ -83,7 +84,7 @@ def test_ppa_catches_more_apf_episodes_than_pp_and_crashes_less(params, arena):
 
 
 def test_hover_holds_its_spawn_point_within_5cm_over_10s(params):
-    hover = policies.load_policy("hover", "evader", params, "small")
+    hover = policy_specs.load_policy("hover", "evader", params, "small")
     keys = jax.random.split(jax.random.PRNGKey(7), 32)
     state, obs = jax.vmap(lambda k: task.reset(params, "small", k))(keys)
     spawn = state.drones.position_m[:, 1]
@@ -107,8 +108,8 @@ def test_hover_holds_its_spawn_point_within_5cm_over_10s(params):
 
 
 def test_pure_pursuit_catches_a_hovering_evader(params):
-    pp = policies.load_policy("pp", "pursuer", params, "small")
-    hover = policies.load_policy("hover", "evader", params, "small")
+    pp = policy_specs.load_policy("pp", "pursuer", params, "small")
+    hover = policy_specs.load_policy("hover", "evader", params, "small")
     reasons, steps = evaluate.run_episodes(params, "small", pp, hover, 1000, seed=1, chunk=1000)
     catch_rate = np.mean(reasons == task.CATCH)
     assert catch_rate > 0.90, catch_rate
@@ -116,8 +117,8 @@ def test_pure_pursuit_catches_a_hovering_evader(params):
 
 
 def test_same_seed_same_metrics_different_seed_different_episodes(params):
-    pp = policies.load_policy("frpn", "pursuer", params, "small")
-    apf = policies.load_policy("apf", "evader", params, "small")
+    pp = policy_specs.load_policy("frpn", "pursuer", params, "small")
+    apf = policy_specs.load_policy("apf", "evader", params, "small")
     a = evaluate.run_episodes(params, "small", pp, apf, 100, seed=3, chunk=64)
     b = evaluate.run_episodes(params, "small", pp, apf, 100, seed=3, chunk=100)  # chunking does not matter
     c = evaluate.run_episodes(params, "small", pp, apf, 100, seed=4, chunk=100)

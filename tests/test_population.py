@@ -10,7 +10,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from netcatch.training import checkpoint, configs, envs, exploit, pair, population, train
+from netcatch.training import checkpoint, configs, envs, exploit, pair, population, runs, train
 
 SMOKE_ROUND_STEPS = 64 * 16 * 2  # two smoke iterations per round
 EPISODES = 16
@@ -132,8 +132,8 @@ def test_a_population_stopped_mid_round_resumes_bit_for_bit(params, two_rounds, 
     straight["outcomes"] = [row[:-1] for row in straight["outcomes"]]
     straight["rounds"] = straight["rounds"][:1]
     assert resumed == straight
-    _, _, a = train.load_run(out / "round_01_pursuer" / train.CHECKPOINT_NAME, params)
-    _, _, b = train.load_run(two_rounds / "round_01_pursuer" / train.CHECKPOINT_NAME, params)
+    _, _, a = runs.load_run(out / "round_01_pursuer" / train.CHECKPOINT_NAME, params)
+    _, _, b = runs.load_run(two_rounds / "round_01_pursuer" / train.CHECKPOINT_NAME, params)
     for x, y in zip(jax.tree_util.tree_leaves(a), jax.tree_util.tree_leaves(b), strict=True):
         np.testing.assert_array_equal(np.asarray(x), np.asarray(y))
 
@@ -222,9 +222,9 @@ def test_a_pair_flies_the_pursuer_of_one_run_and_the_evader_of_another(params, t
     out = tmp_path / "pair.ckpt"
     assert pair.main(["--pursuer", str(pursuer), "--evader", str(evader), "--out", str(out)]) == 0
     for role, source, left_out in (("pursuer", pursuer, evader), ("evader", evader, pursuer)):
-        got = jax.tree_util.tree_leaves(train.LearnedPolicy(out, role, params, "small").actor_params)
-        want = jax.tree_util.tree_leaves(train.LearnedPolicy(source, role, params, "small").actor_params)
-        other = jax.tree_util.tree_leaves(train.LearnedPolicy(left_out, role, params, "small").actor_params)
+        got = jax.tree_util.tree_leaves(runs.LearnedPolicy(out, role, params, "small").actor_params)
+        want = jax.tree_util.tree_leaves(runs.LearnedPolicy(source, role, params, "small").actor_params)
+        other = jax.tree_util.tree_leaves(runs.LearnedPolicy(left_out, role, params, "small").actor_params)
         assert all(np.array_equal(a, b) for a, b in zip(got, want, strict=True))
         assert not all(np.array_equal(a, b) for a, b in zip(got, other, strict=True))
     # The same pair on the same seeds as the matrix played it.
@@ -250,7 +250,7 @@ def test_a_response_continuing_a_policy_explores_as_a_warm_start_does(params, tw
     from netcatch.training import ppo, task
 
     source = two_rounds / "round_01_pursuer" / train.CHECKPOINT_NAME
-    _, src_cfg, src = train.load_run(source, params)
+    _, src_cfg, src = runs.load_run(source, params)
     shrunk = {**src.params, "actor": jax.tree_util.tree_map_with_path(  # a source whose std PPO had shrunk
         lambda path, x: x - 2.0 if "Dense_3']['bias" in jax.tree_util.keystr(path) else x, src.params["actor"])}
     shrunk_ckpt = tmp_path / "shrunk" / train.CHECKPOINT_NAME
@@ -292,8 +292,8 @@ def test_exploit_trains_a_response_to_a_checkpoint_that_flies_it_unchanged(param
     assert report["exploitability"] == max(escapes.values()) and report["response_payoff"] == escapes["best_response"]
     assert "exploitability" in capsys.readouterr().out
     # The response's opponent was the target's actor itself, in the pool, and the evader side alone learned.
-    _, cfg, state = train.load_run(out / "evader_response" / train.CHECKPOINT_NAME, params)
-    _, _, target_state = train.load_run(target, params)
+    _, cfg, state = runs.load_run(out / "evader_response" / train.CHECKPOINT_NAME, params)
+    _, _, target_state = runs.load_run(target, params)
     assert cfg.p_snapshot_pursuer == 1.0 and cfg.ppo.deterministic_snapshots
     target_actor = target_state.params["actor"]
     for pooled, actor in zip(jax.tree_util.tree_leaves(state.pool), jax.tree_util.tree_leaves(target_actor),

@@ -12,7 +12,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from netcatch.training import checkpoint, configs, envs, ppo, task, train
+from netcatch.training import checkpoint, configs, envs, ppo, runs, task, train
 from tests.conftest import run_cli
 
 
@@ -161,7 +161,7 @@ def test_checkpoint_round_trip_and_exact_resume(params, tmp_path):
     train.train(cfg, "small", run, resume=False, seed=0, p=params, max_iterations=2, show_progress=False)
     saved = tmp_path / "at2.ckpt"
     shutil.copy(run / train.CHECKPOINT_NAME, saved)
-    meta, _, restored = train.load_run(saved, params)
+    meta, _, restored = runs.load_run(saved, params)
     assert meta["iteration"] == 2 and meta["env_steps"] == 2 * cfg.ppo.steps_per_iteration
     assert meta["config"]["name"] == "smoke" and meta["jax_version"] == jax.__version__ and meta["git_commit"]
     a = train.train(cfg, "small", run, resume=True, seed=0, p=params, max_iterations=1, show_progress=False)
@@ -180,7 +180,7 @@ def test_checkpoint_round_trip_and_exact_resume(params, tmp_path):
 def test_init_from_carries_the_networks_into_a_new_run_and_widens_narrower_ones(params, tmp_path):
     cfg = configs.TrainConfig(**{**smoke_cfg().__dict__, "imitation": None})  # 32 x 32; a warm start would refit them
     train.train(cfg, "small", tmp_path / "a", resume=False, seed=0, p=params, max_iterations=1, show_progress=False)
-    _, _, source = train.load_run(tmp_path / "a" / train.CHECKPOINT_NAME, params)
+    _, _, source = runs.load_run(tmp_path / "a" / train.CHECKPOINT_NAME, params)
     b = train.train(cfg, "small", tmp_path / "b", resume=False, seed=5, p=params, max_iterations=0,
                     show_progress=False, init_from=tmp_path / "a" / train.CHECKPOINT_NAME)
     for x, y in zip(jax.tree_util.tree_leaves(b.params), jax.tree_util.tree_leaves(source.params), strict=True):
@@ -228,10 +228,10 @@ def test_broken_checkpoints_name_the_problem(params, smoke_run, tmp_path):
     ]:
         bad.write_bytes(data)
         with pytest.raises(checkpoint.CheckpointError, match=message):
-            train.load_run(bad, params)
+            runs.load_run(bad, params)
     # A tree of another configuration does not fit.
     other = configs.TrainConfig(**{**cfg.__dict__, "ppo": cfg.ppo.replace(hidden=(16, 16))})
-    init, _ = ppo.make_train(other.ppo, train.make_env(params, other, "small"))
+    init, _ = ppo.make_train(other.ppo, runs.make_env(params, other, "small"))
     with pytest.raises(checkpoint.CheckpointError, match="shape"):
         checkpoint.restore(smoke_run / train.CHECKPOINT_NAME, init(jax.random.PRNGKey(0)))
 
@@ -327,7 +327,7 @@ def test_snapshot_opponents_fly_frozen_and_do_not_learn(params):
 
 def test_snapshot_pool_fills_with_past_actors(params):
     cfg = configs.CONFIGS["smoke"]
-    env = train.make_env(params, cfg, "small")
+    env = runs.make_env(params, cfg, "small")
     init, iteration = ppo.make_train(cfg.ppo, env)
     state = init(jax.random.PRNGKey(0))
     step = jax.jit(iteration)
@@ -445,7 +445,7 @@ def test_dagger_labels_the_students_states_with_the_teacher(params):
     with pytest.raises(ValueError, match="spawn point"):
         imitation.teacher_actions(policies.HeuristicPolicy("hover", params, arena), obs)
     cfg = configs.CONFIGS["smoke_anchor"]
-    init, _ = ppo.make_train(cfg.ppo, train.make_env(params, cfg, "small"))
+    init, _ = ppo.make_train(cfg.ppo, runs.make_env(params, cfg, "small"))
     messages: list[str] = []
     imitation.warm_start(init(jax.random.PRNGKey(0)), ppo.actor_of(cfg.ppo), params, "small", cfg.imitation, 0,
                          log=messages.append)

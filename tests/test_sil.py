@@ -9,8 +9,9 @@ import subprocess
 import numpy as np
 import pytest
 
+from netcatch import policy_specs
 from netcatch.sim_c import sil
-from netcatch.training import evaluate, policies
+from netcatch.training import evaluate
 
 from .conftest import REPO, run_cli
 
@@ -23,8 +24,8 @@ def built() -> None:
 
 
 def jax_outcomes(params, pursuer, evader, episodes, seed=0):
-    pol_p = policies.load_policy(pursuer, "pursuer", params, "small")
-    pol_e = policies.load_policy(evader, "evader", params, "small")
+    pol_p = policy_specs.load_policy(pursuer, "pursuer", params, "small")
+    pol_e = policy_specs.load_policy(evader, "evader", params, "small")
     return evaluate.run_episodes(params, "small", pol_p, pol_e, episodes, seed, 500)
 
 

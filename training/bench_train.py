@@ -60,7 +60,7 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
     import jax
 
-    from netcatch.training import bench_sim, configs, ppo, train
+    from netcatch.training import bench_sim, configs, ppo, runs, train
 
     unknown = [c for c in args.configs if c not in configs.CONFIGS]
     if unknown:
@@ -73,7 +73,7 @@ def main(argv: list[str] | None = None) -> int:
     results = []
     for name in args.configs:
         cfg = configs.CONFIGS[name]
-        env = train.make_env(p, cfg, args.arena)
+        env = runs.make_env(p, cfg, args.arena)
         init, iteration = ppo.make_train(cfg.ppo, env)
         state = train.place_on_devices(init(jax.random.PRNGKey(0)))
         step = jax.jit(iteration)

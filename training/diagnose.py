@@ -64,10 +64,10 @@ def diagnose(checkpoint_path: Path, p: params_mod.Params, rollouts: int, shuffle
     import jax
     import jax.numpy as jnp
 
-    from netcatch.training import ppo, train
+    from netcatch.training import ppo, runs
 
-    meta, cfg, state = train.load_run(checkpoint_path, p)
-    env = train.make_env(p, cfg, meta["arena"])
+    meta, cfg, state = runs.load_run(checkpoint_path, p)
+    env = runs.make_env(p, cfg, meta["arena"])
     ppo_cfg = cfg.ppo.replace(gamma=cfg.ppo.gamma if gamma is None else gamma,
                               gae_lambda=cfg.ppo.gae_lambda if gae_lambda is None else gae_lambda)
     learner = ppo.make_learner(ppo_cfg, env)

@@ -225,16 +225,21 @@ def record_trajectories(params: params_mod.Params, arena_name: str, pursuer: typ
     return rec
 
 
+# (spec, role, params, arena) -> policy: netcatch.policy_specs.load_policy (any spec, what the CLI passes) or
+# training/runs.load_policy (heuristics and checkpoints); this module sits below both.
+PolicyLoader = typing.Callable[[str, typing.Literal["pursuer", "evader"], params_mod.Params, str], typing.Any]
+
+
 def evaluate(params: params_mod.Params, arena_name: str, pursuer_spec: str, evader_spec: str, episodes: int,
-             seed: int, chunk: int = 2000, show_progress: bool = True) -> dict[str, typing.Any]:
-    """Run a pairing and return the JSON-ready metrics, with config, seed, timing and versions."""
+             seed: int, load_policy: PolicyLoader, chunk: int = 2000, show_progress: bool = True
+             ) -> dict[str, typing.Any]:
+    """Run a pairing (the specs read by `load_policy`) and return the JSON-ready metrics, with config, seed, timing
+    and versions."""
     import jax
     from tqdm import tqdm
 
-    from netcatch.training import policies
-
-    pursuer = policies.load_policy(pursuer_spec, "pursuer", params, arena_name)
-    evader = policies.load_policy(evader_spec, "evader", params, arena_name)
+    pursuer = load_policy(pursuer_spec, "pursuer", params, arena_name)
+    evader = load_policy(evader_spec, "evader", params, arena_name)
     chunk = max(1, min(chunk, episodes))
     t0 = time.perf_counter()
     with tqdm(total=episodes, desc=f"{pursuer_spec} vs {evader_spec} ({arena_name})", unit="ep",
@@ -274,7 +279,8 @@ def format_summary(m: dict[str, typing.Any]) -> str:
     return "\n".join(lines)
 
 
-def main(argv: list[str] | None = None) -> int:
+def main(argv: list[str] | None, load_policy: PolicyLoader) -> int:
+    """`netcatch eval`; `load_policy` reads --pursuer and --evader (netcatch/cli.py passes policy_specs')."""
     parser = argparse.ArgumentParser(prog="netcatch eval", description=__doc__.split("\n\n")[0])
     parser.add_argument("--arena", choices=params_mod.ARENAS, default="small")
     parser.add_argument("--pursuer", default="pp", help="pp, frpn, ppa (a training teacher) or a checkpoint path")
@@ -305,8 +311,8 @@ def main(argv: list[str] | None = None) -> int:
                 raise OutputPathError(f"--plot {args.plot}: is a file; give a folder for the PNGs")
             check_writable_folder(args.plot, args.plot, "--plot")
         p = params_mod.load(args.params).airframe(args.airframe)
-        metrics = evaluate(p, args.arena, args.pursuer, args.evader, args.episodes, args.seed, args.chunk,
-                           show_progress=not args.quiet)
+        metrics = evaluate(p, args.arena, args.pursuer, args.evader, args.episodes, args.seed, load_policy,
+                           args.chunk, show_progress=not args.quiet)
     except (params_mod.ParamsError, policies.PolicyLoadError, OutputPathError) as err:
         print(f"netcatch eval: error: {err}", file=sys.stderr)
         return 2
@@ -318,8 +324,8 @@ def main(argv: list[str] | None = None) -> int:
         if args.plot:
             from netcatch.training import plots
 
-            rec = record_trajectories(p, args.arena, policies.load_policy(args.pursuer, "pursuer", p, args.arena),
-                                      policies.load_policy(args.evader, "evader", p, args.arena), args.seed,
+            rec = record_trajectories(p, args.arena, load_policy(args.pursuer, "pursuer", p, args.arena),
+                                      load_policy(args.evader, "evader", p, args.arena), args.seed,
                                       args.plot_episodes)
             for path in plots.write_plots(p, args.arena, args.pursuer, args.evader, rec, metrics, args.plot):
                 print(f"wrote {path}")

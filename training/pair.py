@@ -40,10 +40,10 @@ def pair(pursuer: Path, evader: Path, out: Path, p: params_mod.Params) -> dict[s
     """Write to `out` the checkpoint of `pursuer`'s pursuer and `evader`'s evader; returns its metadata."""
     import jax
 
-    from netcatch.training import train
+    from netcatch.training import runs
 
-    meta_p, _, state_p = train.load_run(pursuer, p)
-    meta_e, _, state_e = train.load_run(evader, p)
+    meta_p, _, state_p = runs.load_run(pursuer, p)
+    meta_e, _, state_e = runs.load_run(evader, p)
     if meta_p["arena"] != meta_e["arena"]:
         raise PairError(f"{pursuer} was trained in the {meta_p['arena']} arena, {evader} in the {meta_e['arena']}")
     i = AGENT_INDEX["evader"]

@@ -8,7 +8,8 @@ carrying whatever internal state it needs:
 
 Heuristics see exactly what a learned policy sees (the observation: own velocity and attitude, the
 opponent's relative position and velocity, wall distances, which also give the own position), and
-fly through the SE(3) controller. `load_policy` turns a CLI name or checkpoint path into a policy.
+fly through the SE(3) controller. `heuristic` turns a name into one; training/runs.py and
+netcatch/policy_specs.py load checkpoints and export folders.
 
 Beyond the paper, `ppa` (Pure Pursuit with an approach-speed profile) is a training teacher, not a
 baseline: it flies along the line of sight like PP, but at min(v_far, k_approach * range) and never
@@ -28,7 +29,6 @@ from __future__ import annotations
 
 import typing
 from dataclasses import dataclass
-from pathlib import Path
 
 import jax
 import jax.numpy as jnp
@@ -207,32 +207,20 @@ class HeuristicPolicy:
         return policy_state, quadrotor.normalised_from_command(p, cmd)
 
 
-def load_policy(spec: str, role: typing.Literal["pursuer", "evader"], params: Params, arena_name: str) -> Policy:
-    """A heuristic (or the ppa teacher) by name, a trained checkpoint by path, or a `netcatch export` folder
-    (float or int8)."""
-    names = (*PURSUER_HEURISTICS, "ppa") if role == "pursuer" else EVADER_HEURISTICS
+def heuristic_names(role: typing.Literal["pursuer", "evader"]) -> tuple[str, ...]:
+    """The heuristics that can fly `role` (the pursuer's include the ppa teacher)."""
+    return (*PURSUER_HEURISTICS, "ppa") if role == "pursuer" else EVADER_HEURISTICS
+
+
+def heuristic(spec: str, role: typing.Literal["pursuer", "evader"], params: Params,
+              arena_name: str) -> HeuristicPolicy | None:
+    """The heuristic named `spec` for `role`, or None where `spec` names none (a path, for the loaders above this
+    module: training/runs.py, netcatch/policy_specs.py); the other role's heuristic is an error."""
+    names = heuristic_names(role)
     if spec in names:
         return HeuristicPolicy(spec, params, params.arena(arena_name))
     other = EVADER_HEURISTICS if role == "pursuer" else PURSUER_HEURISTICS
     if spec in other:
         raise PolicyLoadError(f"'{spec}' is {'an evader' if role == 'pursuer' else 'a pursuer'} heuristic; "
                               f"{role} heuristics are {names}")
-    path = Path(spec)
-    if not path.exists():
-        raise PolicyLoadError(f"{role} '{spec}' is neither a heuristic {names} nor an existing checkpoint "
-                              "or export folder")
-    if path.is_dir():
-        from netcatch.export import deployed, exporter
-
-        if not exporter.is_export_dir(path):
-            raise PolicyLoadError(f"{role} '{spec}' is a folder without an export (model.json, nc_model.h)")
-        try:
-            return deployed.ExportedPolicy(path, role, params, arena_name)
-        except exporter.ExportError as err:
-            raise PolicyLoadError(str(err)) from None
-    from netcatch.training import checkpoint, train
-
-    try:
-        return train.LearnedPolicy(path, role, params, arena_name)
-    except checkpoint.CheckpointError as err:
-        raise PolicyLoadError(str(err)) from None
+    return None

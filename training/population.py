@@ -184,14 +184,14 @@ def train_best_response(base: typing.Any, side: str, arena: str, run_dir: Path,
     response has the learned opponents' networks (or base's), and starts from `init_from` or base's warm start."""
     import jax
 
-    from netcatch.training import train
+    from netcatch.training import runs, train
 
     checkpoints = [Path(s) for s, _ in opponents if s not in HEURISTICS[other(side)]]
     for path in checkpoints:
         if not path.is_file():
             raise PopulationError(f"{other(side)} '{path}' is neither a heuristic {HEURISTICS[other(side)]} nor a "
                                   "checkpoint")
-    runs = [train.load_run(path, p) for path in checkpoints]
+    runs = [runs.load_run(path, p) for path in checkpoints]
     for path, (meta, _, _) in zip(checkpoints, runs, strict=True):
         if meta["arena"] != arena:
             raise PopulationError(f"{path}: trained in the {meta['arena']} arena, not {arena}")
@@ -214,9 +214,9 @@ def train_best_response(base: typing.Any, side: str, arena: str, run_dir: Path,
 
 
 def load_member(spec: str, role: str, p: params_mod.Params, arena: str) -> typing.Any:
-    from netcatch.training import policies
+    from netcatch.training import runs
 
-    return policies.load_policy(spec, typing.cast(typing.Literal["pursuer", "evader"], role), p, arena)
+    return runs.load_policy(spec, typing.cast(typing.Literal["pursuer", "evader"], role), p, arena)
 
 
 def outcomes(p: params_mod.Params, arena: str, pursuer: typing.Any, evader: typing.Any, episodes: int,

@@ -43,9 +43,9 @@ class SampledActorPolicy(ppo.ActorPolicy):
 def probe(before: Path, after: Path, role: str, against: str, p: params_mod.Params, episodes: int,
           perturbations: int, seed: int, progress: typing.Callable[[str], None] = lambda m: None
           ) -> dict[str, typing.Any]:
-    from netcatch.training import checkpoint, exploit, population, train
+    from netcatch.training import checkpoint, exploit, population, runs
 
-    (meta_b, cfg_b, state_b), (meta_a, cfg_a, state_a) = (train.load_run(path, p) for path in (before, after))
+    (meta_b, cfg_b, state_b), (meta_a, cfg_a, state_a) = (runs.load_run(path, p) for path in (before, after))
     if cfg_b.ppo.hidden != cfg_a.ppo.hidden or meta_b["arena"] != meta_a["arena"] or \
             cfg_b.ppo.state_independent_log_std != cfg_a.ppo.state_independent_log_std:
         raise checkpoint.CheckpointError(f"{before} and {after} hold different networks or arenas: nothing to compare")

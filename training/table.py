@@ -75,7 +75,9 @@ def render(results: dict[tuple[str, str, str], dict[str, typing.Any]], arenas: l
     return "\n".join(lines)
 
 
-def main(argv: list[str] | None = None) -> int:
+def main(argv: list[str] | None, load_policy: typing.Callable[..., typing.Any]) -> int:
+    """`netcatch table`; `load_policy` reads the checkpoints (evaluate.PolicyLoader; netcatch/cli.py passes
+    policy_specs')."""
     parser = argparse.ArgumentParser(prog="netcatch table", description=__doc__.split("\n\n")[0],
                                      epilog=__doc__.split("\n\n", 1)[1])
     parser.add_argument("--arena", choices=[*params_mod.ARENAS, "both"], default="both")
@@ -98,13 +100,13 @@ def main(argv: list[str] | None = None) -> int:
         p = params_mod.load(args.params)
         for arena in arenas:  # every policy must load before hours of episodes start
             for spec in pursuers.values():
-                policies.load_policy(spec, "pursuer", p, arena)
+                load_policy(spec, "pursuer", p, arena)
             for spec in evaders.values():
-                policies.load_policy(spec, "evader", p, arena)
+                load_policy(spec, "evader", p, arena)
         for arena in arenas:
             for p_name, p_spec in pursuers.items():
                 for e_name, e_spec in evaders.items():
-                    m = evaluate.evaluate(p, arena, p_spec, e_spec, args.episodes, args.seed, args.chunk)
+                    m = evaluate.evaluate(p, arena, p_spec, e_spec, args.episodes, args.seed, load_policy, args.chunk)
                     results[(p_name, e_name, arena)] = m
                     write_atomic(args.out / f"{arena}_{p_name}_vs_{e_name}.json", json.dumps(m, indent=2) + "\n")
                     print(f"{arena:>5} {p_name:>7} vs {e_name:<7} catch {100 * m['catch_rate']:5.1f} %  "

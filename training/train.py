@@ -13,7 +13,6 @@ from __future__ import annotations
 import argparse
 import csv
 import dataclasses
-import functools
 import sys
 import time
 import typing
@@ -24,27 +23,10 @@ import numpy as np
 
 from netcatch import params as params_mod
 from netcatch.layout import write_atomic
-from netcatch.training import checkpoint, configs, imitation, ppo
+from netcatch.training import checkpoint, imitation, ppo, runs
 from netcatch.training.configs import CONFIGS, TrainConfig
 
 CHECKPOINT_NAME = "checkpoint.ckpt"
-
-
-def make_env(p: params_mod.Params, cfg: TrainConfig, arena: str) -> typing.Any:
-    from netcatch.training import envs
-
-    return envs.PursuitEnv(p, arena, cfg.p_heuristic_evader, cfg.p_heuristic_pursuer, cfg.p_snapshot_evader,
-                           cfg.p_snapshot_pursuer, cfg.pp_demonstrations, cfg.demonstrator,
-                           cfg.heuristic_weights_evader, cfg.heuristic_weights_pursuer, cfg.snapshot_weights_evader,
-                           cfg.snapshot_weights_pursuer, cfg.ppo.snapshot_pool_size, cfg.caught_costs_evader_a_crash)
-
-
-@functools.cache
-def programs(cfg: TrainConfig, arena: str, p: params_mod.Params) -> tuple[typing.Callable, typing.Callable]:
-    """`init` and the jitted `iteration` of a configuration, built once per process: every build traces and
-    lowers the iteration anew (seconds), even where the persistent compilation cache then has the program."""
-    init, iteration = ppo.make_train(cfg.ppo, make_env(p, cfg, arena))
-    return init, jax.jit(iteration)
 
 
 def metadata(cfg: TrainConfig, arena: str, p: params_mod.Params, iteration: int) -> dict[str, typing.Any]:
@@ -55,44 +37,17 @@ def metadata(cfg: TrainConfig, arena: str, p: params_mod.Params, iteration: int)
             "jax_version": jax.__version__, "params_fingerprint": params_fingerprint(p)}
 
 
-def load_run(path: Path, p: params_mod.Params) -> tuple[dict[str, typing.Any], TrainConfig, ppo.TrainState]:
-    """A checkpoint's metadata, configuration and TrainState (shapes checked against the config)."""
-    meta, _ = checkpoint.read(path)
-    if meta.get("kind") != "netcatch-ppo":
-        raise checkpoint.CheckpointError(f"{path}: not a netcatch PPO checkpoint")
-    cfg = configs.config_from_meta(meta)
-    init, _ = programs(cfg, meta["arena"], p)
-    template = jax.eval_shape(init, jax.random.PRNGKey(0))
-    template = jax.tree_util.tree_map(lambda s: np.zeros(s.shape, s.dtype), template)
-    meta, state = checkpoint.restore(path, template)
-    return meta, cfg, state
-
-
-@jax.tree_util.register_pytree_node_class  # a pytree like its base (the registry is by exact type)
-class LearnedPolicy(ppo.ActorPolicy):
-    """A trained actor (pursuer or evader) from a checkpoint, acting deterministically: tanh(mean)."""
-
-    def __init__(self, path: Path, role: str, p: params_mod.Params, arena_name: str) -> None:
-        meta, cfg, state = load_run(path, p)
-        if meta["arena"] != arena_name:
-            raise checkpoint.CheckpointError(f"{path}: trained in the {meta['arena']} arena, not {arena_name} "
-                                             "(observations are scaled per arena)")
-        index = 0 if role == "pursuer" else 1
-        super().__init__(ppo.actor_of(cfg.ppo), jax.tree_util.tree_map(lambda x: x[index], state.params["actor"]),
-                         f"{path.name}:{role}")
-
-
 def evaluate_against_heuristics(run_ckpt: Path, p: params_mod.Params, arena: str, episodes: int,
                                 seed: int) -> dict[str, float]:
     """Catch and pursuer-crash rates of the learned pursuer against Hover, APF and the learned evader, and of
     PP and FRPN against the learned evader."""
     from netcatch.training import evaluate, policies, task
 
-    learned = {role: LearnedPolicy(run_ckpt, role, p, arena) for role in ("pursuer", "evader")}
-    pairings = [(f"learned_vs_{e}", learned["pursuer"], policies.load_policy(e, "evader", p, arena))
+    learned = {role: runs.LearnedPolicy(run_ckpt, role, p, arena) for role in ("pursuer", "evader")}
+    pairings = [(f"learned_vs_{e}", learned["pursuer"], policies.HeuristicPolicy(e, p, p.arena(arena)))
                 for e in policies.EVADER_HEURISTICS]
     pairings.append(("learned_vs_learned", learned["pursuer"], learned["evader"]))
-    pairings += [(f"{q}_vs_learned", policies.load_policy(q, "pursuer", p, arena), learned["evader"])
+    pairings += [(f"{q}_vs_learned", policies.HeuristicPolicy(q, p, p.arena(arena)), learned["evader"])
                  for q in policies.PURSUER_HEURISTICS]
     out = {}
     for name, pursuer, evader in pairings:
@@ -163,7 +118,7 @@ def init_from_run(state: ppo.TrainState, cfg: TrainConfig, arena: str, source: P
                   p: params_mod.Params) -> ppo.TrainState:
     """A fresh TrainState carrying another run's networks and optimiser state (same arena; the same sizes, or
     narrower ones of the same depth, widened by ppo.widen to the same functions)."""
-    meta, src_cfg, src = load_run(source, p)
+    meta, src_cfg, src = runs.load_run(source, p)
     narrow, wide = src_cfg.ppo.hidden, cfg.ppo.hidden
     if meta["arena"] != arena or len(narrow) != len(wide) or any(a > b for a, b in zip(narrow, wide, strict=True)):
         raise checkpoint.CheckpointError(f"{source}: networks {narrow} in the {meta['arena']} arena cannot start "
@@ -234,9 +189,9 @@ def _train(cfg: TrainConfig, arena: str, out: Path, resume: bool, seed: int, p: 
     from tqdm import tqdm
 
     ckpt = out / CHECKPOINT_NAME
-    init, step = programs(cfg, arena, p)
+    init, step = runs.programs(cfg, arena, p)
     if resume:
-        meta, saved_cfg, state = load_run(ckpt, p)
+        meta, saved_cfg, state = runs.load_run(ckpt, p)
         if saved_cfg != cfg or meta["arena"] != arena:
             raise checkpoint.CheckpointError(f"{ckpt}: was written by config '{saved_cfg.name}' in the "
                                              f"{meta['arena']} arena, not '{cfg.name}' in {arena}")
