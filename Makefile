@@ -146,7 +146,7 @@ goldens: firmware firmware-large
 header: bootstrap
 	@$(MAKE) --no-print-directory $(HEADER)
 
-$(HEADER): params.toml netcatch/params.py netcatch/codegen.py
+$(HEADER): params.toml netcatch/params.py netcatch/codegen.py netcatch/contracts.py
 	$(NETCATCH) params header --out $@
 
 docs: bootstrap

@@ -32,6 +32,7 @@ from pathlib import Path
 
 import numpy as np
 
+from netcatch import contracts
 from netcatch import params as params_mod
 from netcatch.codegen import params_fingerprint
 from netcatch.export import float_actor
@@ -40,7 +41,7 @@ from netcatch.machine import cpu_name
 
 STORE = Path(__file__).resolve().parent / "calibration_sets"
 FORMAT = "netcatch calibration set 1"
-OBS_SIZE = 24
+OBS_SIZE = contracts.OBS_SIZE
 # The one XLA:CPU behaviour documented to differ between CPU vendors (rsqrt through the approximate instruction).
 RECORD_XLA_FLAG = "--xla_cpu_enable_platform_dependent_math=false"
 

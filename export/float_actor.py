@@ -13,6 +13,7 @@ from pathlib import Path
 
 import numpy as np
 
+from netcatch import contracts
 from netcatch import params as params_mod
 from netcatch.codegen import params_fingerprint
 
@@ -64,9 +65,9 @@ def load_actor(checkpoint_path: Path, role: str, p: params_mod.Params) -> FloatA
                           f"{cfg.ppo.hidden} with a mean head and a log std")
     kernels = tuple(flush_denormals(np.asarray(actor[n]["kernel"])[index]) for n in layers)
     biases = tuple(flush_denormals(np.asarray(actor[n]["bias"])[index]) for n in layers)
-    if kernels[0].shape[0] != 24 or kernels[-1].shape[1] != 4:
+    if kernels[0].shape[0] != contracts.OBS_SIZE or kernels[-1].shape[1] != contracts.CMD_SIZE:
         raise ExportError(f"{checkpoint_path}: actor maps {kernels[0].shape[0]} -> {kernels[-1].shape[1]} values, "
-                          "the firmware needs 24 observations -> 4 action means")
+                          f"the firmware needs {contracts.OBS_SIZE} observations -> {contracts.CMD_SIZE} action means")
     source = {"checkpoint": checkpoint_path.name, "sha256": hashlib.sha256(checkpoint_path.read_bytes()).hexdigest(),
               "role": role, "arena": meta["arena"], "env_steps": meta["env_steps"], "config": meta["config"]["name"],
               "git_commit": meta["git_commit"], "jax_version": meta["jax_version"],

@@ -27,6 +27,7 @@ from pathlib import Path
 
 import numpy as np
 
+from netcatch import contracts
 from netcatch import params as params_mod
 from netcatch.layout import write_atomic
 
@@ -46,7 +47,7 @@ RECORDED_N = 4096
 RANDOM_N = 100_000
 TINY_N = 2000
 SEED = 20261214
-OBS_SIZE = 24
+OBS_SIZE = contracts.OBS_SIZE
 
 
 def edge_cases(clip: float) -> np.ndarray:

@@ -28,6 +28,7 @@ from pathlib import Path
 
 import numpy as np
 
+from netcatch import contracts
 from netcatch import params as params_mod
 from netcatch.groundstation import process
 from netcatch.groundstation import supervisor_states as ss
@@ -35,9 +36,7 @@ from netcatch.sim_c import bindings
 
 REQUIRED = ("vehicle", "mocap", "estimator", "evader", "fc_link", "firmware")
 REQUIRED_WITH_BETAFLIGHT = ("betaflight", "radio")  # `gs run --fc betaflight-sitl`: its SITL and the radio path
-# training/task.py DONE_REASONS (sim_c's nc_task.h indices), repeated so that the supervisor does not import JAX;
-# tests/test_groundstation.py holds the two equal.
-DONE_REASONS = ("running", "catch", "pursuer_crash", "evader_crash", "double_crash", "timeout")
+DONE_REASONS = contracts.DONE_REASONS  # JAX-free: the supervisor does not import training/
 ARM_RETRY_S = 0.3
 ARM_ATTEMPTS = 10
 LANDED_HOLD_S = 0.5  # on the ground and still this long: landed (when the flight computer cannot say so)

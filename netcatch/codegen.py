@@ -11,6 +11,7 @@ import hashlib
 import sys
 from pathlib import Path
 
+from netcatch import contracts
 from netcatch import params as params_mod
 from netcatch.layout import write_atomic
 
@@ -70,6 +71,7 @@ def render_header(p: params_mod.Params, source: str) -> str:
             lines.append(f"#define {macro_name(section, key)} ({_c_scalar(value)})")
     lines += ["", "/* Derived values (netcatch/params.py), so that C never recomputes them differently. */"]
     lines += [f"#define {name} ({_c_scalar(value)})" for name, value in derived_entries(p)]
+    lines += ["", *contracts.render_c()]
     lines += ["", f"#endif /* {HEADER_GUARD} */", ""]
     return "\n".join(lines)
 

@@ -5,8 +5,7 @@
 
 #include "nc_quad.h"
 
-/* Done reasons: the indices of training/task.py DONE_REASONS. */
-enum { NC_RUNNING = 0, NC_CATCH = 1, NC_PURSUER_CRASH = 2, NC_EVADER_CRASH = 3, NC_DOUBLE_CRASH = 4, NC_TIMEOUT = 5 };
+/* Done reasons NC_RUNNING ... NC_TIMEOUT: netcatch_params.h (through nc_quad.h), from netcatch/contracts.py. */
 
 typedef struct {
     nc_quad_state pursuer, evader;

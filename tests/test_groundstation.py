@@ -417,11 +417,10 @@ def test_a_failsafe_while_held_at_the_spawn_does_not_leave_the_next_flight_in_la
     assert proc.vehicle.state[5] < vz  # the land law brakes the climb instead of following 1.5 g up
 
 
-def test_supervisor_outcomes_are_the_tasks():
-    from netcatch.training import task
+def test_the_session_knows_every_outcome_of_the_task():
+    from netcatch import contracts
 
-    assert supervisor.DONE_REASONS == task.DONE_REASONS
-    assert set(task.DONE_REASONS[1:]) <= set(analyse.OUTCOMES)
+    assert set(contracts.DONE_REASONS[1:]) <= set(analyse.OUTCOMES)
 
 
 def test_bad_spawn_file_is_a_clear_error(tmp_path):

@@ -151,6 +151,27 @@ def test_broken_file_exits_nonzero_naming_the_problem(tmp_path):
     assert result.returncode == 2 and "not valid TOML" in result.stderr
 
 
+def test_c_header_carries_the_contracts(params, tmp_path):
+    """The done reasons, the flight computer's modes and the policy's sizes reach C from netcatch/contracts.py (the
+    enums sim_c/nc_task.h and firmware/core/nc_fc.h use)."""
+    from netcatch import contracts
+
+    (tmp_path / "netcatch_params.h").write_text(codegen.render_header(params, "params.toml"))
+    names = [f"NC_{n.upper()}" for n in contracts.DONE_REASONS] + [f"NC_FC_{n.upper()}" for n in contracts.FC_MODES]
+    names += ["NC_CONTRACT_OBS_SIZE", "NC_CONTRACT_CMD_SIZE"]
+    body = "".join(f'  printf("{n} %d\\n", (int){n});\n' for n in names)
+    source = tmp_path / "contracts.c"
+    source.write_text('#include <stdio.h>\n#include "netcatch_params.h"\nint main(void) {\n'
+                      f'  nc_fc_mode m = NC_FC_KILLED;\n  (void)m;\n{body}  return 0;\n}}\n')
+    subprocess.run(["gcc", "-std=c99", "-Wall", "-Wextra", "-Werror", "-pedantic", f"-I{tmp_path}", str(source), "-o",
+                    str(tmp_path / "contracts")], check=True)
+    out = subprocess.run([str(tmp_path / "contracts")], capture_output=True, text=True, check=True).stdout.split()
+    got = dict(zip(out[::2], map(int, out[1::2]), strict=True))
+    assert [got[f"NC_{n.upper()}"] for n in contracts.DONE_REASONS] == list(range(len(contracts.DONE_REASONS)))
+    assert [got[f"NC_FC_{n.upper()}"] for n in contracts.FC_MODES] == list(range(len(contracts.FC_MODES)))
+    assert (got["NC_CONTRACT_OBS_SIZE"], got["NC_CONTRACT_CMD_SIZE"]) == (contracts.OBS_SIZE, contracts.CMD_SIZE)
+
+
 def test_c_header_round_trips_every_value_bit_for_bit(params, tmp_path):
     header = tmp_path / "netcatch_params.h"
     header.write_text(codegen.render_header(params, "params.toml"))

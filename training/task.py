@@ -14,16 +14,17 @@ import jax
 import jax.numpy as jnp
 from flax import struct
 
+from netcatch import contracts
 from netcatch.params import ArenaParams, Params
 from netcatch.training import quadrotor
 
 Array = jax.Array
 
 PURSUER, EVADER = 0, 1
-# Done reasons, in the order they are checked; RUNNING while the episode goes on.
-RUNNING, CATCH, PURSUER_CRASH, EVADER_CRASH, DOUBLE_CRASH, TIMEOUT = range(6)
-DONE_REASONS = ("running", "catch", "pursuer_crash", "evader_crash", "double_crash", "timeout")
-OBS_SIZE = 24
+# Done reasons (netcatch/contracts.py), in the order they are checked; RUNNING while the episode goes on.
+DONE_REASONS, OBS_SIZE = contracts.DONE_REASONS, contracts.OBS_SIZE
+RUNNING, CATCH, PURSUER_CRASH, EVADER_CRASH, DOUBLE_CRASH, TIMEOUT = (DONE_REASONS.index(name) for name in (
+    "running", "catch", "pursuer_crash", "evader_crash", "double_crash", "timeout"))
 CRITIC_SIZE = 2 * (3 + 3 + 9) + 4
 REWARD_TERMS = ("catch", "distance", "contact", "crash", "command", "boundary")
 # Golden-section iterations for the swept catch: the interval shrinks to 0.618^32 = 2e-7 of the step.

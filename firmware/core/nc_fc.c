@@ -6,6 +6,11 @@
 #include "nc_model.h"
 #include "netcatch_params.h"
 
+/* The exported kernel carries its own sizes (an export folder compiles alone): they must be the contract's. */
+#if NC_OBS_SIZE != NC_CONTRACT_OBS_SIZE || NC_CMD_SIZE != NC_CONTRACT_CMD_SIZE
+#error "the policy export's observation or command size is not netcatch/contracts.py's"
+#endif
+
 #if NC_MODEL_ARENA_LARGE
 #define NC_FC_ARENA(key) NC_ARENA_LARGE_##key
 #else

@@ -19,14 +19,7 @@
 #include <stdint.h>
 
 #include "nc_policy.h"
-
-typedef enum {
-    NC_FC_DISARMED = 0,
-    NC_FC_ACTIVE = 1,
-    NC_FC_FAILSAFE_LAND = 2,
-    NC_FC_MOTORS_OFF = 3,
-    NC_FC_KILLED = 4
-} nc_fc_mode;
+#include "netcatch_params.h" /* nc_fc_mode: netcatch/contracts.py FC_MODES */
 
 /* Fault flags (nc_fc.faults, latched until the next successful arm). */
 #define NC_FC_FAULT_STALE_INPUT 0x01u
