@@ -26,6 +26,7 @@ from pathlib import Path
 
 import numpy as np
 
+from netcatch import layout
 from netcatch.export import calibration, exporter, fixed_point, litert, target
 from netcatch.layout import REPO
 from netcatch.machine import cpu_info, cpu_name
@@ -34,9 +35,9 @@ M4F_HZ = 168e6
 COMMAND_UNITS = ("thrust (m/s^2)", "roll rate (rad/s)", "pitch rate (rad/s)", "yaw rate (rad/s)")
 
 
-def host_latency(firmware_dir: str, build: str = "host") -> dict[str, float]:
+def host_latency(export_name: str, build: str = "host") -> dict[str, float]:
     """Median and minimum ns per call of `build`'s nc_bench (host, or host-reference: the int8 reference layer)."""
-    out = subprocess.run([str(REPO / "build" / "firmware" / firmware_dir / build / "nc_bench"), "20000", "21"],
+    out = subprocess.run([str(layout.firmware_dir(export_name, build) / "nc_bench"), "20000", "21"],
                          check=True, capture_output=True, text=True, timeout=300).stdout
     m = re.search(r"macs (\d+) ns_per_call_median ([\d.]+) ns_per_call_min ([\d.]+)", out)
     if not m:
@@ -124,23 +125,23 @@ def main(argv: list[str] | None = None) -> int:
     print(f"policy: policies/{args.arena}.ckpt's pursuer")
     rows = {}
     for variant in ("float", "int8"):
-        folder = exporter.shipped_export_folder(args.arena, variant)
+        folder = layout.shipped_export_folder(args.arena, variant)
         rows[variant] = host_latency(folder)
-        elf = REPO / "build" / "firmware" / folder / "m4f" / "nc_firmware.elf"
+        elf = layout.firmware_dir(folder, "m4f") / "nc_firmware.elf"
         inputs = np.zeros((1, 24), np.int32 if variant == "int8" else np.float32)
         run = target.run_qemu(elf, variant, inputs)
         rows[variant]["m4f_instructions"] = run.instructions_per_inference
         m4f_kernel = kernel_of(run.stdout)  # the loop ends with the int8 run
-    int8_folder = exporter.shipped_export_folder(args.arena, "int8")
+    int8_folder = layout.shipped_export_folder(args.arena, "int8")
     int8_reference = host_latency(int8_folder, "host-reference")
-    m3 = target.run_qemu(REPO / "build" / "firmware" / int8_folder / "m3" / "nc_firmware.elf", "int8",
+    m3 = target.run_qemu(layout.firmware_dir(int8_folder, "m3") / "nc_firmware.elf", "int8",
                          np.zeros((1, 24), np.int32), core="m3")
-    kernel = kernel_of(subprocess.run([str(REPO / "build" / "firmware" / int8_folder / "host" / "nc_policy"), "info"],
+    kernel = kernel_of(subprocess.run([str(layout.firmware_dir(int8_folder, "host") / "nc_policy"), "info"],
                                       check=True, capture_output=True, text=True).stdout)
-    int8_export = REPO / "build" / "export" / int8_folder
+    int8_export = layout.export_dir(int8_folder)
     bench_q16 = litert.bench_inputs_q16(int8_export)  # what nc_bench cycles through: the self-test observations
     ort = None if args.skip_onnx else onnx_latency(
-        REPO / "build" / "export" / exporter.shipped_export_folder(args.arena, "float"), bench_q16 / fixed_point.Q16)
+        layout.export_dir(layout.shipped_export_folder(args.arena, "float")), bench_q16 / fixed_point.Q16)
     ort_ns = ort["net_ns"] if ort else None
     lite = None if args.skip_litert else litert_comparison(int8_export, bench_q16, args.arena)
     lite_ns = lite["latency"]["net_ns"] if lite else None

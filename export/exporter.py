@@ -55,13 +55,6 @@ LEGACY_FILES = frozenset({"nc_model.h", "model.json", "calibration.json", "nc_po
                           "nc_policy_int8.c", "nc_crc32.c"})
 
 
-def shipped_export_folder(arena: str, name: str) -> str:
-    """The build/export (and build/firmware) folder of a shipped policy's export: `float`, `int8` or `evader_float`
-    for the small arena (policies/small.ckpt), the same with `large_` before it for the large one (the Makefile's
-    names)."""
-    return name if arena == "small" else f"{arena}_{name}"
-
-
 # ----------------------------------------------------------------------------------------------
 # C emission
 # ----------------------------------------------------------------------------------------------

@@ -16,11 +16,12 @@ from pathlib import Path
 
 import numpy as np
 
+from netcatch import layout
 from netcatch import params as params_mod
 from netcatch.groundstation import analyse
 from netcatch.groundstation import supervisor_states as ss
 from netcatch.groundstation.can import frames
-from netcatch.layout import REPO, write_atomic
+from netcatch.layout import write_atomic
 
 
 def command_raw(db: typing.Any, command: typing.Sequence[float], motors: bool) -> tuple[int, ...]:
@@ -38,7 +39,6 @@ def replay(log_path: Path, pursuer_dir: Path | None, arena: str | None = None,
            params: params_mod.Params | None = None) -> dict[str, typing.Any]:
     """Replay the log through `pursuer_dir` (None: the shipped float export of the log's arena). The arena is the one
     the log was flown in; `arena` (--arena) and the export's arena must agree with it."""
-    from netcatch.export import exporter
     from netcatch.sim_c import sil
 
     log, _, note = analyse.read_log(log_path)
@@ -48,7 +48,7 @@ def replay(log_path: Path, pursuer_dir: Path | None, arena: str | None = None,
     arena, arena_note = analyse.resolve_arena(log, params or params_mod.load(None), log_path, arena)
     note = "; ".join(n for n in (note, arena_note) if n)
     if pursuer_dir is None:
-        pursuer_dir = REPO / "build" / "export" / exporter.shipped_export_folder(arena, "float")
+        pursuer_dir = layout.export_dir(layout.shipped_export_folder(arena, "float"))
     try:
         sil.check_export(pursuer_dir, "pursuer", arena)  # a pursuer of another arena is refused here
     except sil.SilError as exc:

@@ -41,12 +41,11 @@ from pathlib import Path
 
 import numpy as np
 
-from netcatch import machine
+from netcatch import layout, machine
 from netcatch import params as params_mod
 from netcatch.groundstation import messages
 from netcatch.layout import REPO, write_atomic
 
-BUILD = REPO / "build"
 NAMESPACE_SETUP = "ip link set lo up && ip route add 224.0.0.0/4 dev lo"
 FIRMWARE_PORT = 29536
 DEFAULT_OUT = "runs/gs/latest"
@@ -716,14 +715,14 @@ def main(argv: list[str] | None = None) -> int:
 
 def prepare_paths(args: argparse.Namespace) -> dict[str, Path]:
     """The paths `prepare` built (inside the namespace nothing is rebuilt)."""
-    from netcatch.export.exporter import shipped_export_folder
-
-    pursuer = Path(args.pursuer) if args.pursuer else BUILD / "export" / shipped_export_folder(args.arena, args.variant)
-    evader = (str(BUILD / "export" / shipped_export_folder(args.arena, "evader_float")) if args.evader == "learned"
-              else args.evader)
-    return {"pursuer": pursuer, "firmware": BUILD / "firmware" / pursuer.name / "host" / "nc_fc_link",
-            "firmware_m4f": BUILD / "firmware" / pursuer.name / "m4f" / "nc_fc_link.elf",
-            "estimator": BUILD / "groundstation" / "nc_estimator", "stallmon": BUILD / "groundstation" / "nc_stallmon",
+    pursuer = (Path(args.pursuer) if args.pursuer else
+               layout.export_dir(layout.shipped_export_folder(args.arena, args.variant)))
+    evader = (str(layout.export_dir(layout.shipped_export_folder(args.arena, "evader_float")))
+              if args.evader == "learned" else args.evader)
+    return {"pursuer": pursuer, "firmware": layout.firmware_dir(pursuer.name, "host") / "nc_fc_link",
+            "firmware_m4f": layout.firmware_dir(pursuer.name, "m4f") / "nc_fc_link.elf",
+            "estimator": layout.BUILD / "groundstation" / "nc_estimator",
+            "stallmon": layout.BUILD / "groundstation" / "nc_stallmon",
             "evader": Path(evader)}
 
 

@@ -24,11 +24,12 @@ from pathlib import Path
 import can
 import numpy as np
 
+from netcatch import layout
 from netcatch import params as params_mod
 from netcatch.groundstation import fc_link
 from netcatch.groundstation import supervisor_states as ss
 from netcatch.groundstation.can import frames
-from netcatch.layout import REPO, write_atomic
+from netcatch.layout import write_atomic
 
 
 class Link:
@@ -107,7 +108,7 @@ def stream(link: Link, seconds: float, period_s: float, rng: np.random.Generator
 def run(count: int, variant: str, drop_s: float, seed: int = 0, realtime_priority: int = 0) -> dict[str, typing.Any]:
     p = params_mod.load()
     period = p.firmware.control_period_s
-    binary = REPO / "build" / "firmware" / variant / "host" / "nc_fc_link"
+    binary = layout.firmware_dir(variant, "host") / "nc_fc_link"
     if not binary.exists():
         raise FileNotFoundError(f"{binary} missing: run `make firmware`")
     with socket.socket() as s:

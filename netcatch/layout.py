@@ -15,6 +15,25 @@ import typing
 from pathlib import Path
 
 REPO = Path(__file__).resolve().parents[1]
+BUILD = REPO / "build"  # everything make generates (ignored by git)
+
+
+def shipped_export_folder(arena: str, name: str) -> str:
+    """The build/export (and build/firmware) folder of a shipped policy's export: `float`, `int8` or `evader_float`
+    for the small arena (policies/small.ckpt), the same with `large_` before it for the large one (the Makefile's
+    names)."""
+    return name if arena == "small" else f"{arena}_{name}"
+
+
+def export_dir(name: str) -> Path:
+    """build/export/NAME: an export folder make writes (shipped_export_folder's names)."""
+    return BUILD / "export" / name
+
+
+def firmware_dir(export_name: str, target: str) -> Path:
+    """build/firmware/EXPORT/TARGET: the firmware builds of an export (targets host, host-reference,
+    host-sanitize, m4f, m3)."""
+    return BUILD / "firmware" / export_name / target
 
 
 @contextlib.contextmanager

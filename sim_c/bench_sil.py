@@ -11,8 +11,8 @@ import time
 
 import numpy as np
 
+from netcatch import layout
 from netcatch import params as params_mod
-from netcatch.layout import REPO
 from netcatch.machine import cpu_name
 from netcatch.sim_c import sil
 
@@ -25,7 +25,7 @@ def main(argv: list[str] | None = None) -> int:
     from netcatch.training import evaluate
 
     p = params_mod.load(None)
-    export = REPO / "build" / "export" / "float"
+    export = layout.export_dir("float")
     if not (export / "nc_model.h").exists():
         print("netcatch bench sil: error: no build/export/float (run make firmware)")
         return 2

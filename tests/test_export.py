@@ -24,7 +24,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from netcatch import policy_specs
+from netcatch import layout, policy_specs
 from netcatch.export import calibration, exporter, fixed_point, float_actor, goldens, target
 from netcatch.machine import cpu_info
 from netcatch.training import quadrotor, task
@@ -73,7 +73,7 @@ def bits(a: np.ndarray) -> np.ndarray:
 
 @pytest.mark.parametrize("arena", ARENAS)
 def test_int8_exact_host_qemu_twin(built, params, arena):
-    folder = exporter.shipped_export_folder(arena, "int8")
+    folder = layout.shipped_export_folder(arena, "int8")
     golden = arena_golden(arena)
     inputs = goldens.int8_inputs(arena_obs(arena, params.task.observation_clip))
     assert len(inputs) >= 100_000
@@ -98,7 +98,7 @@ def test_int8_exact_host_qemu_twin(built, params, arena):
 def test_float_strict_host_equals_jax_batch1(built, params, arena):
     golden, obs = arena_golden(arena), arena_obs(arena, params.task.observation_clip)
     assert golden["jax_version"] == jax.__version__, "goldens come from another jax: `make goldens` deliberately"
-    folder = exporter.shipped_export_folder(arena, "float")
+    folder = layout.shipped_export_folder(arena, "float")
     reference = goldens.float_outputs(EXPORT / folder, obs, params)
     host = target.run_host(FIRMWARE / folder / "host" / "nc_policy", "float", obs)
     mismatched = np.flatnonzero(np.any(bits(host) != bits(reference), axis=1))
@@ -116,7 +116,7 @@ FLOAT_PORTABLE_MAX_ULP = 4
 @pytest.mark.parametrize("arena", ARENAS)
 def test_float_portable_qemu_ulp_bound(built, params, arena):
     obs = arena_obs(arena, params.task.observation_clip)
-    folder = exporter.shipped_export_folder(arena, "float")
+    folder = layout.shipped_export_folder(arena, "float")
     host = target.run_host(FIRMWARE / folder / "host" / "nc_policy", "float", obs)
     qemu = target.run_qemu(FIRMWARE / folder / "m4f" / "nc_firmware.elf", "float", obs)
     assert qemu.selftest_ok, qemu.stdout
@@ -180,7 +180,7 @@ def test_float_kernel_never_writes_nan_on_huge_finite_inputs(built, params, aren
     obs = np.concatenate([np.full((1, 24), big), np.full((1, 24), -big), np.diag(np.full(24, big)),
                           np.diag(np.full(24, -big)),
                           rng.choice([-1, 1], (64, 24)) * big * rng.uniform(0, 1, (64, 24)) ** 8]).astype(np.float32)
-    folder = exporter.shipped_export_folder(arena, "float")
+    folder = layout.shipped_export_folder(arena, "float")
     reference = goldens.float_outputs(EXPORT / folder, obs, params)
     low, high = (np.asarray(v, np.float32) for v in quadrotor.action_low_high(params))
     assert np.isnan(reference).any(axis=1).sum() > len(obs) // 4  # jax.jit's NaN: the case is not vacuous
@@ -313,7 +313,7 @@ def test_host_builds_warning_free_at_each_optimisation(built, opt, tmp_path):
 @pytest.mark.parametrize("arena", ARENAS)
 @pytest.mark.parametrize("variant", VARIANTS)
 def test_m4f_build_reports_size_and_boots(built, variant, arena):
-    folder = exporter.shipped_export_folder(arena, variant)
+    folder = layout.shipped_export_folder(arena, variant)
     size = (FIRMWARE / folder / "m4f" / "size.txt").read_text()
     text, _data, bss = (int(v) for v in size.splitlines()[1].split()[:3])
     assert 0 < text < 1 << 20 and bss < 1 << 20
@@ -339,7 +339,7 @@ def test_int8_optimised_layer_equals_the_reference_layer(built, params, arena):
     """The host build (the AVX2 layer where this machine has AVX2) and the host-reference build (-DNC_KERNEL_REFERENCE)
     of the same export on the same inputs: equal outputs. (The Cortex-M4F's SMLAD layer meets the twin, and so
     the reference, in test_int8_exact_host_qemu_twin.)"""
-    folder = exporter.shipped_export_folder(arena, "int8")
+    folder = layout.shipped_export_folder(arena, "int8")
     optimised, reference = (FIRMWARE / folder / build / "nc_policy" for build in ("host", "host-reference"))
     assert _kernel_of(optimised) == ("avx2" if "avx2" in cpu_info().flags else "reference")
     assert _kernel_of(reference) == "reference"
@@ -399,7 +399,7 @@ def test_m3_int8_image_is_fpu_free_on_the_inference_path_and_exact(built, params
     hold no FPU instruction and call no soft-float routine (the same holds for the Cortex-M4F image's SMLAD path),
     while the test runner's printf does reach soft-float routines and the M4F's main FPU instructions (the check
     sees them where they are). Under QEMU mps2-an385 its self-test passes and inputs meet the twin."""
-    folder = exporter.shipped_export_folder(arena, "int8")
+    folder = layout.shipped_export_folder(arena, "int8")
     for core in ("m3", "m4f"):
         functions = _disassembly(FIRMWARE / folder / core / "nc_firmware.elf")
         inference, indirect = _call_graph_from(functions, "nc_policy_command_q16")
