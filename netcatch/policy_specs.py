@@ -17,15 +17,9 @@ def load_policy(spec: str, role: typing.Literal["pursuer", "evader"], params: Pa
                 arena_name: str) -> policies.Policy:
     """A heuristic (or the ppa teacher) by name, a trained checkpoint by path, or an export folder (float or
     int8)."""
-    heuristic = policies.heuristic(spec, role, params, arena_name)
-    if heuristic is not None:
-        return heuristic
     path = Path(spec)
-    if not path.exists():
-        raise policies.PolicyLoadError(f"{role} '{spec}' is neither a heuristic {policies.heuristic_names(role)} nor "
-                                       "an existing checkpoint or export folder")
-    if not path.is_dir():
-        return runs.load_policy(spec, role, params, arena_name)
+    if policies.heuristic(spec, role, params, arena_name) is not None or not path.is_dir():  # a name comes first
+        return runs.load_policy(spec, role, params, arena_name, what="checkpoint or export folder")
     if not exporter.is_export_dir(path):
         raise policies.PolicyLoadError(f"{role} '{spec}' is a folder without an export (model.json, nc_model.h)")
     try:

@@ -61,17 +61,17 @@ class LearnedPolicy(ppo.ActorPolicy):
                          f"{path.name}:{role}")
 
 
-def load_policy(spec: str, role: typing.Literal["pursuer", "evader"], params: params_mod.Params,
-                arena_name: str) -> policies.Policy:
-    """A heuristic (or the ppa teacher) by name, or a trained checkpoint by path."""
+def load_policy(spec: str, role: typing.Literal["pursuer", "evader"], params: params_mod.Params, arena_name: str,
+                what: str = "checkpoint") -> policies.Policy:
+    """A heuristic (or the ppa teacher) by name, or a trained checkpoint by path; `what`: the kinds of path the
+    caller takes, for the message when `spec` is neither."""
     heuristic = policies.heuristic(spec, role, params, arena_name)
     if heuristic is not None:
         return heuristic
     path = Path(spec)
     if not path.is_file():
         raise policies.PolicyLoadError(f"{role} '{spec}' is neither a heuristic {policies.heuristic_names(role)} nor "
-                                       "an existing checkpoint" + (" (a folder: netcatch.policy_specs loads export "
-                                                                   "folders)" if path.is_dir() else ""))
+                                       f"an existing {what}")
     try:
         return LearnedPolicy(path, role, params, arena_name)
     except checkpoint.CheckpointError as err:
