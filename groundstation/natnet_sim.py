@@ -4,9 +4,9 @@ It answers the command port as Motive does (NAT_CONNECT -> NAT_SERVERINFO with i
 high-resolution clock frequency; NAT_REQUEST_MODELDEF -> NAT_MODELDEF describing the marker sets and rigid
 bodies it streams; NAT_REQUEST_FRAMEOFDATA -> the latest frame; NAT_REQUEST "Bitstream" -> NAT_RESPONSE
 "Bitstream,X.Y.0.0"; NAT_KEEPALIVE and NAT_DISCONNECT: no answer; any other request -> NAT_UNRECOGNIZED_REQUEST).
-Requests are read as Motive reads the SDK's own clients' (natnet.decode_request: the Python client's NUL beyond
+Requests are read as Motive reads the SDK's own clients' (codec.decode_request: the Python client's NUL beyond
 the header's byte count is accepted); other malformed ones are counted and dropped. It multicasts
-NAT_FRAMEOFDATA on 239.255.42.99:1511 (Y-up like Motive unless --up-axis z), packed by natnet.encode_frame, in
+NAT_FRAMEOFDATA on 239.255.42.99:1511 (Y-up like Motive unless --up-axis z), packed by codec.encode_frame, in
 one of two modes:
 
 - --from-truth: one frame per NC_VEHICLE_TRUTH message, rigid body 1 = the pursuer at its true pose, captured at
@@ -35,6 +35,7 @@ import numpy as np
 
 from netcatch import params as params_mod
 from netcatch.groundstation import natnet, process
+from netcatch.groundstation import natnet_codec as codec
 
 PURSUER_BODY_ID = 1
 STATIC_BODY_ID = 2
@@ -43,9 +44,9 @@ MARKER_OFFSETS_M = ((0.06, 0.0, 0.0), (-0.06, 0.0, 0.0), (0.0, 0.08, 0.0), (0.0,
 # The Motive release of each NatNet version (server info's application version).
 MOTIVE_VERSIONS = {(3, 0): (2, 0, 0, 0), (3, 1): (2, 1, 0, 0), (4, 0): (3, 0, 0, 0), (4, 1): (3, 1, 0, 0)}
 # natnet_sim's command counters, by request.
-REQUEST_NAMES = {natnet.NAT_CONNECT: "connect", natnet.NAT_REQUEST: "request",
-                 natnet.NAT_REQUEST_MODELDEF: "modeldef", natnet.NAT_REQUEST_FRAMEOFDATA: "frame",
-                 natnet.NAT_KEEPALIVE: "keepalive", natnet.NAT_DISCONNECT: "disconnect"}
+REQUEST_NAMES = {codec.NAT_CONNECT: "connect", codec.NAT_REQUEST: "request",
+                 codec.NAT_REQUEST_MODELDEF: "modeldef", codec.NAT_REQUEST_FRAMEOFDATA: "frame",
+                 codec.NAT_KEEPALIVE: "keepalive", codec.NAT_DISCONNECT: "disconnect"}
 
 
 def body_name(body_id: int) -> str:
@@ -56,20 +57,20 @@ def marker_name(index: int) -> str:
     return f"Marker{index + 1}"
 
 
-def descriptions(body_ids: typing.Sequence[int]) -> list[natnet.MarkerSetDescription | natnet.RigidBodyDescription]:
+def descriptions(body_ids: typing.Sequence[int]) -> list[codec.MarkerSetDescription | codec.RigidBodyDescription]:
     """What Motive describes for the frames natnet_sim sends: a marker set per body and 'all' (in the frames'
     order), then the rigid bodies with their markers (positions in the body's frame, passive)."""
     names = [marker_name(i) for i in range(len(MARKER_OFFSETS_M))]
-    out: list[natnet.MarkerSetDescription | natnet.RigidBodyDescription] = [
-        natnet.MarkerSetDescription(body_name(b), list(names)) for b in body_ids]
-    out.append(natnet.MarkerSetDescription("all", [f"{body_name(b)}_{n}" for b in body_ids for n in names]))
-    out += [natnet.RigidBodyDescription(body_name(b), b, [(typing.cast(natnet.Vec3, off), 0, n)
+    out: list[codec.MarkerSetDescription | codec.RigidBodyDescription] = [
+        codec.MarkerSetDescription(body_name(b), list(names)) for b in body_ids]
+    out.append(codec.MarkerSetDescription("all", [f"{body_name(b)}_{n}" for b in body_ids for n in names]))
+    out += [codec.RigidBodyDescription(body_name(b), b, [(typing.cast(codec.Vec3, off), 0, n)
                                                          for off, n in zip(MARKER_OFFSETS_M, names, strict=True)])
             for b in body_ids]
     return out
 
 
-def rotate(q_xyzw: typing.Sequence[float], v: typing.Sequence[float]) -> natnet.Vec3:
+def rotate(q_xyzw: typing.Sequence[float], v: typing.Sequence[float]) -> codec.Vec3:
     """v turned by the unit quaternion (x, y, z, w): a marker's offset in its body's frame -> in the world's."""
     x, y, z, w = (float(c) for c in q_xyzw)
     tx, ty, tz = 2.0 * (y * v[2] - z * v[1]), 2.0 * (z * v[0] - x * v[2]), 2.0 * (x * v[1] - y * v[0])
@@ -91,7 +92,7 @@ class NatNetSim(process.Process):
     def __init__(self, args: argparse.Namespace) -> None:
         super().__init__(args.lcm_url)
         g = params_mod.load(args.params).groundstation
-        self.version = natnet.parse_version(args.natnet_version)
+        self.version = codec.parse_version(args.natnet_version)
         self.rate_hz = g.mocap_rate_hz if args.rate_hz is None else args.rate_hz
         self.latency_s = g.mocap_latency_s if args.latency_s is None else args.latency_s
         self.noise_m = args.position_noise_m
@@ -120,7 +121,7 @@ class NatNetSim(process.Process):
             self.command_socket.setblocking(False)
         except OSError as exc:
             raise ValueError(f"cannot open the NatNet sockets: {exc}") from None
-        self.server_info = natnet.ServerInfo(
+        self.server_info = codec.ServerInfo(
             "Motive (netcatch natnet_sim)", MOTIVE_VERSIONS[self.version], (*self.version, 0, 0),
             round(self.clock_frequency), self.data_port, True, self.group)
         self.rng = np.random.default_rng(args.seed)
@@ -144,23 +145,23 @@ class NatNetSim(process.Process):
 
     # ---- frames ----
     def body(self, body_id: int, position_enu: typing.Sequence[float], q_wxyz: typing.Sequence[float],
-             valid: bool = True) -> natnet.RigidBody:
+             valid: bool = True) -> codec.RigidBody:
         if self.up_axis == "y":
-            position, q = natnet.enu_to_yup_position(position_enu), natnet.enu_to_yup_quaternion(q_wxyz)
+            position, q = codec.enu_to_yup_position(position_enu), codec.enu_to_yup_quaternion(q_wxyz)
         else:
             position, q = tuple(map(float, position_enu)), (*map(float, q_wxyz[1:]), float(q_wxyz[0]))
-        return natnet.RigidBody(body_id, typing.cast(natnet.Vec3, position),
+        return codec.RigidBody(body_id, typing.cast(codec.Vec3, position),
                                 typing.cast(tuple[float, float, float, float], q), 0.0004, 0x01 if valid else 0)
 
-    def frame(self, bodies: list[natnet.RigidBody], capture_utime: int) -> natnet.Frame:
-        frame = natnet.Frame(self.frame_number, bodies)
-        every: list[natnet.Vec3] = []
+    def frame(self, bodies: list[codec.RigidBody], capture_utime: int) -> codec.Frame:
+        frame = codec.Frame(self.frame_number, bodies)
+        every: list[codec.Vec3] = []
         for rb in bodies:
             offsets = [rotate(rb.quaternion_xyzw, off) for off in MARKER_OFFSETS_M]  # the description's, turned
-            markers = [typing.cast(natnet.Vec3, tuple(p + o for p, o in zip(rb.position, off, strict=True)))
+            markers = [typing.cast(codec.Vec3, tuple(p + o for p, o in zip(rb.position, off, strict=True)))
                        for off in offsets]
             frame.marker_sets.append((body_name(rb.body_id), markers))
-            frame.labeled_markers += [natnet.Marker((rb.body_id << 16) | (i + 1), m, 0.014, 0x08, 0.0002)
+            frame.labeled_markers += [codec.Marker((rb.body_id << 16) | (i + 1), m, 0.014, 0x08, 0.0002)
                                       for i, m in enumerate(markers)]
             every += markers
         frame.marker_sets.append(("all", every))
@@ -168,16 +169,16 @@ class NatNetSim(process.Process):
         frame.stamp_camera_mid_exposure = self.ticks(capture_utime)
         return frame
 
-    def transmit(self, frame: natnet.Frame, relative_mid_exposure: bool = False) -> None:
+    def transmit(self, frame: codec.Frame, relative_mid_exposure: bool = False) -> None:
         """Encode, then stamp the transmit time (and, --synthetic, the mid-exposure latency_s before it) at the
         last moment, as a server does."""
-        packet = natnet.encode_frame(frame, self.version)
+        packet = codec.encode_frame(frame, self.version)
         now = self.ticks(process.utime_now())
         mid = now - round(self.latency_s * self.clock_frequency) if relative_mid_exposure \
             else frame.stamp_camera_mid_exposure
         frame.stamp_camera_mid_exposure, frame.stamp_transmit = mid, max(now, mid)
         frame.stamp_data_received = (mid + frame.stamp_transmit) // 2
-        self.last_packet = natnet.restamp(packet, self.version, mid, frame.stamp_data_received, frame.stamp_transmit)
+        self.last_packet = codec.restamp(packet, self.version, mid, frame.stamp_data_received, frame.stamp_transmit)
         try:
             self.data_socket.sendto(self.last_packet, (self.group, self.data_port))
             self.frames_sent += 1
@@ -208,28 +209,28 @@ class NatNetSim(process.Process):
     # ---- commands ----
     def reply(self, message_id: int, payload: bytes) -> bytes | None:
         """Motive's answer to one request (None: none is sent; b"": unrecognized)."""
-        if message_id == natnet.NAT_CONNECT:
-            return natnet.encode_server_info(self.server_info)
-        if message_id == natnet.NAT_REQUEST_MODELDEF:
-            return natnet.encode_modeldef(self.descriptions, self.version)
-        if message_id == natnet.NAT_REQUEST_FRAMEOFDATA:  # the latest frame; before the first, an empty one
-            return self.last_packet or natnet.encode_frame(natnet.Frame(self.frame_number), self.version)
-        if message_id in (natnet.NAT_KEEPALIVE, natnet.NAT_DISCONNECT):
+        if message_id == codec.NAT_CONNECT:
+            return codec.encode_server_info(self.server_info)
+        if message_id == codec.NAT_REQUEST_MODELDEF:
+            return codec.encode_modeldef(self.descriptions, self.version)
+        if message_id == codec.NAT_REQUEST_FRAMEOFDATA:  # the latest frame; before the first, an empty one
+            return self.last_packet or codec.encode_frame(codec.Frame(self.frame_number), self.version)
+        if message_id in (codec.NAT_KEEPALIVE, codec.NAT_DISCONNECT):
             return None
-        if message_id == natnet.NAT_REQUEST and payload.split(b"\0", 1)[0].strip().lower() == b"bitstream":
-            return natnet.encode_response(f"Bitstream,{self.version[0]}.{self.version[1]}.0.0")
+        if message_id == codec.NAT_REQUEST and payload.split(b"\0", 1)[0].strip().lower() == b"bitstream":
+            return codec.encode_response(f"Bitstream,{self.version[0]}.{self.version[1]}.0.0")
         return b""
 
     def answer(self, packet: bytes, address: tuple[str, int]) -> None:
         try:
-            message_id, payload = natnet.decode_request(packet)
-        except natnet.NatNetError:
+            message_id, payload = codec.decode_request(packet)
+        except codec.NatNetError:
             self.commands["malformed"] += 1
             return
         out = self.reply(message_id, payload)
         if out == b"":
             self.commands["unrecognized"] += 1
-            out = natnet.message(natnet.NAT_UNRECOGNIZED_REQUEST)
+            out = codec.message(codec.NAT_UNRECOGNIZED_REQUEST)
         else:
             self.commands[REQUEST_NAMES[message_id]] += 1
         if out:
@@ -244,7 +245,7 @@ class NatNetSim(process.Process):
     def poll(self, now_s: float) -> None:
         while True:
             try:
-                packet, address = self.command_socket.recvfrom(natnet.MAX_PACKET_BYTES + 1)
+                packet, address = self.command_socket.recvfrom(codec.MAX_PACKET_BYTES + 1)
             except (BlockingIOError, InterruptedError):
                 break
             self.answer(packet, address)

@@ -29,44 +29,44 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from netcatch.groundstation import natnet as nn
+from netcatch.groundstation import natnet_codec as nc
 
 REPO = Path(__file__).resolve().parents[1]
 NAMESPACE = shutil.which("unshare") is not None and os.geteuid() == 0
 
 
-def rb(body_id: int, position, q_xyzw, params: int = 1, err: float = 0.0005) -> nn.RigidBody:
-    return nn.RigidBody(body_id, tuple(map(float, position)), tuple(map(float, q_xyzw)), err, params)
+def rb(body_id: int, position, q_xyzw, params: int = 1, err: float = 0.0005) -> nc.RigidBody:
+    return nc.RigidBody(body_id, tuple(map(float, position)), tuple(map(float, q_xyzw)), err, params)
 
 
-def full_frame(version: nn.Version) -> nn.Frame:
+def full_frame(version: nc.Version) -> nc.Frame:
     """A frame with every section populated, so that every skip is exercised."""
     h = math.sqrt(0.5)
-    frame = nn.Frame(
+    frame = nc.Frame(
         123456,
         rigid_bodies=[rb(1, (0.5, 1.25, -2.0), (0, h, 0, h)), rb(2, (-1.0, 0.3, 4.0), (0.5, 0.5, 0.5, 0.5)),
                       rb(7, (0, 0, 0), (0, 0, 0, 1), params=0)],
         marker_sets=[("pursuer", [(0.1, 0.2, 0.3), (0.4, 0.5, 0.6)]), ("all", [(1, 2, 3)] * 5), ("", [])],
         other_markers=[(9.0, 8.0, 7.0)] * 3,
-        skeletons=[nn.Skeleton(11, [rb(100 + i, (i, i, i), (0, 0, 0, 1)) for i in range(4)]), nn.Skeleton(12, [])],
-        labeled_markers=[nn.Marker((1 << 16) | i, (i * 0.1, 1.0, 2.0), 0.014, 0x08, 0.0003) for i in range(6)],
-        force_plates=[nn.Analog(1, [[1.0, 2.0, 3.0], [4.0], []]), nn.Analog(2, [])],
-        devices=[nn.Analog(5, [[0.5] * 8, [0.25] * 8])],
+        skeletons=[nc.Skeleton(11, [rb(100 + i, (i, i, i), (0, 0, 0, 1)) for i in range(4)]), nc.Skeleton(12, [])],
+        labeled_markers=[nc.Marker((1 << 16) | i, (i * 0.1, 1.0, 2.0), 0.014, 0x08, 0.0003) for i in range(6)],
+        force_plates=[nc.Analog(1, [[1.0, 2.0, 3.0], [4.0], []]), nc.Analog(2, [])],
+        devices=[nc.Analog(5, [[0.5] * 8, [0.25] * 8])],
         timecode=0x01020304, timecode_sub=77, timestamp=12.345678901, stamp_camera_mid_exposure=10_000_000_123,
         stamp_data_received=10_000_020_000, stamp_transmit=10_000_040_123, params=0x02)
     if version >= (4, 1):
-        frame.assets = [nn.Asset(31, [rb(300, (1, 2, 3), (0, 0, 0, 1))], [nn.Marker(301, (1, 1, 1))]),
-                        nn.Asset(32, [], [])]
+        frame.assets = [nc.Asset(31, [rb(300, (1, 2, 3), (0, 0, 0, 1))], [nc.Marker(301, (1, 1, 1))]),
+                        nc.Asset(32, [], [])]
         frame.precision_timestamp = (1_700_000_000, 123_456)
     return frame
 
 
 # ---- (a) round trip ----
-@pytest.mark.parametrize("version", nn.SUPPORTED_VERSIONS)
+@pytest.mark.parametrize("version", nc.SUPPORTED_VERSIONS)
 def test_frame_round_trip(version):
     frame = full_frame(version)
-    packet = nn.encode_frame(frame, version)
-    got = nn.decode_frame(packet, version)
+    packet = nc.encode_frame(frame, version)
+    got = nc.decode_frame(packet, version)
     assert got.frame_number == frame.frame_number
     assert len(got.rigid_bodies) == 3
     for a, b in zip(got.rigid_bodies, frame.rigid_bodies, strict=True):
@@ -84,22 +84,22 @@ def test_frame_round_trip(version):
     assert got.precision_timestamp == (frame.precision_timestamp if version >= (4, 1) else None)
     assert got.size_mismatches == 0
     assert got.latency_s(10e6) == pytest.approx(4e-3, abs=1e-9)
-    again = nn.decode_frame(nn.restamp(packet, version, 5, 6, 7), version)
+    again = nc.decode_frame(nc.restamp(packet, version, 5, 6, 7), version)
     assert (again.stamp_camera_mid_exposure, again.stamp_data_received, again.stamp_transmit) == (5, 6, 7)
     assert again.rigid_bodies == got.rigid_bodies and again.params == got.params
     # every layout is different: a frame of one version is refused as another, not misread
-    for other in nn.SUPPORTED_VERSIONS:
-        if nn.has_section_sizes(other) != nn.has_section_sizes(version):
-            with pytest.raises(nn.NatNetError):
-                nn.decode_frame(packet, other)
+    for other in nc.SUPPORTED_VERSIONS:
+        if nc.has_section_sizes(other) != nc.has_section_sizes(version):
+            with pytest.raises(nc.NatNetError):
+                nc.decode_frame(packet, other)
 
 
 def with_precision_timestamp(packet: bytes, precision: tuple[int, int]) -> bytes:
     """A 3.x/4.0 frame with a precision timestamp put in before its params (what PyPI natnetsdk 4.1.1 reads from
     NatNet 4.0 on, and Motive sends from 4.1 on only)."""
     payload = packet[4:]
-    at = len(payload) - nn.EOD_BYTES - 2
-    return nn.message(nn.NAT_FRAMEOFDATA, payload[:at] + struct.pack("<II", *precision) + payload[at:])
+    at = len(payload) - nc.EOD_BYTES - 2
+    return nc.message(nc.NAT_FRAMEOFDATA, payload[:at] + struct.pack("<II", *precision) + payload[at:])
 
 
 def test_natnet_40_frames_have_no_precision_timestamp():
@@ -108,54 +108,54 @@ def test_natnet_40_frames_have_no_precision_timestamp():
     ((major == 4) && (minor > 0)) || (major > 4). A 4.0 frame carrying one is not Motive's: counted malformed."""
     frame = full_frame((4, 0))
     frame.precision_timestamp = (5, 6)
-    packet = nn.encode_frame(frame, (4, 0))
-    assert packet == nn.encode_frame(frame, (3, 1))  # byte for byte
-    assert nn.decode_frame(packet, (4, 0)).precision_timestamp is None
-    decoder = nn.FrameDecoder((4, 0))
+    packet = nc.encode_frame(frame, (4, 0))
+    assert packet == nc.encode_frame(frame, (3, 1))  # byte for byte
+    assert nc.decode_frame(packet, (4, 0)).precision_timestamp is None
+    decoder = nc.FrameDecoder((4, 0))
     for bad in (with_precision_timestamp(packet, (5, 6)),
-                nn.message(nn.NAT_FRAMEOFDATA, with_precision_timestamp(packet, (5, 6))[4:-4])):  # no EOD tag
-        with pytest.raises(nn.NatNetError) as info:
-            nn.decode_frame(bad, (4, 0))
+                nc.message(nc.NAT_FRAMEOFDATA, with_precision_timestamp(packet, (5, 6))[4:-4])):  # no EOD tag
+        with pytest.raises(nc.NatNetError) as info:
+            nc.decode_frame(bad, (4, 0))
         assert info.value.reason == "malformed"
         assert decoder.decode(bad) is None
     assert decoder.dropped == {"malformed": 2} and decoder.frames == 0
     # 4.1 has it, in the same place
     frame41 = full_frame((4, 1))
-    assert nn.decode_frame(nn.encode_frame(frame41, (4, 1)), (4, 1)).precision_timestamp == (1_700_000_000, 123_456)
+    assert nc.decode_frame(nc.encode_frame(frame41, (4, 1)), (4, 1)).precision_timestamp == (1_700_000_000, 123_456)
 
 
 def test_requests_with_the_python_sdks_trailing_nul():
     """natnetsdk's send_request appends a NUL to every request; for NAT_REQUEST_MODELDEF, NAT_REQUEST_FRAMEOFDATA
     and NAT_KEEPALIVE the header's byte count (0) leaves it out. decode_request takes it; anything else that does
     not match its header is still refused."""
-    for message_id in (nn.NAT_REQUEST_MODELDEF, nn.NAT_REQUEST_FRAMEOFDATA, nn.NAT_KEEPALIVE):
-        assert nn.decode_request(struct.pack("<HH", message_id, 0) + b"\0") == (message_id, b"")
-        assert nn.decode_request(struct.pack("<HH", message_id, 0)) == (message_id, b"")  # the C++ sample's 4 bytes
-    assert nn.decode_request(nn.message(nn.NAT_REQUEST, b"Bitstream\0")) == (nn.NAT_REQUEST, b"Bitstream\0")
-    assert nn.decode_request(nn.message(nn.NAT_REQUEST, b"Bitstream") + b"\0") == (nn.NAT_REQUEST, b"Bitstream")
-    header = struct.pack("<HH", nn.NAT_REQUEST_MODELDEF, 0)
+    for message_id in (nc.NAT_REQUEST_MODELDEF, nc.NAT_REQUEST_FRAMEOFDATA, nc.NAT_KEEPALIVE):
+        assert nc.decode_request(struct.pack("<HH", message_id, 0) + b"\0") == (message_id, b"")
+        assert nc.decode_request(struct.pack("<HH", message_id, 0)) == (message_id, b"")  # the C++ sample's 4 bytes
+    assert nc.decode_request(nc.message(nc.NAT_REQUEST, b"Bitstream\0")) == (nc.NAT_REQUEST, b"Bitstream\0")
+    assert nc.decode_request(nc.message(nc.NAT_REQUEST, b"Bitstream") + b"\0") == (nc.NAT_REQUEST, b"Bitstream")
+    header = struct.pack("<HH", nc.NAT_REQUEST_MODELDEF, 0)
     for bad, reason in ((header + b"\0\0", "malformed"), (header + b"x", "malformed"),
                         (struct.pack("<HH", 4, 3) + b"\0", "truncated"), (b"\x04\x00\x00", "truncated")):
-        with pytest.raises(nn.NatNetError) as info:
-            nn.decode_request(bad)
+        with pytest.raises(nc.NatNetError) as info:
+            nc.decode_request(bad)
         assert info.value.reason == reason
-        with pytest.raises(nn.NatNetError):  # frames and server info stay exact
-            nn.decode_header(bad)
-    with pytest.raises(nn.NatNetError):
-        nn.decode_header(struct.pack("<HH", 4, 0) + b"\0")
+        with pytest.raises(nc.NatNetError):  # frames and server info stay exact
+            nc.decode_header(bad)
+    with pytest.raises(nc.NatNetError):
+        nc.decode_header(struct.pack("<HH", 4, 0) + b"\0")
 
 
 def test_server_info_and_requests_round_trip():
-    info = nn.ServerInfo("Motive", (3, 1, 0, 0), (4, 1, 0, 0), 10_000_000, 1511, True, "239.255.42.99")
-    assert nn.decode_server_info(nn.encode_server_info(info)) == info
-    bare = nn.ServerInfo("Old", (2, 0, 0, 0), (3, 0, 0, 0))
-    assert nn.decode_server_info(nn.encode_server_info(bare)) == bare
-    assert nn.decode_header(nn.encode_connect((4, 1))) == (nn.NAT_CONNECT, 271)
-    assert nn.encode_connect((4, 1))[4 + 265:4 + 269] == bytes((4, 1, 0, 0))
-    assert nn.parse_version("4.1.0.0") == (4, 1)
+    info = nc.ServerInfo("Motive", (3, 1, 0, 0), (4, 1, 0, 0), 10_000_000, 1511, True, "239.255.42.99")
+    assert nc.decode_server_info(nc.encode_server_info(info)) == info
+    bare = nc.ServerInfo("Old", (2, 0, 0, 0), (3, 0, 0, 0))
+    assert nc.decode_server_info(nc.encode_server_info(bare)) == bare
+    assert nc.decode_header(nc.encode_connect((4, 1))) == (nc.NAT_CONNECT, 271)
+    assert nc.encode_connect((4, 1))[4 + 265:4 + 269] == bytes((4, 1, 0, 0))
+    assert nc.parse_version("4.1.0.0") == (4, 1)
     for bad in ("5.0", "2.9", "four", "4"):
         with pytest.raises(ValueError):
-            nn.parse_version(bad)
+            nc.parse_version(bad)
 
 
 # ---- (b) an independent parser: OptiTrack's Python NatNet client ----
@@ -164,7 +164,7 @@ def sdk_client():
     return sdk.NatNetClient()
 
 
-def sdk_layout(version: nn.Version) -> nn.Version:
+def sdk_layout(version: nc.Version) -> nc.Version:
     """The version to hand natnetsdk 4.1.1's parser for a frame of `version`. Its suffix reads the precision
     timestamp from NatNet 4.0 on (`if major >= 4`, under a comment saying "4.1 and later"); Motive sends it from
     4.1 on (the SDK's PacketClient.cpp), and the SDK 4.0 PacketClient.cpp has no 4.0-only condition in the frame
@@ -172,14 +172,14 @@ def sdk_layout(version: nn.Version) -> nn.Version:
     return (3, 1) if version == (4, 0) else version
 
 
-def sdk_unpack(packet: bytes, version: nn.Version):
+def sdk_unpack(packet: bytes, version: nc.Version):
     message_id, size = struct.unpack_from("<HH", packet)
     assert message_id == 7
     offset, data = sdk_client()._NatNetClient__unpack_mocap_data(packet[4:], size, *version)
     return offset, size, data
 
 
-def assert_sdk_frame(data, frame: nn.Frame, precision: bool) -> None:
+def assert_sdk_frame(data, frame: nc.Frame, precision: bool) -> None:
     """natnetsdk's decoding of a frame against the frame it was packed from."""
     assert data.prefix_data.frame_number == frame.frame_number
     bodies = data.rigid_body_data.rigid_body_list
@@ -203,14 +203,14 @@ def assert_sdk_frame(data, frame: nn.Frame, precision: bool) -> None:
         assert (s.prec_timestamp_secs, s.prec_timestamp_frac_secs) == (frame.precision_timestamp or (0, 0))
 
 
-@pytest.mark.parametrize("version", nn.SUPPORTED_VERSIONS)
+@pytest.mark.parametrize("version", nc.SUPPORTED_VERSIONS)
 def test_packets_parse_with_the_sdk(version):
     """natnetsdk 4.1.1 is NatNetClient.py of OptiTrack's SDK; every section present, all of it consumed."""
     frame = full_frame(version)
-    packet = nn.encode_frame(frame, version)
+    packet = nc.encode_frame(frame, version)
     offset, size, data = sdk_unpack(packet, sdk_layout(version))
     assert offset == size - 4  # all but the end-of-data tag, which the SDK's Python sample does not read
-    assert_sdk_frame(data, frame, nn.has_precision_timestamp(version))
+    assert_sdk_frame(data, frame, nc.has_precision_timestamp(version))
     assert [len(m.marker_pos_list) for m in data.marker_set_data.marker_data_list] == [2, 5, 0]
     assert len(data.legacy_other_markers.marker_pos_list) == 3
     assert [len(s.rigid_body_list) for s in data.skeleton_data.skeleton_list] == [4, 0]
@@ -225,26 +225,26 @@ def test_sdk_411_reads_a_precision_timestamp_natnet_40_does_not_have():
     frame (so its client fails on every frame of a Motive 3.0 server); it reads a 4.0 frame only where one
     carries the precision timestamp, which natnet.py counts malformed (test_natnet_40_frames_have_no_...)."""
     frame = full_frame((4, 0))
-    packet = nn.encode_frame(frame, (4, 0))
+    packet = nc.encode_frame(frame, (4, 0))
     with pytest.raises(struct.error):
         sdk_unpack(packet, (4, 0))
     padded = with_precision_timestamp(packet, (5, 6))
     offset, size, data = sdk_unpack(padded, (4, 0))
     assert offset == size - 4 and (data.suffix_data.prec_timestamp_secs, data.suffix_data.prec_timestamp_frac_secs) \
         == (5, 6)
-    assert nn.FrameDecoder((4, 0)).decode(padded) is None
+    assert nc.FrameDecoder((4, 0)).decode(padded) is None
 
 
 def test_server_info_parses_with_the_sdk():
     client = sdk_client()
-    packet = nn.encode_server_info(nn.ServerInfo("Motive", (3, 1, 2, 0), (4, 1, 0, 0), 10_000_000, 1511, True))
+    packet = nc.encode_server_info(nc.ServerInfo("Motive", (3, 1, 2, 0), (4, 1, 0, 0), 10_000_000, 1511, True))
     client._NatNetClient__unpack_server_info(packet[4:], len(packet) - 4, 0, 0)
     assert client.get_application_name() == "Motive"
     assert list(client.get_server_version()) == [3, 1, 2, 0]
     assert list(client.get_nat_net_version_server()) == [4, 1, 0, 0]
 
 
-@pytest.mark.parametrize("version", nn.SUPPORTED_VERSIONS)
+@pytest.mark.parametrize("version", nc.SUPPORTED_VERSIONS)
 def test_simulator_frames_parse_with_the_sdk(version):
     """natnet_sim's own frames (marker sets and labelled markers alongside the bodies), Y-up on the wire, in every
     version it offers."""
@@ -255,9 +255,9 @@ def test_simulator_frames_parse_with_the_sdk(version):
     position, q = natnet_sim.circle_pose(9, 200.0, (0.0, 0.0, 1.5), 1.0, 4.0)
     frame = sim.frame([sim.body(1, position, q), sim.body(2, (1.0, 2.0, 0.5), (1.0, 0.0, 0.0, 0.0))], 2_000_000)
     frame.stamp_transmit = frame.stamp_camera_mid_exposure + 30_000
-    offset, size, data = sdk_unpack(nn.encode_frame(frame, version), sdk_layout(version))
+    offset, size, data = sdk_unpack(nc.encode_frame(frame, version), sdk_layout(version))
     assert offset == size - 4
-    assert_sdk_frame(data, frame, nn.has_precision_timestamp(version))
+    assert_sdk_frame(data, frame, nc.has_precision_timestamp(version))
     assert data.suffix_data.stamp_camera_mid_exposure == 20_000_000  # 2 s at 10 MHz
     body = data.rigid_body_data.rigid_body_list[0]
     np.testing.assert_allclose(body.pos, (position[0], 1.5, -position[1]), atol=1e-6)  # Motive: y up, z = -north
@@ -283,7 +283,7 @@ def sdk_request(command: int, text: str = "") -> bytes:
             return len(data)
 
     capture = Capture()
-    client.send_request(capture, command, text, ("127.0.0.1", nn.COMMAND_PORT))
+    client.send_request(capture, command, text, ("127.0.0.1", nc.COMMAND_PORT))
     return capture.data
 
 
@@ -293,7 +293,7 @@ def free_udp_port() -> int:
         return s.getsockname()[1]
 
 
-@pytest.mark.parametrize("version", nn.SUPPORTED_VERSIONS)
+@pytest.mark.parametrize("version", nc.SUPPORTED_VERSIONS)
 def test_simulator_answers_the_sdk_requests(version):
     """natnetsdk's own requests, as it sends them (the trailing NUL included), to natnet_sim's command port on
     127.0.0.1: each answered as Motive answers it and the answers read by natnetsdk; none counted malformed."""
@@ -312,7 +312,7 @@ def test_simulator_answers_the_sdk_requests(version):
         time.sleep(0.01)
         sim.poll(0.0)
         ready, _, _ = select.select([peer], [], [], 1.0 if answered else 0.1)
-        return peer.recv(nn.MAX_PACKET_BYTES + 1) if ready else None
+        return peer.recv(nc.MAX_PACKET_BYTES + 1) if ready else None
 
     try:
         requests = {name: sdk_request(getattr(sdk, name)) for name in
@@ -326,7 +326,7 @@ def test_simulator_answers_the_sdk_requests(version):
 
         modeldef = ask(requests["NAT_REQUEST_MODELDEF"])
         message_id, size = struct.unpack_from("<HH", modeldef)
-        assert message_id == nn.NAT_MODELDEF
+        assert message_id == nc.NAT_MODELDEF
         offset, descs = sdk._NatNetClient__unpack_data_descriptions(modeldef[4:], size, *version)
         assert offset == size  # every byte of it described
         assert [bytes(m.marker_set_name).decode() for m in descs.marker_set_list] == ["body_1", "body_2", "all"]
@@ -353,13 +353,13 @@ def test_simulator_answers_the_sdk_requests(version):
 
         assert ask(requests["NAT_KEEPALIVE"], answered=False) is None  # Motive does not answer a keep-alive
         bitstream = ask(sdk_request(sdk.NAT_REQUEST, "Bitstream"))  # what the SDK sample's print_configuration asks
-        assert struct.unpack_from("<HH", bitstream)[0] == nn.NAT_RESPONSE
+        assert struct.unpack_from("<HH", bitstream)[0] == nc.NAT_RESPONSE
         sdk._NatNetClient__process_message(bitstream)
         assert list(sdk.get_nat_net_version_server()) == [*version, 0, 0]
         unknown = ask(sdk_request(sdk.NAT_REQUEST, "SetPlaybackLooping,0"))
-        assert unknown == nn.message(nn.NAT_UNRECOGNIZED_REQUEST)
-        assert ask(nn.message(nn.NAT_DISCONNECT), answered=False) is None
-        assert ask(struct.pack("<HH", nn.NAT_REQUEST_MODELDEF, 9) + b"\0", answered=False) is None  # malformed
+        assert unknown == nc.message(nc.NAT_UNRECOGNIZED_REQUEST)
+        assert ask(nc.message(nc.NAT_DISCONNECT), answered=False) is None
+        assert ask(struct.pack("<HH", nc.NAT_REQUEST_MODELDEF, 9) + b"\0", answered=False) is None  # malformed
         assert dict(sim.commands) == {"connect": 1, "modeldef": 1, "frame": 2, "keepalive": 1, "request": 1,
                                       "unrecognized": 1, "disconnect": 1, "malformed": 1}
     finally:
@@ -368,53 +368,53 @@ def test_simulator_answers_the_sdk_requests(version):
         sim.data_socket.close()
 @pytest.mark.parametrize("version", [(3, 0), (4, 0), (4, 1)])
 def test_every_truncation_is_refused(version):
-    packet = nn.encode_frame(full_frame(version), version)
+    packet = nc.encode_frame(full_frame(version), version)
     payload = packet[4:]
     for cut in range(len(payload) + 1):
-        bad = nn.message(nn.NAT_FRAMEOFDATA, payload[:cut])
+        bad = nc.message(nc.NAT_FRAMEOFDATA, payload[:cut])
         if cut in (len(payload), len(payload) - 4):  # with and without the end-of-data tag
-            assert nn.decode_frame(bad, version).frame_number == 123456
+            assert nc.decode_frame(bad, version).frame_number == 123456
             continue
-        with pytest.raises(nn.NatNetError) as info:
-            nn.decode_frame(bad, version)
+        with pytest.raises(nc.NatNetError) as info:
+            nc.decode_frame(bad, version)
         assert info.value.reason in ("truncated", "malformed")
-        with pytest.raises(nn.NatNetError):  # the datagram cut short of its header's size
-            nn.decode_frame(packet[:cut + 3], version)
+        with pytest.raises(nc.NatNetError):  # the datagram cut short of its header's size
+            nc.decode_frame(packet[:cut + 3], version)
 
 
 def test_random_and_corrupted_packets_are_counted_never_raised():
     rng = random.Random(7)
-    good = nn.encode_frame(full_frame((4, 1)), (4, 1))
-    decoder = nn.FrameDecoder((4, 1))
+    good = nc.encode_frame(full_frame((4, 1)), (4, 1))
+    decoder = nc.FrameDecoder((4, 1))
     packets = []
     for _ in range(3000):  # random payloads behind a plausible header
         body = bytes(rng.getrandbits(8) for _ in range(rng.randint(0, 300)))
-        packets.append(nn.message(nn.NAT_FRAMEOFDATA, body))
+        packets.append(nc.message(nc.NAT_FRAMEOFDATA, body))
     for _ in range(3000):  # a valid packet with bytes overwritten (counts, lengths, strings)
         b = bytearray(good)
         for _ in range(rng.randint(1, 6)):
             b[rng.randrange(4, len(b))] = rng.getrandbits(8)
         packets.append(bytes(b))
     packets += [bytes(rng.getrandbits(8) for _ in range(rng.randint(0, 64))) for _ in range(1000)]  # raw noise
-    packets += [b"", b"\x07", b"\x07\x00\xff\xff", nn.encode_empty_modeldef(), nn.encode_connect()]
+    packets += [b"", b"\x07", b"\x07\x00\xff\xff", nc.encode_empty_modeldef(), nc.encode_connect()]
     big = bytearray(good)
     struct.pack_into("<i", big, 8, 2**31 - 1)  # a marker-set count that cannot fit
     packets.append(bytes(big))
     for packet in packets:
         decoder.decode(packet)  # must not raise
     assert decoder.frames + decoder.dropped_total == len(packets)
-    random_only = nn.FrameDecoder((4, 1))
+    random_only = nc.FrameDecoder((4, 1))
     for packet in packets[:3000] + packets[6000:]:
         assert random_only.decode(packet) is None
     print(f"fuzz: {decoder.dropped_total} of {len(packets)} dropped: {dict(decoder.dropped)}")
     assert set(decoder.dropped) <= {"truncated", "malformed", "not_a_frame"}
-    assert nn.FrameDecoder(None).decode(good) is None
-    unknown = nn.FrameDecoder((5, 0))
+    assert nc.FrameDecoder(None).decode(good) is None
+    unknown = nc.FrameDecoder((5, 0))
     assert unknown.decode(good) is None and unknown.dropped == {"unknown_version": 1}
     for _ in range(500):  # server info: only NatNetError
         try:
-            nn.decode_server_info(bytes(rng.getrandbits(8) for _ in range(rng.randint(0, 300))))
-        except nn.NatNetError:
+            nc.decode_server_info(bytes(rng.getrandbits(8) for _ in range(rng.randint(0, 300))))
+        except nc.NatNetError:
             pass
 
 
@@ -433,37 +433,37 @@ R_YUP_TO_ENU = np.array([[1.0, 0.0, 0.0], [0.0, 0.0, -1.0], [0.0, 1.0, 0.0]])
 def test_yup_to_enu_position_and_quaternion():
     assert np.linalg.det(R_YUP_TO_ENU) == pytest.approx(1.0)
     np.testing.assert_allclose(R_YUP_TO_ENU @ [0, 1, 0], [0, 0, 1])
-    assert nn.yup_to_enu_position((1.0, 2.0, 3.0)) == (1.0, -3.0, 2.0)
+    assert nc.yup_to_enu_position((1.0, 2.0, 3.0)) == (1.0, -3.0, 2.0)
     rng = np.random.default_rng(3)
     for _ in range(200):
         p = rng.normal(size=3)
-        np.testing.assert_allclose(nn.yup_to_enu_position(p), R_YUP_TO_ENU @ p, atol=1e-12)
-        np.testing.assert_allclose(nn.enu_to_yup_position(nn.yup_to_enu_position(p)), p, atol=1e-12)
+        np.testing.assert_allclose(nc.yup_to_enu_position(p), R_YUP_TO_ENU @ p, atol=1e-12)
+        np.testing.assert_allclose(nc.enu_to_yup_position(nc.yup_to_enu_position(p)), p, atol=1e-12)
         q = rng.normal(size=4)
         q /= np.linalg.norm(q)  # Motive's (qx, qy, qz, qw)
         m_motive = matrix((q[3], q[0], q[1], q[2]))
-        q_enu = nn.yup_to_enu_quaternion(q)
+        q_enu = nc.yup_to_enu_quaternion(q)
         np.testing.assert_allclose(matrix(q_enu), R_YUP_TO_ENU @ m_motive @ R_YUP_TO_ENU.T, atol=1e-12)
-        np.testing.assert_allclose(nn.enu_to_yup_quaternion(q_enu), q, atol=1e-12)
+        np.testing.assert_allclose(nc.enu_to_yup_quaternion(q_enu), q, atol=1e-12)
     # a known rotation: +90 degrees about Motive's up (y) is +90 degrees of yaw in ENU, nose from east to north
     h = math.sqrt(0.5)
-    q_enu = nn.yup_to_enu_quaternion((0.0, h, 0.0, h))
+    q_enu = nc.yup_to_enu_quaternion((0.0, h, 0.0, h))
     np.testing.assert_allclose(q_enu, (h, 0.0, 0.0, h), atol=1e-12)
     np.testing.assert_allclose(matrix(q_enu) @ [1, 0, 0], [0, 1, 0], atol=1e-12)
     # +90 degrees about Motive's z (ENU south) tips the nose up
-    np.testing.assert_allclose(matrix(nn.yup_to_enu_quaternion((0.0, 0.0, h, h))) @ [1, 0, 0], [0, 0, 1],
+    np.testing.assert_allclose(matrix(nc.yup_to_enu_quaternion((0.0, 0.0, h, h))) @ [1, 0, 0], [0, 0, 1],
                                atol=1e-12)
 
 
 def test_to_world_normalises_and_flags_unusable_bodies():
-    position, q, valid = nn.to_world(rb(1, (1, 2, 3), (0, 0, 0, -2.0)), "y")
+    position, q, valid = nc.to_world(rb(1, (1, 2, 3), (0, 0, 0, -2.0)), "y")
     assert valid and position == (1.0, -3.0, 2.0) and q == (1.0, 0.0, 0.0, 0.0)
-    position, q, valid = nn.to_world(rb(1, (1, 2, 3), (0.1, 0.2, 0.3, 0.9)), "z")
+    position, q, valid = nc.to_world(rb(1, (1, 2, 3), (0.1, 0.2, 0.3, 0.9)), "z")
     assert valid and position == (1.0, 2.0, 3.0)
     np.testing.assert_allclose(q, np.array([0.9, 0.1, 0.2, 0.3]) / np.linalg.norm([0.9, 0.1, 0.2, 0.3]))
     for bad in (rb(1, (1, 2, 3), (0, 0, 0, 1), params=0), rb(1, (math.nan, 0, 0), (0, 0, 0, 1)),
                 rb(1, (0, 0, 0), (0, 0, 0, 0))):
-        assert nn.to_world(bad, "y") == ((0.0, 0.0, 0.0), (1.0, 0.0, 0.0, 0.0), False)
+        assert nc.to_world(bad, "y") == ((0.0, 0.0, 0.0), (1.0, 0.0, 0.0, 0.0), False)
 
 
 # ---- (e) live, inside a private network namespace ----
@@ -472,6 +472,7 @@ LIVE_PY = textwrap.dedent("""
     sys.path.insert(0, sys.argv[1])
     import lcm
     from netcatch.groundstation import messages, natnet as nn
+    from netcatch.groundstation import natnet_codec as nc
     out, latency = sys.argv[2], float(sys.argv[3])
     url, py = messages.SESSION_URL, sys.executable
     nclcm = messages.types()
@@ -494,7 +495,7 @@ LIVE_PY = textwrap.dedent("""
         return {"code": p.returncode, "stats": json.loads(text.strip().splitlines()[-1]) if text.strip() else None}
 
     # the wire itself, as any NatNet client sees it
-    raw = nn.multicast_receiver(nn.MULTICAST_GROUP, nn.DATA_PORT)
+    raw = nn.multicast_receiver(nc.MULTICAST_GROUP, nc.DATA_PORT)
     mod = lambda name, *a: subprocess.Popen([py, "-m", "netcatch.groundstation." + name, "--lcm-url", url, *a],
                                             stdout=subprocess.PIPE, text=True)
     sim = mod("natnet_sim", "--synthetic", "--rate-hz", "200", "--latency-s", str(latency))
@@ -505,12 +506,12 @@ LIVE_PY = textwrap.dedent("""
     # garbage into the data group while the stream runs: each must be counted and dropped
     tx = nn.multicast_sender("", 0)
     rng = random.Random(5)
-    valid = nn.encode_frame(nn.Frame(1, [nn.RigidBody(1, (0, 0, 0), (0, 0, 0, 1))]), (4, 1))
-    garbage = [nn.message(7, bytes(rng.getrandbits(8) for _ in range(rng.randint(1, 120)))) for _ in range(10)]
-    garbage += [valid[:-9], valid[:3], nn.encode_frame(nn.Frame(2), (3, 0)), nn.encode_empty_modeldef(), b"\\x07"]
+    valid = nc.encode_frame(nc.Frame(1, [nc.RigidBody(1, (0, 0, 0), (0, 0, 0, 1))]), (4, 1))
+    garbage = [nc.message(7, bytes(rng.getrandbits(8) for _ in range(rng.randint(1, 120)))) for _ in range(10)]
+    garbage += [valid[:-9], valid[:3], nc.encode_frame(nc.Frame(2), (3, 0)), nc.encode_empty_modeldef(), b"\\x07"]
     garbage += [bytes(rng.getrandbits(8) for _ in range(40)) for _ in range(5)]
     for i, g in enumerate(garbage):
-        tx.sendto(g, (nn.MULTICAST_GROUP, nn.DATA_PORT))
+        tx.sendto(g, (nc.MULTICAST_GROUP, nc.DATA_PORT))
         serve(0.05)
     serve(2.0 - (time.monotonic() - t0))
     wire = []
@@ -619,7 +620,7 @@ def test_live_frames_at_200_hz_on_the_circle(live):
 
 def test_live_wire_is_yup_natnet_41(live):
     assert live["wire"], "nothing seen on the data group"
-    frames = [nn.decode_frame(bytes.fromhex(p), (4, 1)) for p in live["wire"] if p and p[:4] == "0700" and
+    frames = [nc.decode_frame(bytes.fromhex(p), (4, 1)) for p in live["wire"] if p and p[:4] == "0700" and
               len(bytes.fromhex(p)) > 200]
     assert frames
     for f in frames:
@@ -762,6 +763,7 @@ SDK_LIVE_PY = textwrap.dedent("""
     sys.path.insert(0, sys.argv[1])
     from natnetsdk.NatNetClient import NatNetClient
     from netcatch.groundstation import messages, natnet as nn
+    from netcatch.groundstation import natnet_codec as nc
     out, versions = sys.argv[2], sys.argv[3].split(",")
     report = open(out + "/sdk_live.json", "w")
     sys.stdout = open(os.devnull, "w")  # the SDK's client prints every frame it decodes
@@ -780,7 +782,7 @@ SDK_LIVE_PY = textwrap.dedent("""
     results = {}
     waker = nn.multicast_sender("", 0)
     for version in versions:
-        raw = nn.multicast_receiver(nn.MULTICAST_GROUP, nn.DATA_PORT)
+        raw = nn.multicast_receiver(nc.MULTICAST_GROUP, nc.DATA_PORT)
         sim = subprocess.Popen([sys.executable, "-m", "netcatch.groundstation.natnet_sim", "--lcm-url",
                                 messages.SESSION_URL, "--synthetic", "--rate-hz", "200", "--natnet-version", version],
                                stdout=subprocess.PIPE, text=True)
@@ -820,7 +822,7 @@ SDK_LIVE_PY = textwrap.dedent("""
             # once, before the parse: the command thread may set it while a frame is parsed
             version = [client.get_major(), client.get_minor()]
             got["messages"][ch].append([message_id, *version])
-            if message_id == nn.NAT_RESPONSE:
+            if message_id == nc.NAT_RESPONSE:
                 got["responses"].append(bytes(data[4:]).hex())
             try:
                 return process_message(data, print_level)
@@ -852,7 +854,7 @@ SDK_LIVE_PY = textwrap.dedent("""
         got["bitstream"] = list(client.get_nat_net_version_server())
         # its command thread waits up to 2 s for a datagram before it sees the stop: wake it
         client.stop_threads = True
-        waker.sendto(nn.message(nn.NAT_MESSAGESTRING, b"bye\\0"), client.command_socket.getsockname())
+        waker.sendto(nc.message(nc.NAT_MESSAGESTRING, b"bye\\0"), client.command_socket.getsockname())
         client.shutdown()  # before the simulator stops: the SDK's data thread only ends on a datagram
         sim.send_signal(signal.SIGINT)
         text = sim.communicate(timeout=10)[0]
@@ -888,18 +890,18 @@ def sdk_live(tmp_path_factory):
     return json.loads((out / "sdk_live.json").read_text())
 
 
-def wire_frames(got: dict, version: nn.Version) -> dict[int, nn.Frame]:
+def wire_frames(got: dict, version: nc.Version) -> dict[int, nc.Frame]:
     """natnet.py's decoding of the frames seen on the data group, by frame number."""
     frames = {}
     for p in got["wire"]:
         packet = bytes.fromhex(p)
         if packet[:2] == b"\x07\x00":
-            frame = nn.decode_frame(packet, version)
+            frame = nc.decode_frame(packet, version)
             frames[frame.frame_number] = frame
     return frames
 
 
-def assert_same_frame(sdk: dict, frame: nn.Frame) -> None:
+def assert_same_frame(sdk: dict, frame: nc.Frame) -> None:
     assert sdk["frame_number"] == frame.frame_number
     assert [b[0] for b in sdk["bodies"]] == [b.body_id for b in frame.rigid_bodies]
     for (_, pos, rot, valid, err), want in zip(sdk["bodies"], frame.rigid_bodies, strict=True):
@@ -915,20 +917,20 @@ def assert_same_frame(sdk: dict, frame: nn.Frame) -> None:
 def test_sdk_client_connects_and_its_requests_are_answered(sdk_live, text):
     """natnetsdk's NatNetClient.run() against natnet_sim --synthetic over loopback multicast: connected, and its
     model-definition, frame, keep-alive and "Bitstream" requests answered; none counted malformed."""
-    version = nn.parse_version(text)
+    version = nc.parse_version(text)
     got = sdk_live[text]
     assert got["connected"], got["server"]
     name, _, natnet_version = got["server"]
     assert name.startswith("Motive") and natnet_version == [*version, 0, 0]
     assert got["sim_code"] == 0
     commands = got["sim"]["commands"]
-    answers = [m[0] for m in got["messages"]["command"] if m[0] != nn.NAT_MESSAGESTRING]  # (the test's waker)
+    answers = [m[0] for m in got["messages"]["command"] if m[0] != nc.NAT_MESSAGESTRING]  # (the test's waker)
     print(f"natnet_sim {text}: commands {commands}, answers to the SDK's client {answers}")
     assert commands.get("malformed", 0) == 0 and commands.get("unrecognized", 0) == 0
     assert commands["connect"] >= 1 and commands["modeldef"] == 1 and commands["frame"] == 1
     assert commands["keepalive"] == 1 and commands["request"] == 1
-    assert {nn.NAT_SERVERINFO, nn.NAT_MODELDEF, nn.NAT_FRAMEOFDATA, nn.NAT_RESPONSE} <= set(answers)
-    assert nn.NAT_UNRECOGNIZED_REQUEST not in answers
+    assert {nc.NAT_SERVERINFO, nc.NAT_MODELDEF, nc.NAT_FRAMEOFDATA, nc.NAT_RESPONSE} <= set(answers)
+    assert nc.NAT_UNRECOGNIZED_REQUEST not in answers
     (modeldef,) = got["modeldef"]
     assert modeldef["offset"] == modeldef["size"]
     assert [m[0] for m in modeldef["marker_sets"]] == ["body_1", "body_2", "all"]
@@ -938,7 +940,7 @@ def test_sdk_client_connects_and_its_requests_are_answered(sdk_live, text):
     # the SDK's own failures on the command channel: only the 4.0 frame it asked for (see below)
     failed = [f for f in got["failures"] if f[0] == "command"]
     assert all(f[3] == list(version) for f in failed)
-    assert failed == [] if version != (4, 0) else [f[1] for f in failed] == [nn.NAT_FRAMEOFDATA]
+    assert failed == [] if version != (4, 0) else [f[1] for f in failed] == [nc.NAT_FRAMEOFDATA]
 
 
 @pytest.mark.parametrize("text", SDK_VERSIONS)
@@ -948,11 +950,11 @@ def test_sdk_client_decodes_the_stream(sdk_live, text):
     decision: natnet_sim sends Motive's 4.0 layout (no precision timestamp, the SDK's PacketClient.cpp), which
     natnetsdk 4.1.1 (precision timestamp from 4.0 on) fails on, every frame; its parser given the layout of the
     SDK 4.0 PacketClient (= 3.1) reads every one of them with natnet.py's values."""
-    version = nn.parse_version(text)
+    version = nc.parse_version(text)
     got = sdk_live[text]
     wire = wire_frames(got, version)
     # from the server info on (before it, the SDK's client parses with version 0.0: not the stream's doing)
-    data_messages = [m for m in got["messages"]["data"] if m == [nn.NAT_FRAMEOFDATA, *version]]
+    data_messages = [m for m in got["messages"]["data"] if m == [nc.NAT_FRAMEOFDATA, *version]]
     assert len(data_messages) > 200 and len(wire) > 200, (len(data_messages), len(wire))
     failures = [f for f in got["failures"] if f[0] == "data" and f[3] == list(version)]
     print(f"natnetsdk {text}: {len(data_messages)} frames on the group, {len(failures)} failed"
@@ -964,7 +966,7 @@ def test_sdk_client_decodes_the_stream(sdk_live, text):
             if packet[:2] == b"\x07\x00":
                 offset, size, data = sdk_unpack(packet, sdk_layout(version))
                 assert offset == size - 4
-                frame = nn.decode_frame(packet, version)
+                frame = nc.decode_frame(packet, version)
                 assert_same_frame({"frame_number": data.prefix_data.frame_number,
                                    "bodies": [[b.id_num, b.pos, b.rot, b.tracking_valid, b.error]
                                               for b in data.rigid_body_data.rigid_body_list],
