@@ -95,9 +95,9 @@ def main(argv: list[str] | None = None) -> int:
 
         return bench_sil.main(rest[1:])
     if command == "bench" and rest[:1] == ["gs"]:
-        from netcatch.groundstation import session
+        from netcatch.groundstation import bench_gs
 
-        return session.bench_main(rest[1:])
+        return bench_gs.main(rest[1:])
     if command == "bench" and rest[:1] == ["policy"]:
         from netcatch.export import bench_policy
 
