@@ -165,7 +165,7 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
     if args.episodes < 1:
         parser.error("--episodes must be positive")
-    from netcatch.training import evaluate
+    from netcatch.training import evaluate, stats
 
     try:
         p = params_mod.load(None)
@@ -176,7 +176,7 @@ def main(argv: list[str] | None = None) -> int:
     except (SilError, params_mod.ParamsError, OSError) as err:
         print(f"netcatch sil: error: {err}", file=sys.stderr)
         return 2
-    metrics: dict[str, typing.Any] = evaluate.summarise(reasons, lengths, p.dt_env_s, p.task.episode_s)
+    metrics: dict[str, typing.Any] = stats.summarise(reasons, lengths, p.dt_env_s, p.task.episode_s)
     env_steps = int(lengths.sum())
     metrics.update(arena=args.arena, pursuer=args.pursuer, evader=args.evader, seed=args.seed, engine="c-sil",
                    policy_fingerprint=fingerprint, elapsed_s=elapsed, env_steps=env_steps,

@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 
 from netcatch import policy_specs
-from netcatch.training import evaluate, policies, task
+from netcatch.training import evaluate, policies, stats, task
 from tests.conftest import run_cli
 
 
@@ -131,7 +131,7 @@ def test_summary_statistics():
     reasons = np.array([task.CATCH, task.CATCH, task.TIMEOUT, task.PURSUER_CRASH, task.EVADER_CRASH,
                         task.DOUBLE_CRASH])
     steps = np.array([100, 300, 1000, 50, 20, 10])
-    m = evaluate.summarise(reasons, steps, 0.01, 10.0)
+    m = stats.summarise(reasons, steps, 0.01, 10.0)
     assert m["episodes"] == 6 and m["catch_rate"] == pytest.approx(2 / 6)
     assert m["evade_rate"] == pytest.approx(2 / 6) and m["timeout_rate"] == pytest.approx(1 / 6)
     assert m["double_crash_rate"] == pytest.approx(1 / 6)
@@ -140,9 +140,9 @@ def test_summary_statistics():
     assert m["ttc_censored_mean_s"] == pytest.approx(ttc.mean()) and m["ttc_censored_std_s"] == pytest.approx(ttc.std())
     lo, hi = m["catch_rate_ci95"]
     assert lo < 2 / 6 < hi
-    lo, hi = evaluate.wilson_interval(0, 1000)
+    lo, hi = stats.wilson_interval(0, 1000)
     assert lo == pytest.approx(0.0, abs=1e-12) and 0.0 < hi < 0.005
-    assert evaluate.wilson_interval(500, 1000) == pytest.approx((0.469, 0.531), abs=1e-3)
+    assert stats.wilson_interval(500, 1000) == pytest.approx((0.469, 0.531), abs=1e-3)
 
 
 def test_eval_cli_writes_the_json(tmp_path):

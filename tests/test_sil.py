@@ -11,7 +11,7 @@ import pytest
 
 from netcatch import policy_specs
 from netcatch.sim_c import sil
-from netcatch.training import evaluate
+from netcatch.training import evaluate, stats
 
 from .conftest import REPO, run_cli
 
@@ -37,7 +37,7 @@ def test_sil_matches_the_jax_evaluator_episode_by_episode(built, params, pursuer
     same = np.mean(c_reasons == j_reasons)
     print(f"{pursuer} vs {evader}: same outcome in {100 * same:.1f} % of {episodes} episodes")
     assert same >= 0.99
-    c, j = (evaluate.summarise(r, s, params.dt_env_s, params.task.episode_s) for r, s in
+    c, j = (stats.summarise(r, s, params.dt_env_s, params.task.episode_s) for r, s in
             ((c_reasons, c_steps), (j_reasons, j_steps)))
     lo, hi = j["catch_rate_ci95"]
     assert lo <= c["catch_rate"] <= hi

@@ -10,71 +10,27 @@ from __future__ import annotations
 import argparse
 import functools
 import json
-import math
 import platform
 import sys
 import time
 import typing
 from pathlib import Path
 
+import jax
+import jax.numpy as jnp
 import numpy as np
+from tqdm import tqdm
 
 from netcatch import __version__
 from netcatch import params as params_mod
 from netcatch.codegen import params_fingerprint
 from netcatch.layout import OutputPathError, check_output_file, check_writable_folder, write_atomic
-
-WILSON_Z_95 = 1.959963984540054
-
-
-def wilson_interval(successes: int, n: int, z: float = WILSON_Z_95) -> tuple[float, float]:
-    """95 % Wilson score interval of a binomial rate (sane at 0 % and 100 %, unlike the normal one)."""
-    if n == 0:
-        return (0.0, 1.0)
-    p = successes / n
-    denom = 1 + z * z / n
-    centre = (p + z * z / (2 * n)) / denom
-    half = z * math.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / denom
-    return (max(0.0, centre - half), min(1.0, centre + half))
-
-
-def summarise(reasons: np.ndarray, steps: np.ndarray, dt_env_s: float, episode_s: float) -> dict[str, typing.Any]:
-    """Rates with 95 % intervals and time-to-catch statistics from per-episode outcomes."""
-    from netcatch.training import task
-
-    n = len(reasons)
-    counts = {name: int(np.sum(reasons == i)) for i, name in enumerate(task.DONE_REASONS)}
-    if counts["running"]:
-        raise ValueError(f"{counts['running']} episodes did not end")
-    groups = {
-        "catch": counts["catch"],
-        "evade": counts["timeout"] + counts["pursuer_crash"],
-        "timeout": counts["timeout"],
-        "pursuer_crash": counts["pursuer_crash"],
-        "evader_crash": counts["evader_crash"],
-        "double_crash": counts["double_crash"],
-    }
-    out: dict[str, typing.Any] = {"episodes": n}
-    for name, k in groups.items():
-        out[f"{name}_rate"] = k / n if n else 0.0
-        out[f"{name}_rate_ci95"] = list(wilson_interval(k, n))
-    caught = reasons == task.CATCH
-    ttc = np.where(caught, steps * dt_env_s, episode_s)  # right-censored at the episode length
-    out["ttc_censored_mean_s"] = float(ttc.mean()) if n else None
-    out["ttc_censored_std_s"] = float(ttc.std()) if n else None
-    out["ttc_catches_mean_s"] = float(ttc[caught].mean()) if caught.any() else None
-    out["ttc_catches_std_s"] = float(ttc[caught].std()) if caught.any() else None
-    out["counts"] = counts
-    out["catch_times_s"] = [float(x) for x in ttc[caught]]
-    return out
+from netcatch.training import plots, policies, quadrotor, stats, task
 
 
 def start_episodes(params: params_mod.Params, arena_name: str, pursuer: typing.Any, evader: typing.Any,
                    keys: typing.Any) -> tuple:
     """Reset a batch of episodes from their keys: (task state, obs, pursuer state, evader state, act keys)."""
-    import jax
-
-    from netcatch.training import task
 
     reset_keys = jax.vmap(lambda k: jax.random.fold_in(k, 0))(keys)
     act_keys = jax.vmap(lambda k: jax.random.fold_in(k, 1))(keys)
@@ -85,10 +41,6 @@ def start_episodes(params: params_mod.Params, arena_name: str, pursuer: typing.A
 def advance_episodes(params: params_mod.Params, arena_name: str, pursuer: typing.Any, evader: typing.Any,
                      episodes: tuple, t: typing.Any) -> tuple[tuple, typing.Any]:
     """One 10 ms step of a batch: both policies act on their observations, the task steps."""
-    import jax
-    import jax.numpy as jnp
-
-    from netcatch.training import task
 
     state, obs, pol_p, pol_e, act_keys = episodes
     k = jax.vmap(lambda kk: jax.random.fold_in(kk, t))(act_keys)
@@ -100,7 +52,6 @@ def advance_episodes(params: params_mod.Params, arena_name: str, pursuer: typing
 
 def episode_keys(seed: int, indices: typing.Any) -> typing.Any:
     """Episode i's key is fold_in(PRNGKey(seed), i), whatever batch it runs in."""
-    import jax
 
     base = jax.random.PRNGKey(seed)
     return jax.vmap(lambda i: jax.random.fold_in(base, i))(indices)
@@ -110,10 +61,6 @@ def episode_keys(seed: int, indices: typing.Any) -> typing.Any:
 def _chunk_program(params: params_mod.Params, arena_name: str) -> typing.Callable:
     """run_chunk(pursuer, evader, keys) -> (done reasons, steps until done), jitted once per process: the policies
     are pytrees and arguments (ppo.ActorPolicy), so their weights are the program's inputs, not its constants."""
-    import jax
-    import jax.numpy as jnp
-
-    from netcatch.training import task
 
     max_steps = params.episode_steps
 
@@ -142,7 +89,6 @@ def run_episodes(params: params_mod.Params, arena_name: str, pursuer: typing.Any
                  episodes: int, seed: int, chunk: int, progress: typing.Callable[[int], None] | None = None,
                  ) -> tuple[np.ndarray, np.ndarray]:
     """Per-episode (done reason, steps until done)."""
-    import jax.numpy as jnp
 
     run_chunk = _chunk_program(params, arena_name)
     reasons, lengths = [], []
@@ -161,8 +107,6 @@ def run_episodes(params: params_mod.Params, arena_name: str, pursuer: typing.Any
 @functools.cache
 def _record_program(params: params_mod.Params, arena_name: str) -> typing.Callable:
     """run(pursuer, evader, keys) of record_episodes, jitted once per process (as _chunk_program)."""
-    import jax
-    import jax.numpy as jnp
 
     @jax.jit
     def run(pursuer: typing.Any, evader: typing.Any, keys: jax.Array) -> tuple[jax.Array, jax.Array, jax.Array]:
@@ -188,7 +132,6 @@ def record_episodes(params: params_mod.Params, arena_name: str, pursuer: typing.
                     episodes: int, seed: int) -> tuple[typing.Any, typing.Any, typing.Any]:
     """Whole seeded episodes with every step kept: observations (T, B, 2, 24), the actions both policies
     took (T, B, 2, 4) and alive (T, B), False from the step after an episode ended."""
-    import jax.numpy as jnp
 
     return _record_program(params, arena_name)(pursuer, evader, episode_keys(seed, jnp.arange(episodes)))
 
@@ -197,10 +140,6 @@ def record_trajectories(params: params_mod.Params, arena_name: str, pursuer: typ
                         count: int) -> dict[str, np.ndarray]:
     """Episodes 0..count-1 of `netcatch eval` with the same seed, step by step over the whole 10 s: positions, the
     net's axes, the distance to the net and the done reason (for the pictures of training/plots.py)."""
-    import jax
-    import jax.numpy as jnp
-
-    from netcatch.training import quadrotor, task
 
     arena = params.arena(arena_name)
 
@@ -235,9 +174,6 @@ def evaluate(params: params_mod.Params, arena_name: str, pursuer_spec: str, evad
              ) -> dict[str, typing.Any]:
     """Run a pairing (the specs read by `load_policy`) and return the JSON-ready metrics, with config, seed, timing
     and versions."""
-    import jax
-    from tqdm import tqdm
-
     pursuer = load_policy(pursuer_spec, "pursuer", params, arena_name)
     evader = load_policy(evader_spec, "evader", params, arena_name)
     chunk = max(1, min(chunk, episodes))
@@ -246,7 +182,7 @@ def evaluate(params: params_mod.Params, arena_name: str, pursuer_spec: str, evad
               disable=not show_progress, file=sys.stderr) as bar:
         reasons, lengths = run_episodes(params, arena_name, pursuer, evader, episodes, seed, chunk, bar.update)
     elapsed = time.perf_counter() - t0
-    metrics = summarise(reasons, lengths, params.dt_env_s, params.task.episode_s)
+    metrics = stats.summarise(reasons, lengths, params.dt_env_s, params.task.episode_s)
     env_steps = int(lengths.sum())
     metrics.update(
         arena=arena_name, pursuer=pursuer_spec, evader=evader_spec, seed=seed,
@@ -300,8 +236,6 @@ def main(argv: list[str] | None, load_policy: PolicyLoader) -> int:
     args = parser.parse_args(argv)
     if args.episodes < 1 or args.chunk < 1:
         parser.error("--episodes and --chunk must be positive")
-    from netcatch.training import policies
-
     try:
         # Where the results go is checked before the episodes run, so a wrong path costs nothing.
         if args.json:
@@ -322,8 +256,6 @@ def main(argv: list[str] | None, load_policy: PolicyLoader) -> int:
             write_atomic(args.json, json.dumps(metrics, indent=2) + "\n")
             print(f"wrote {args.json}")
         if args.plot:
-            from netcatch.training import plots
-
             rec = record_trajectories(p, args.arena, load_policy(args.pursuer, "pursuer", p, args.arena),
                                       load_policy(args.evader, "evader", p, args.arena), args.seed,
                                       args.plot_episodes)
