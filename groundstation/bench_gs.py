@@ -7,7 +7,7 @@ import argparse
 import json
 import os
 
-from netcatch.groundstation import session
+from netcatch.groundstation import session, session_folder
 from netcatch.layout import REPO
 from netcatch.machine import cpu_name
 
@@ -20,7 +20,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--out", default=str(REPO / "runs" / "gs" / "bench"))
     args, rest = ap.parse_known_args(argv)
     code = session.main(["--episodes", str(args.episodes), "--out", args.out, "--no-render", *rest])
-    out = session.resolve_out(args.out)
+    out = session_folder.resolve_out(args.out)
     if not (out / "summary.json").exists():
         return code or 1
     s = json.loads((out / "summary.json").read_text())

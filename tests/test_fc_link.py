@@ -41,7 +41,7 @@ import numpy as np
 import pytest
 
 from netcatch.export import deployed
-from netcatch.groundstation import session
+from netcatch.groundstation import session_launch
 from netcatch.groundstation.can import frames
 from netcatch.training import quadrotor, task
 
@@ -821,14 +821,14 @@ def test_int8_build_flies_the_int8_reference(db, params, period, fc_san):
 
 
 class QemuLink:
-    """The Cortex-M4F link build under QEMU (session.qemu_link_command): its UART is a TCP server, the boot
+    """The Cortex-M4F link build under QEMU (session_launch.qemu_link_command): its UART is a TCP server, the boot
     self-test comes through semihosting on stdout."""
 
     def __init__(self, elf: Path) -> None:
         with socket.socket() as probe:  # a free port for QEMU to listen on
             probe.bind(("127.0.0.1", 0))
             self.port = probe.getsockname()[1]
-        self.proc = subprocess.Popen(session.qemu_link_command(elf, self.port),
+        self.proc = subprocess.Popen(session_launch.qemu_link_command(elf, self.port),
                                      stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
         self.lines: queue.Queue[str] = queue.Queue()
         threading.Thread(target=lambda: [self.lines.put(x) for x in self.proc.stdout], daemon=True).start()

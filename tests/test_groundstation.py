@@ -19,7 +19,7 @@ import numpy as np
 import pytest
 
 from netcatch import params as params_mod
-from netcatch.groundstation import analyse, fc_link, messages, supervisor
+from netcatch.groundstation import analyse, fc_link, messages, session_launch, supervisor
 from netcatch.groundstation.can import frames
 from netcatch.sim_c import bindings
 
@@ -350,10 +350,8 @@ def test_state_frames_decode_to_the_quantised_state():
 def test_session_progress_line_counts_episode_outcomes_over_memq():
     """The launcher's progress line: which episode of how many, and how the ended ones ended (from
     NC_SUPERVISOR_EVENT; non-outcome events and malformed messages do not count)."""
-    from netcatch.groundstation import session as session_mod
-
     messages.types()
-    watch = session_mod.SessionWatch("memq://")
+    watch = session_launch.SessionWatch("memq://")
     assert watch.progress() == ""
     state = messages.message_type("NC_SUPERVISOR_STATE")()
     state.episode, state.episodes_total, state.episode_time_s = -1, 50, 0.0

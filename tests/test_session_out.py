@@ -12,7 +12,8 @@ from pathlib import Path
 
 import pytest
 
-from netcatch.groundstation import session
+from netcatch.groundstation import session_folder
+from netcatch.layout import OutputPathError
 
 REPO = Path(__file__).resolve().parents[1]
 
@@ -47,22 +48,22 @@ def test_a_file_is_refused(tmp_path):
 
 
 def test_relative_out_is_relative_to_the_current_folder(tmp_path):
-    assert session.resolve_out("a/b") == Path.cwd().resolve() / "a" / "b"
-    assert session.resolve_out(session.DEFAULT_OUT) == REPO / "runs" / "gs" / "latest"
+    assert session_folder.resolve_out("a/b") == Path.cwd().resolve() / "a" / "b"
+    assert session_folder.resolve_out(session_folder.DEFAULT_OUT) == REPO / "runs" / "gs" / "latest"
 
 
 def test_what_counts_as_an_earlier_session_folder(tmp_path):
     earlier = tmp_path / "s"
     (earlier / "processes").mkdir(parents=True)
-    for name in ("spawns.json", "summary.json", "episode_000.csv", session.SESSION_MARKER):
+    for name in ("spawns.json", "summary.json", "episode_000.csv", session_folder.SESSION_MARKER):
         (earlier / name).write_text("{}")
-    assert session.is_session_folder(earlier)
-    session.check_out(earlier, force=False)  # replaceable
+    assert session_folder.is_session_folder(earlier)
+    session_folder.check_out(earlier, force=False)  # replaceable
     (earlier / "notes.txt").write_text("mine")
-    assert not session.is_session_folder(earlier)
-    with pytest.raises(session.SessionError):
-        session.check_out(earlier, force=False)
-    session.check_out(earlier, force=True)
+    assert not session_folder.is_session_folder(earlier)
+    with pytest.raises(OutputPathError):
+        session_folder.check_out(earlier, force=False)
+    session_folder.check_out(earlier, force=True)
 
 
 def test_publish_replaces_only_once_the_new_folder_is_complete(tmp_path):
@@ -71,6 +72,6 @@ def test_publish_replaces_only_once_the_new_folder_is_complete(tmp_path):
     (out / "summary.json").write_text("old")
     partial.mkdir()
     (partial / "summary.json").write_text("new")
-    session.publish_folder(partial, out)
+    session_folder.publish_folder(partial, out)
     assert (out / "summary.json").read_text() == "new" and not partial.exists()
     assert sorted(p.name for p in tmp_path.iterdir()) == ["out"]
