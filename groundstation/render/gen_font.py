@@ -1,4 +1,4 @@
-"""Rasterise printable ASCII of DejaVu Sans into nc_font.h (4-bit coverage, tight boxes) for nc_render.c.
+"""Rasterise printable ASCII of DejaVu Sans into nc_font.h (4-bit coverage, tight boxes) for nc_render_raster.c.
 
 Run once by hand when the font sizes change (the header is committed; the build never needs Pillow):
     ../../.venv/bin/python gen_font.py --ttf /usr/share/fonts/truetype/dejavu/DejaVuSans.ttf

@@ -1,4 +1,4 @@
-"""Python side of nc_render, the OSMesa trajectory renderer (nc_render.c, built by the Makefile here).
+"""Python side of nc_render, the OSMesa trajectory renderer (nc_render*.c, built by the Makefile here).
 
 `build()` compiles it (plain and ASan/UBSan) into build/groundstation/; `render()` draws one episode CSV
 (the format of `netcatch sil --trajectories`: columns found by header name) to three PNG views,
