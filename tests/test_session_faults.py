@@ -42,5 +42,5 @@ def test_drawn_times_depend_on_the_seed_and_not_on_how_often_the_schedule_is_ask
 
 @pytest.mark.parametrize("spec", ["kill-evader", "unknown@1", "link-drop@3-1", "link-drop@-1", "link-drop@x"])
 def test_a_malformed_injection_is_refused_with_the_faults_named(spec):
-    with pytest.raises(ValueError, match="FAULT@SECONDS or FAULT@LO-HI.*kill-switch"):
+    with pytest.raises(ValueError, match=r"FAULT@SECONDS or FAULT@LO-HI.*kill-switch"):
         parse_injections([spec])
