@@ -15,6 +15,8 @@ a cycle measurement: the 168 MHz time assumes one instruction per cycle and is l
 
 from __future__ import annotations
 
+# onnx and onnxruntime (dev extras, about 1 s to import) are imported inside the functions that time them:
+# `--help`, argument errors and --skip-onnx runs go without them.
 import argparse
 import os
 import re

@@ -15,6 +15,8 @@ empty); a folder holding anything else needs --force, and a file at DIR is refus
 
 from __future__ import annotations
 
+# JAX (training.quadrotor) is imported inside the functions that build an export: the ground station's processes
+# check export folders at start-up (through sim_c/sil.py) without loading it.
 import argparse
 import ctypes
 import errno
@@ -33,6 +35,7 @@ from pathlib import Path
 import numpy as np
 
 from netcatch import params as params_mod
+from netcatch.export import calibration as calibration_mod
 from netcatch.export import fixed_point
 from netcatch.export.float_actor import (
     ExportError,
@@ -418,13 +421,11 @@ def export(checkpoint_path: Path, variant: str, out: Path, p: params_mod.Params,
     if variant not in VARIANTS:
         raise ExportError(f"variant {variant!r} is not one of {VARIANTS}")
     check_destination(out, force, checkpoint_path)
-    from netcatch.export import calibration
-
     actor = load_actor(checkpoint_path, role, p)
     arena = actor.source["arena"]
     # The stored set where one was recorded for this checkpoint: rollouts are not the same bits on every machine.
-    obs, provenance = calibration.observations(checkpoint_path, actor.source["sha256"], role, p, arena,
-                                               calibration_episodes, seed)
+    obs, provenance = calibration_mod.observations(checkpoint_path, actor.source["sha256"], role, p, arena,
+                                                   calibration_episodes, seed)
     selftest_obs = obs[np.linspace(0, len(obs) - 1, SELFTEST_N).astype(int)]
     if variant == "float":
         result = build_float(actor, p, selftest_obs)

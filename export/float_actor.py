@@ -6,6 +6,8 @@ stored calibration sets (export/calibration.py), which read it.
 
 from __future__ import annotations
 
+# JAX and the training modules are imported inside the functions that need them: exporter.py imports this module,
+# and the ground station's processes check export folders through it at start-up without loading JAX.
 import hashlib
 import typing
 from dataclasses import dataclass

@@ -29,6 +29,7 @@ import numpy as np
 
 from netcatch import contracts
 from netcatch import params as params_mod
+from netcatch.export import exporter, fixed_point, float_actor
 from netcatch.layout import write_atomic
 
 GOLDEN_DIR = Path(__file__).resolve().parents[1] / "tests" / "goldens"
@@ -91,8 +92,6 @@ def regression_obs(directory: Path = GOLDEN_DIR, clip: float = 10.0, n_random: i
 
 
 def int8_inputs(obs: np.ndarray) -> np.ndarray:
-    from netcatch.export import fixed_point
-
     extremes = np.array([[np.iinfo(np.int32).max] * OBS_SIZE, [np.iinfo(np.int32).min] * OBS_SIZE,
                          [1] * OBS_SIZE, [-1] * OBS_SIZE], np.int32)
     return np.concatenate([extremes, fixed_point.obs_to_q16(obs)])
@@ -104,21 +103,15 @@ def sha256(a: np.ndarray) -> str:
 
 def float_outputs(export_dir: Path, obs: np.ndarray, p: params_mod.Params) -> np.ndarray:
     """Batch-1 jax.jit outputs of the float policy in an export folder (its model.json weights)."""
-    from netcatch.export import exporter, float_actor
-
     reference = float_actor.float_reference(exporter.load_float(export_dir), p)
     return np.stack([reference(o) for o in obs]).astype(np.float32)
 
 
 def int8_outputs(export_dir: Path, inputs_q16: np.ndarray) -> np.ndarray:
-    from netcatch.export import exporter, fixed_point
-
     return fixed_point.forward(exporter.load_int8(export_dir), inputs_q16)
 
 
 def record(checkpoint_path: Path, p: params_mod.Params, arena: str, n: int = RECORDED_N) -> np.ndarray:
-    from netcatch.export import float_actor
-
     obs, _ = float_actor.calibration_observations(checkpoint_path, "pursuer", p, arena, 32, SEED)
     return obs[np.linspace(0, len(obs) - 1, n).astype(int)]
 

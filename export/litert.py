@@ -56,6 +56,8 @@ tests/test_litert.py pins these; `netcatch bench policy` reports the differences
 
 from __future__ import annotations
 
+# ai_edge_litert (a dev extra; its schema and interpreter take 0.3 s to import) is imported inside the functions
+# that use it: `netcatch bench policy` imports this module, and answers `--help` or runs --skip-litert without it.
 import re
 import time
 import typing

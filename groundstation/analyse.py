@@ -24,7 +24,9 @@ import numpy as np
 
 from netcatch import params as params_mod
 from netcatch.groundstation import landing, messages
+from netcatch.groundstation import render as render_mod
 from netcatch.layout import write_atomic
+from netcatch.sim_c import rmse
 
 OUTCOMES = ("catch", "pursuer_crash", "evader_crash", "double_crash", "timeout", "aborted")
 EXPECTED_HZ = {"NC_MOCAP": 200.0, "NC_ESTIMATE": 200.0, "NC_VEHICLE_TRUTH": 200.0, "NC_EVADER": 100.0,
@@ -422,8 +424,6 @@ def state17(m: typing.Any) -> list[float]:
 def airframe_rmse(params: params_mod.Params, log: dict[str, list[tuple[int, typing.Any]]]) -> dict[str, typing.Any]:
     """The paper's next-state RMSE: the nominal JAX model predicts 10 ms ahead from each logged true state with the
     logged delay line of applied commands; samples where the command stayed the same for the 10 ms."""
-    from netcatch.sim_c import rmse
-
     truths = [m for _, m in log.get("NC_VEHICLE_TRUTH", [])]
     if len(truths) < 3:
         return {"samples": 0}
@@ -585,8 +585,6 @@ def analyse_session(out: Path, params: params_mod.Params, arena: str | None, ren
         csv = out / f"episode_{k:03d}.csv"
         write_csv(csv, rows)
         if render:
-            from netcatch.groundstation import render as render_mod
-
             rec = next(e for e in episodes if e["episode"] == k)
             outcome = rec.get("outcome", "none")
             title = f"episode {k}: {outcome.replace('_', ' ')} after {rec.get('time_s', '?')} s"

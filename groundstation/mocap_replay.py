@@ -16,13 +16,13 @@ import statistics
 import time
 import typing
 
+import lcm
+
 from netcatch.groundstation import natnet, process
 
 
 def read_frames(path: str, channel: str, nclcm: typing.Any) -> tuple[list[tuple[int, typing.Any]], int, str]:
     """[(event utime, decoded frame)] of `channel` in log order, the malformed count, and how reading ended."""
-    import lcm
-
     try:
         log = lcm.EventLog(path, "r")
     except OSError as exc:

@@ -19,6 +19,8 @@ import sys
 import time
 import typing
 
+import lcm
+
 from netcatch.groundstation import messages
 
 HEALTH_OK, HEALTH_DEGRADED, HEALTH_FAILED = 0, 1, 2
@@ -48,8 +50,6 @@ class Process:
     # ground station's
 
     def __init__(self, lcm_url: str) -> None:
-        import lcm
-
         self.nclcm = messages.types()
         self.lc = lcm.LCM(lcm_url)
         self.receiver = messages.Receiver()

@@ -22,6 +22,7 @@ from netcatch.groundstation import analyse
 from netcatch.groundstation import supervisor_states as ss
 from netcatch.groundstation.can import frames
 from netcatch.layout import write_atomic
+from netcatch.sim_c import sil
 
 
 def command_raw(db: typing.Any, command: typing.Sequence[float], motors: bool) -> tuple[int, ...]:
@@ -39,8 +40,6 @@ def replay(log_path: Path, pursuer_dir: Path | None, arena: str | None = None,
            params: params_mod.Params | None = None) -> dict[str, typing.Any]:
     """Replay the log through `pursuer_dir` (None: the shipped float export of the log's arena). The arena is the one
     the log was flown in; `arena` (--arena) and the export's arena must agree with it."""
-    from netcatch.sim_c import sil
-
     log, _, note = analyse.read_log(log_path)
     steps = [m for _, m in log.get("NC_POLICY_IO", []) if m.input_utime and m.mode == ss.FC_ACTIVE]
     if not steps:

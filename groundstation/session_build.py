@@ -11,7 +11,9 @@ from pathlib import Path
 
 from netcatch import layout
 from netcatch import params as params_mod
+from netcatch.groundstation.betaflight import bridge, sitl
 from netcatch.layout import REPO, write_atomic
+from netcatch.sim_c import sil
 
 
 class SessionError(RuntimeError):
@@ -22,7 +24,6 @@ def prepare(args: argparse.Namespace) -> dict[str, Path]:
     """Build what the session needs (make is a no-op when up to date): the arena's shipped exports, or check the
     export folders given instead, and the firmware with that pursuer built in."""
     paths = prepare_paths(args)
-    from netcatch.sim_c import sil
 
     def check(role: str, directory: Path) -> None:
         try:
@@ -56,8 +57,6 @@ def prepare(args: argparse.Namespace) -> dict[str, Path]:
         if not paths[name].exists():
             raise SessionError(f"{name} binary {paths[name]} missing after the build")
     if args.fc == "betaflight-sitl":
-        from netcatch.groundstation.betaflight import bridge, sitl
-
         try:
             sitl.executable()
         except sitl.SitlError as exc:
@@ -83,7 +82,5 @@ def prepare_paths(args: argparse.Namespace) -> dict[str, Path]:
 
 
 def write_spawns(p: params_mod.Params, arena: str, episodes: int, seed: int, path: Path) -> None:
-    from netcatch.sim_c import sil
-
     spawns = sil.spawns(p, arena, episodes, seed)
     write_atomic(path, json.dumps(spawns.tolist()))

@@ -29,6 +29,7 @@ from netcatch import params as params_mod
 from netcatch.groundstation import fc_link
 from netcatch.groundstation import supervisor_states as ss
 from netcatch.groundstation.can import frames
+from netcatch.groundstation.session_launch import realtime_prefix
 from netcatch.layout import write_atomic
 
 
@@ -114,8 +115,6 @@ def run(count: int, variant: str, drop_s: float, seed: int = 0, realtime_priorit
     with socket.socket() as s:
         s.bind(("127.0.0.1", 0))
         port = s.getsockname()[1]
-    from netcatch.groundstation.session import realtime_prefix
-
     prefix = realtime_prefix(realtime_priority)
     if prefix:  # the driver too, as fc_link runs in a session
         os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(realtime_priority))

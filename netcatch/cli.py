@@ -34,11 +34,13 @@ commands:
 
 
 def main(argv: list[str] | None = None) -> int:
+    # The dispatcher: each subcommand's module is imported only when that command runs, so `netcatch --help` loads
+    # nothing beyond this module (no JAX) and a command only what it uses. tests/test_imports.py exempts this module
+    # from its rule that function-local imports are of heavy modules only.
     args = list(sys.argv[1:] if argv is None else argv)
     if not args or args[0] in ("-h", "--help", "help"):
         print(USAGE, end="")
         return 0 if args else 2
-    # Imports are local so that `--help` answers without loading JAX.
     command, rest = args[0], args[1:]
     if command == "sim" and rest[:1] == ["rollout"]:
         from netcatch.training import rollout

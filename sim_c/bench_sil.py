@@ -6,6 +6,7 @@ whole episodes of the exported pursuer against APF."""
 from __future__ import annotations
 
 import argparse
+import ctypes
 import os
 import time
 
@@ -32,8 +33,6 @@ def main(argv: list[str] | None = None) -> int:
     sil.run(p, "small", str(export), "apf", 2, seed=0)  # build and warm up
     lib = sil.library(export)
     starts = sil.spawns(p, "small", args.episodes, 0)
-    import ctypes
-
     steps, total_steps = ctypes.c_int(), 0
     dbl = ctypes.POINTER(ctypes.c_double)
     t0 = time.perf_counter()

@@ -9,6 +9,8 @@ with the same key), so the two engines can be compared episode by episode. Metri
 
 from __future__ import annotations
 
+# JAX and the training modules are imported inside the functions that need them: `--help` and argument errors answer
+# without them, and the ground station's processes call check_export at start-up without loading JAX.
 import argparse
 import ctypes
 import hashlib
@@ -25,7 +27,9 @@ import numpy as np
 from netcatch import __version__
 from netcatch import params as params_mod
 from netcatch.codegen import params_fingerprint
+from netcatch.export import exporter
 from netcatch.layout import REPO, write_atomic
+from netcatch.training import stats
 
 BUILD = REPO / "build" / "sim_c"
 FIRMWARE_KIND = -1
@@ -42,8 +46,6 @@ class SilError(ValueError):
 def check_export(directory: Path, role: str, arena: str) -> None:
     """Refuse a folder that is not one whole export (every file as its manifest lists it: the C build uses
     nc_model.h, the Python side model.json) of `role` in `arena`."""
-    from netcatch.export import exporter
-
     if not directory.is_dir():
         raise SilError(f"{role} {str(directory)!r} is neither a heuristic nor an export folder")
     if not exporter.is_export_dir(directory):
@@ -165,7 +167,7 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
     if args.episodes < 1:
         parser.error("--episodes must be positive")
-    from netcatch.training import evaluate, stats
+    from netcatch.training import evaluate
 
     try:
         p = params_mod.load(None)

@@ -14,6 +14,7 @@ devices (`--shard`, the batch split over all local devices).
 
 from __future__ import annotations
 
+# JAX is imported inside the functions that need it: `--help` and argument errors answer without loading it.
 import argparse
 import json
 import os

@@ -10,6 +10,8 @@ On a GPU the same command measures the GPU (`--configs paper` for the paper's se
 
 from __future__ import annotations
 
+# JAX and the training modules are imported inside the functions that need them: `--help` and argument errors
+# answer without loading them.
 import argparse
 import itertools
 import json
@@ -19,6 +21,7 @@ from pathlib import Path
 
 from netcatch import params as params_mod
 from netcatch.layout import write_atomic
+from netcatch.training import bench_sim
 
 
 def mlp_flops(sizes: list[int]) -> int:
@@ -60,7 +63,7 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
     import jax
 
-    from netcatch.training import bench_sim, configs, ppo, runs, train
+    from netcatch.training import configs, ppo, runs, train
 
     unknown = [c for c in args.configs if c not in configs.CONFIGS]
     if unknown:

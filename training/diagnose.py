@@ -16,6 +16,8 @@ action (what ppo.py used before the fix), mean |difference| beside mean |value|.
 
 from __future__ import annotations
 
+# JAX and the training modules are imported inside the functions that need them: `--help` and argument errors
+# answer without loading them.
 import argparse
 import json
 import sys

@@ -10,12 +10,16 @@ mixtures.png: each side's Nash mixture after every round.
 
 from __future__ import annotations
 
+# matplotlib (and, for a population, the training modules) are imported inside the functions that draw: `--help`
+# and argument errors answer without loading them.
 import argparse
 import csv
 import sys
 from pathlib import Path
 
 import numpy as np
+
+from netcatch.training.plots import _save
 
 
 def read_csv(path: Path) -> dict[str, np.ndarray]:
@@ -52,8 +56,6 @@ def main(argv: list[str] | None = None) -> int:
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
-
-    from netcatch.training.plots import _save
 
     out = args.out or args.run_dir
     steps = m["env_steps"]
@@ -100,7 +102,6 @@ def plot_population(folder: Path, out: Path) -> int:
     import matplotlib.pyplot as plt
 
     from netcatch.training import population
-    from netcatch.training.plots import _save
 
     try:
         pop = population.Population.read(folder / population.FILE_NAME)

@@ -31,6 +31,8 @@ heatmap and the mixtures over rounds.
 
 from __future__ import annotations
 
+# scipy (the meta-solver, about 1 s to import) and the modules that train (optax) are imported inside the functions
+# that use them: reading a population.json (`netcatch plot`) loads neither.
 import argparse
 import dataclasses
 import json

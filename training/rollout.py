@@ -8,6 +8,8 @@ t = 0 and then the state after every 10 ms step. The C simulator offers the same
 
 from __future__ import annotations
 
+# JAX is imported inside the functions that need it: `--help`, argument errors and `--engine c` (float32) run
+# without loading it.
 import argparse
 import csv
 import io
@@ -21,6 +23,7 @@ import numpy as np
 
 from netcatch import params as params_mod
 from netcatch.layout import OutputPathError, check_output_file, write_atomic
+from netcatch.sim_c import bindings
 
 COMMAND_COLUMNS = ("t", "c", "wx", "wy", "wz")
 TRAJ_COLUMNS = ("t", "px", "py", "pz", "vx", "vy", "vz", "qw", "qx", "qy", "qz",
@@ -188,8 +191,6 @@ def rollout(params: params_mod.Params, init: dict[str, list[float]], commands: n
 def rollout_c(params: params_mod.Params, init: dict[str, list[float]], commands: np.ndarray,
               delay_s: float | None, float64: bool) -> np.ndarray:
     """The same trajectory from the C simulator (sim_c/, through its bindings)."""
-    from netcatch.sim_c import bindings
-
     defaults = {"p": [0.0] * 3, "v": [0.0] * 3, "q": [1.0, 0.0, 0.0, 0.0], "w": [0.0] * 3,
                 "motors": [params.hover_motor_speed_rad_s] * 4}
     state0 = np.concatenate([init.get(k, defaults[k]) for k in INIT_FIELDS])

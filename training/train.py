@@ -13,15 +13,20 @@ from __future__ import annotations
 import argparse
 import csv
 import dataclasses
+import io
+import os
 import sys
+import threading
 import time
 import typing
 from pathlib import Path
 
 import jax
 import numpy as np
+from tqdm import tqdm
 
 from netcatch import params as params_mod
+from netcatch.codegen import params_fingerprint
 from netcatch.layout import write_atomic
 from netcatch.training import checkpoint, imitation, ppo, runs
 from netcatch.training.configs import CONFIGS, TrainConfig
@@ -30,8 +35,6 @@ CHECKPOINT_NAME = "checkpoint.ckpt"
 
 
 def metadata(cfg: TrainConfig, arena: str, p: params_mod.Params, iteration: int) -> dict[str, typing.Any]:
-    from netcatch.codegen import params_fingerprint
-
     return {"kind": "netcatch-ppo", "config": cfg.to_dict(), "arena": arena, "iteration": iteration,
             "env_steps": iteration * cfg.ppo.steps_per_iteration, "git_commit": checkpoint.git_commit(),
             "jax_version": jax.__version__, "params_fingerprint": params_fingerprint(p)}
@@ -79,8 +82,6 @@ def append_csv(path: Path, row: dict[str, typing.Any]) -> None:
     """Append a row under the file's header. A row with columns the file lacks (a run resumed by a newer
     netcatch) rewrites the file once, atomically, with the union of the columns: no value lands under
     another's header."""
-    import io
-
     header: list[str] = []
     if path.exists():
         with path.open(newline="") as fh:
@@ -137,8 +138,6 @@ class StallWatchdog:
     EXIT_CODE = 3
 
     def __init__(self, timeout_s: float | None, checkpoint_path: Path) -> None:
-        import threading
-
         self.timeout_s, self.checkpoint_path = timeout_s, checkpoint_path
         self.phase, self.last = "start-up", time.monotonic()
         self._stop = threading.Event()
@@ -154,8 +153,6 @@ class StallWatchdog:
                 f"deadlock of docs/training.md, or --stall-timeout-s too short); stopping: {again}")
 
     def _watch(self) -> None:
-        import os
-
         assert self.timeout_s is not None
         while not self._stop.wait(min(self.timeout_s / 4, 30.0)):
             idle_s = time.monotonic() - self.last
@@ -186,8 +183,6 @@ def train(cfg: TrainConfig, arena: str, out: Path, resume: bool, seed: int, p: p
 def _train(cfg: TrainConfig, arena: str, out: Path, resume: bool, seed: int, p: params_mod.Params,
            max_iterations: int | None, show_progress: bool, init_from: Path | None,
            watchdog: StallWatchdog, pool: typing.Any) -> ppo.TrainState:
-    from tqdm import tqdm
-
     ckpt = out / CHECKPOINT_NAME
     init, step = runs.programs(cfg, arena, p)
     if resume:

@@ -7,9 +7,12 @@ A place is `tcp:PORT` (on 127.0.0.1, the SITL's UARTn is TCP 5760 + n), a bare p
 
 from __future__ import annotations
 
+import os
 import socket
 import time
 import typing
+
+import serial  # pyserial
 
 DEFAULT_BAUD = 115200
 
@@ -72,8 +75,6 @@ class TcpLink:
 
 class SerialLink:
     def __init__(self, device: str, baud: int = DEFAULT_BAUD) -> None:
-        import serial  # pyserial
-
         self.name = device
         try:
             self._port = serial.Serial(device, baud, timeout=0.1, write_timeout=1.0, exclusive=True)
@@ -135,8 +136,6 @@ def open_link(place: str | int, timeout_s: float = 2.0) -> Link:
 
 def wait_for_device(device: str, timeout_s: float) -> None:
     """A rebooting board's USB port goes away and comes back: wait until the path exists again."""
-    import os
-
     deadline = time.monotonic() + timeout_s
     while not os.path.exists(device):
         if time.monotonic() > deadline:

@@ -22,6 +22,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 import cantools
+import numpy as np
 
 from netcatch.layout import write_atomic
 
@@ -216,8 +217,6 @@ def fuzz_seeds(directory: Path, count: int = 8) -> list[Path]:
     from a random start, so some wrap 255 -> 0), then by turns an older state set replayed, a disarm followed by
     the earlier arm replayed (the previous token), a duplicate set, a disarm and a far-ahead run (a resync while
     disarmed), a kill followed by an arm."""
-    import numpy as np
-
     db = database()
     rng = np.random.default_rng(0)
     directory.mkdir(parents=True, exist_ok=True)
