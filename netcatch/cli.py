@@ -36,7 +36,7 @@ commands:
 def main(argv: list[str] | None = None) -> int:
     # The dispatcher: each subcommand's module is imported only when that command runs, so `netcatch --help` loads
     # nothing beyond this module (no JAX) and a command only what it uses. tests/test_imports.py exempts this module
-    # from its rule that function-local imports are of heavy modules only.
+    # from its rule that a function-local import adds a heavy package its module's top-level imports do not load.
     args = list(sys.argv[1:] if argv is None else argv)
     if not args or args[0] in ("-h", "--help", "help"):
         print(USAGE, end="")

@@ -18,6 +18,7 @@ import sys
 import typing
 from pathlib import Path
 
+import jax
 import numpy as np
 
 from netcatch import params as params_mod
@@ -38,8 +39,6 @@ def _source(path: Path, meta: dict[str, typing.Any]) -> dict[str, typing.Any]:
 
 def pair(pursuer: Path, evader: Path, out: Path, p: params_mod.Params) -> dict[str, typing.Any]:
     """Write to `out` the checkpoint of `pursuer`'s pursuer and `evader`'s evader; returns its metadata."""
-    import jax
-
     from netcatch.training import runs
 
     meta_p, _, state_p = runs.load_run(pursuer, p)

@@ -42,11 +42,12 @@ import typing
 from dataclasses import dataclass
 from pathlib import Path
 
+import jax
 import numpy as np
 
 from netcatch import params as params_mod
 from netcatch.layout import write_atomic
-from netcatch.training import checkpoint
+from netcatch.training import checkpoint, evaluate, policies, task
 
 FILE_NAME = "population.json"
 MEMBERS_DIR = "members"  # OUT's copies of the members given at the start
@@ -184,8 +185,6 @@ def train_best_response(base: typing.Any, side: str, arena: str, run_dir: Path,
     `opponents` (heuristic names of the other side, or checkpoint paths, with weights > 0), at most
     `max_iterations` more. Returns (the checkpoint, the iterations done, whether the response is complete). The
     response has the learned opponents' networks (or base's), and starts from `init_from` or base's warm start."""
-    import jax
-
     from netcatch.training import runs, train
 
     checkpoints = [Path(s) for s, _ in opponents if s not in HEURISTICS[other(side)]]
@@ -224,8 +223,6 @@ def load_member(spec: str, role: str, p: params_mod.Params, arena: str) -> typin
 def outcomes(p: params_mod.Params, arena: str, pursuer: typing.Any, evader: typing.Any, episodes: int,
              seed: int) -> dict[str, int]:
     """How many of the seeded episodes ended each way (task.DONE_REASONS)."""
-    from netcatch.training import evaluate, task
-
     reasons, _ = evaluate.run_episodes(p, arena, pursuer, evader, episodes, seed, min(episodes, 500))
     return {name: int(np.sum(reasons == i)) for i, name in enumerate(task.DONE_REASONS) if name != "running"}
 
@@ -395,7 +392,7 @@ def run(base: typing.Any, arena: str, out: Path, rounds: int, steps_per_round: i
 
 
 def main(argv: list[str] | None = None) -> int:
-    from netcatch.training import configs, policies
+    from netcatch.training import configs
 
     parser = argparse.ArgumentParser(prog="netcatch population", description=__doc__.split("\n\n")[0],
                                      epilog=__doc__.split("\n\n", 1)[1],

@@ -19,11 +19,12 @@ import typing
 from pathlib import Path
 
 import jax
+import jax.numpy as jnp
 import numpy as np
 
 from netcatch import params as params_mod
 from netcatch.layout import OutputPathError, check_output_file, write_atomic
-from netcatch.training import ppo
+from netcatch.training import checkpoint, exploit, policies, population, ppo, runs
 
 EPISODE_SEED = 3_000_000
 
@@ -33,8 +34,6 @@ class SampledActorPolicy(ppo.ActorPolicy):
     """An actor as it acts in training: tanh of a sample of its Gaussian (one key per episode and step)."""
 
     def act(self, policy_state: typing.Any, obs: typing.Any, key: typing.Any) -> tuple[typing.Any, typing.Any]:
-        import jax.numpy as jnp
-
         mean, log_std = self.actor.apply(self.actor_params, obs)
         noise = jax.vmap(lambda k: jax.random.normal(k, mean.shape[-1:], mean.dtype))(key)
         return policy_state, jnp.tanh(mean + jnp.exp(log_std) * noise)
@@ -43,8 +42,6 @@ class SampledActorPolicy(ppo.ActorPolicy):
 def probe(before: Path, after: Path, role: str, against: str, p: params_mod.Params, episodes: int,
           perturbations: int, seed: int, progress: typing.Callable[[str], None] = lambda m: None
           ) -> dict[str, typing.Any]:
-    from netcatch.training import checkpoint, exploit, population, runs
-
     (meta_b, cfg_b, state_b), (meta_a, cfg_a, state_a) = (runs.load_run(path, p) for path in (before, after))
     if cfg_b.ppo.hidden != cfg_a.ppo.hidden or meta_b["arena"] != meta_a["arena"] or \
             cfg_b.ppo.state_independent_log_std != cfg_a.ppo.state_independent_log_std:
@@ -107,8 +104,6 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
     if args.episodes < 1 or args.perturbations < 0:
         parser.error("--episodes must be >= 1 and --perturbations >= 0")
-    from netcatch.training import checkpoint, policies
-
     try:
         if args.json:
             check_output_file(args.json, "--json")

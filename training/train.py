@@ -28,7 +28,7 @@ from tqdm import tqdm
 from netcatch import params as params_mod
 from netcatch.codegen import params_fingerprint
 from netcatch.layout import write_atomic
-from netcatch.training import checkpoint, imitation, ppo, runs
+from netcatch.training import checkpoint, evaluate, imitation, parallel, policies, ppo, runs, task
 from netcatch.training.configs import CONFIGS, TrainConfig
 
 CHECKPOINT_NAME = "checkpoint.ckpt"
@@ -44,8 +44,6 @@ def evaluate_against_heuristics(run_ckpt: Path, p: params_mod.Params, arena: str
                                 seed: int) -> dict[str, float]:
     """Catch and pursuer-crash rates of the learned pursuer against Hover, APF and the learned evader, and of
     PP and FRPN against the learned evader."""
-    from netcatch.training import evaluate, policies, task
-
     learned = {role: runs.LearnedPolicy(run_ckpt, role, p, arena) for role in ("pursuer", "evader")}
     pairings = [(f"learned_vs_{e}", learned["pursuer"], policies.HeuristicPolicy(e, p, p.arena(arena)))
                 for e in policies.EVADER_HEURISTICS]
@@ -66,8 +64,6 @@ def place_on_devices(state: ppo.TrainState) -> ppo.TrainState:
     The jitted iteration is unchanged: XLA partitions the rollout by environment and all-reduces the
     gradients. Several hosts: call jax.distributed.initialize() first (see docs/training.md).
     """
-    from netcatch.training import parallel
-
     if len(jax.local_devices()) == 1:
         return state
     mesh = parallel.batch_mesh()
