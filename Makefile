@@ -13,9 +13,12 @@ bootstrap:
 	@scripts/bootstrap.sh
 
 # Every test: lint, then pytest (which also compiles the C header round-trip check and runs the
-# exported policy on the host and on the Cortex-M4F build under QEMU), in two passes: the tests that judge nothing in
-# real time spread over the CPUs (pytest-xdist, a file per worker at a time, so that a file's fixtures are built
-# once), then those that do (tests/conftest.py SERIAL_FILES) one at a time on a quiet machine. Both passes run.
+# exported policy on the host and on the Cortex-M4F build under QEMU), in two passes that run at once: the tests that
+# judge nothing in real time spread over the CPUs (pytest-xdist, a file per worker at a time, so that a file's
+# fixtures are built once) at the lowest CPU priority (nice 19), and beside them those that do (tests/conftest.py
+# SERIAL_FILES) one at a time at the ordinary priority, so that the scheduler runs them first whenever they are ready
+# and the JAX compiles take only the time they leave (the sessions' own processes run above both at SCHED_FIFO where
+# permitted). The real-time pass's output follows the other's. Both passes run; either failing fails the target.
 # What the tests use is built first, over every CPU (make -j: the C builds of the firmware, its sanitised and
 # Cortex-M4F twins, the estimator and the renderer are independent), the large arena's exports and firmware too.
 TEST_WORKERS ?= $(shell n=$$(nproc); echo $$(( n < 8 ? n : 8 )))
@@ -23,9 +26,12 @@ TEST_BUILDS := header firmware firmware-large sim_c lcm groundstation build/expo
 test: bootstrap
 	@$(MAKE) --no-print-directory -j$(TEST_WORKERS) $(TEST_BUILDS)
 	$(VENV)/bin/ruff check .
-	status=0; \
-	$(VENV)/bin/python -m pytest -n $(TEST_WORKERS) --dist loadfile -m "not serial" || status=$$?; \
-	$(VENV)/bin/python -m pytest -m serial || status=$$?; \
+	status=0; serial_log=$$(mktemp); \
+	$(VENV)/bin/python -m pytest -m serial > $$serial_log 2>&1 & serial=$$!; \
+	trap 'kill $$serial 2>/dev/null' INT TERM; \
+	nice -n 19 $(VENV)/bin/python -m pytest -n $(TEST_WORKERS) --dist loadfile -m "not serial" || status=$$?; \
+	wait $$serial || status=$$?; \
+	echo "--- the real-time tests (pytest -m serial), run beside the others:"; cat $$serial_log; rm -f $$serial_log; \
 	exit $$status
 
 lint: bootstrap

@@ -30,9 +30,10 @@ NETCATCH = [sys.executable, "-m", "netcatch"]
 
 
 # Tests that judge real-time behaviour (sessions, the link's timing, Betaflight in real time, the machine's stalls,
-# live multicast): `make test` runs them one at a time after the others, which it spreads over every CPU
-# (pytest-xdist). Beside a parallel JAX compile on two CPUs their processes would be starved, and the stalls that
-# tests/realtime.py would then blame on the machine would be ours.
+# live multicast): `make test` runs them one at a time, at the ordinary CPU priority, beside the others, which it
+# spreads over every CPU (pytest-xdist) at nice 19: the scheduler gives a real-time test the CPU whenever it is ready,
+# so a JAX compile beside it cannot starve its processes, and the stalls that tests/realtime.py would blame on the
+# machine are still the machine's.
 SERIAL_FILES = frozenset({"test_betaflight.py", "test_bf_bridge.py", "test_can.py", "test_estimator.py",
                           "test_failsafe.py", "test_faults.py", "test_fc_link.py", "test_groundstation.py",
                           "test_lcm.py", "test_natnet.py", "test_replay.py", "test_stallmon.py"})
