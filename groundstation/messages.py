@@ -41,19 +41,31 @@ ONLY_WITH_BETAFLIGHT = frozenset({"NC_RC_FRAME"})
 
 def types() -> typing.Any:
     """The generated `nclcm` package (built on first use if missing)."""
+    if _loaded:
+        return _loaded[0]
     if not (PYTHON_BINDINGS / "nclcm" / "__init__.py").exists():
         out = subprocess.run(["make", "-s", "lcm"], cwd=REPO, capture_output=True, text=True, timeout=300)
         if out.returncode != 0:
             raise RuntimeError(f"make lcm failed:\n{out.stdout}{out.stderr}")
     if str(PYTHON_BINDINGS) not in sys.path:
         sys.path.insert(0, str(PYTHON_BINDINGS))
-    return importlib.import_module("nclcm")
+    _loaded.append(importlib.import_module("nclcm"))
+    return _loaded[0]
+
+
+# The package and each channel's type, looked up once per process: every message sent or received asks for its
+# type, and finding the package again (a file check, sys.path, the import system) took 85 us a call under cProfile.
+_loaded: list[typing.Any] = []
+_types_by_channel: dict[str, typing.Any] = {}
 
 
 def message_type(channel: str) -> typing.Any:
-    if channel not in CHANNELS:
-        raise KeyError(f"unknown channel {channel!r}; known: {sorted(CHANNELS)}")
-    return getattr(types(), CHANNELS[channel])
+    found = _types_by_channel.get(channel)
+    if found is None:
+        if channel not in CHANNELS:
+            raise KeyError(f"unknown channel {channel!r}; known: {sorted(CHANNELS)}")
+        found = _types_by_channel[channel] = getattr(types(), CHANNELS[channel])
+    return found
 
 
 @dataclass
