@@ -16,6 +16,7 @@ groundstation.airframe_mismatch_scale) to stand in for a real airframe's mismatc
 from __future__ import annotations
 
 import argparse
+import math
 import time
 import typing
 from pathlib import Path
@@ -36,17 +37,18 @@ BOARD_RATE, BOARD_LAND, BOARD_MOTORS_OFF = 0, 1, 2
 def randomised_plant(p: params_mod.Params, seed: int) -> dict[str, typing.Any]:
     """A plant drawn once from the randomisation ranges (every factor, whatever its enabled flag)."""
     rng = np.random.default_rng(seed)
-    r, v, widen = p.randomisation, p.vehicle, p.groundstation.airframe_mismatch_scale
+    r, widen = p.randomisation, p.groundstation.airframe_mismatch_scale
 
     def scale(rng_range: typing.Sequence[float], size: int | None = None) -> typing.Any:
         lo, hi = (1.0 + widen * (x - 1.0) for x in rng_range)
         return rng.uniform(lo, hi, size)
 
-    return {"thrust_coeff": v.thrust_coeff_n_per_rad_s2 * scale(r.thrust_coeff_scale_range),
-            "drag": [0.5 * v.air_density_kg_m3 * v.drag_coeff * area * k
-                     for area, k in zip(v.drag_ref_area_m2, scale(r.drag_scale_range, 3), strict=True)],
-            "mass": v.mass_kg * scale(r.mass_scale_range),
-            "motor_time_constant": p.motor.time_constant_s * scale(r.motor_time_constant_scale_range)}
+    # Scalar scales, so math.exp: libm's exp, as in C; NumPy's SIMD exp misses it by an ulp on some decays.
+    values = params_mod.plant_values(p, scale(r.thrust_coeff_scale_range), scale(r.drag_scale_range, 3),
+                                     scale(r.mass_scale_range), scale(r.motor_time_constant_scale_range), math)
+    return {"thrust_coeff": values.thrust_coeff_n_per_rad_s2, "drag": list(values.drag_coeff_n_s2_per_m2),
+            "mass": values.mass_kg, "motor_time_constant": values.motor_time_constant_s,
+            "motor_lag_decay": values.motor_lag_decay}
 
 
 class VehicleProcess(process.Process):

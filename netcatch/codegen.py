@@ -84,6 +84,8 @@ def derived_entries(p: params_mod.Params) -> list[tuple[str, object]]:
     entries += [
         (f"{MACRO_PREFIX}DERIVED_THRUST_MIN_PER_ROTOR_N", p.thrust_min_per_rotor_n),
         (f"{MACRO_PREFIX}DERIVED_HOVER_MOTOR_SPEED_RAD_S", p.hover_motor_speed_rad_s),
+        *((f"{MACRO_PREFIX}DERIVED_DRAG_COEFF_N_S2_PER_M2_{i}", c) for i, c in enumerate(p.drag_coeff_n_s2_per_m2)),
+        (f"{MACRO_PREFIX}DERIVED_MOTOR_LAG_DECAY", p.motor_lag_decay),
         (f"{MACRO_PREFIX}DERIVED_COMMAND_DELAY_STEPS", p.command_delay_steps),
         (f"{MACRO_PREFIX}DERIVED_MAX_COMMAND_DELAY_STEPS", p.max_command_delay_steps),
         (f"{MACRO_PREFIX}DERIVED_DT_ENV_S", p.dt_env_s),
@@ -114,6 +116,9 @@ def render_docs(p: params_mod.Params, source: str) -> str:
         f"- maximum collective thrust: {p.max_collective_thrust_n:.2f} N, "
         f"thrust-to-weight {p.thrust_to_weight:.2f}",
         f"- minimum rotor thrust k_f W_min^2: {p.thrust_min_per_rotor_n:.3e} N",
+        "- body drag coefficients 0.5 rho C_d A_ref (x, y, z): "
+        + ", ".join(f"{c:.3e}" for c in p.drag_coeff_n_s2_per_m2) + " N s^2/m^2",
+        f"- motor-lag decay per inner step exp(-dt / tau_m): {p.motor_lag_decay:.6f}",
         f"- command delay: {p.command_delay_steps} inner steps "
         f"(delay line capacity {p.max_command_delay_steps})",
         f"- parameter fingerprint: `{params_fingerprint(p)}`",

@@ -2,7 +2,8 @@
 
 Every number of the flight model lives in params.toml; this module defines its schema (the frozen
 dataclasses below, one per TOML table), loads and validates it, and derives the handful of
-quantities the spec states as consequences (hover speed, thrust-to-weight, mixer matrix).
+quantities the spec states as consequences (hover speed, thrust-to-weight, mixer matrix); plant_values
+forms a plant's values, nominal or randomised, for the JAX model, the C simulator and the ground station.
 
 The objects are hashable, so they can be passed to `jax.jit` as static arguments.
 """
@@ -313,6 +314,17 @@ class Params:
         return math.sqrt(v.mass_kg * self.sim.gravity_m_s2 / (4.0 * v.thrust_coeff_n_per_rad_s2))
 
     @property
+    def drag_coeff_n_s2_per_m2(self) -> Vec3:
+        """0.5 rho C_d A_ref per body axis: the body drag is -this * v |v| along each body axis."""
+        v = self.vehicle
+        return tuple(0.5 * v.air_density_kg_m3 * v.drag_coeff * area for area in v.drag_ref_area_m2)
+
+    @property
+    def motor_lag_decay(self) -> float:
+        """exp(-dt_ll / tau_m) of the nominal motors: the share of a motor's speed error left after one inner step."""
+        return plant_values(self, 1.0, (1.0, 1.0, 1.0), 1.0, 1.0, math).motor_lag_decay
+
+    @property
     def max_collective_thrust_n(self) -> float:
         return 4.0 * self.motor.thrust_max_per_rotor_n
 
@@ -364,6 +376,36 @@ class Params:
             else:
                 updates[name] = value
         return dataclasses.replace(self, **updates)
+
+
+class PlantValues(typing.NamedTuple):
+    """A plant's values (vehicle.md sections 3, 4 and 6), of whatever type plant_values was given: Python or NumPy
+    floats, or JAX arrays of the scales' dtype."""
+
+    thrust_coeff_n_per_rad_s2: typing.Any  # plant k_f
+    drag_coeff_n_s2_per_m2: tuple[typing.Any, typing.Any, typing.Any]  # 0.5 rho C_d A_ref per body axis, scaled
+    mass_kg: typing.Any
+    motor_time_constant_s: typing.Any
+    motor_lag_decay: typing.Any  # exp(-dt_ll / tau_m): the exact first-order lag needs it every inner step
+
+
+def plant_values(p: Params, thrust_coeff_scale: typing.Any, drag_scale: typing.Sequence[typing.Any],
+                 mass_scale: typing.Any, motor_time_constant_scale: typing.Any, xp: typing.Any) -> PlantValues:
+    """The plant of `p` with the domain-randomisation scale factors (1.0: nominal; drag_scale per body axis),
+    the one place its values are formed: the JAX model, the ground station's randomised airframe and (through the
+    header's NC_DERIVED_* values) the C simulator's nominal plant all take them from here.
+
+    Only operators and xp.exp, xp the array module of the scales (math for Python or NumPy scalars, numpy for
+    arrays, jax.numpy under tracing): a Python float parameter times a float32 JAX scale stays float32, so the
+    model computes in the dtype of its scales."""
+    tau = p.motor.time_constant_s * motor_time_constant_scale
+    return PlantValues(
+        thrust_coeff_n_per_rad_s2=p.vehicle.thrust_coeff_n_per_rad_s2 * thrust_coeff_scale,
+        drag_coeff_n_s2_per_m2=tuple(c * k for c, k in zip(p.drag_coeff_n_s2_per_m2, drag_scale, strict=True)),
+        mass_kg=p.vehicle.mass_kg * mass_scale,
+        motor_time_constant_s=tau,
+        motor_lag_decay=xp.exp(-p.sim.dt_inner_s / tau),
+    )
 
 
 def _check_value(path: str, value: typing.Any, hint: typing.Any, positive: bool) -> typing.Any:

@@ -75,7 +75,7 @@ def params_fingerprint(float32: bool = False) -> str:
     return load(float32).nc_sim_params_fingerprint().decode()
 
 
-PLANT_SIZE = 9
+PLANT_SIZE = 10
 
 
 def nominal_plant() -> dict[str, typing.Any]:
@@ -83,20 +83,27 @@ def nominal_plant() -> dict[str, typing.Any]:
     out = np.zeros(PLANT_SIZE)
     load().nc_sim_nominal_plant(out.ctypes.data_as(ctypes.POINTER(ctypes.c_double)))
     return {"thrust_coeff": out[0], "drag": out[1:4].tolist(), "mass": out[4], "motor_time_constant": out[5],
-            "rate_gain": out[6:9].tolist()}
+            "motor_lag_decay": out[6], "rate_gain": out[7:10].tolist()}
 
 
 def plant_values(plant: dict[str, typing.Any] | None) -> np.ndarray | None:
-    """A plant (keys thrust_coeff, drag (3), mass, motor_time_constant, rate_gain (3): the board's rate loop; a key
-    left out is the nominal airframe's) as the C API's PLANT_SIZE values."""
+    """A plant (keys thrust_coeff, drag (3), mass, motor_time_constant, motor_lag_decay, rate_gain (3): the board's
+    rate loop; a key left out is the nominal airframe's) as the C API's PLANT_SIZE values. The motor time constant
+    and its decay exp(-dt / tau) come as a pair (netcatch.params.plant_values forms both): one alone must be the
+    nominal one, else the pair would not match."""
     if plant is None:
         return None
-    unknown = set(plant) - {"thrust_coeff", "drag", "mass", "motor_time_constant", "rate_gain"}
+    unknown = set(plant) - {"thrust_coeff", "drag", "mass", "motor_time_constant", "motor_lag_decay", "rate_gain"}
     if unknown:
         raise SimError(f"unknown plant keys {sorted(unknown)}")
-    full = {**nominal_plant(), **plant}
+    nominal = nominal_plant()
+    lag = [key for key in ("motor_time_constant", "motor_lag_decay") if key in plant]
+    if len(lag) == 1 and plant[lag[0]] != nominal[lag[0]]:
+        raise SimError(f"plant {lag[0]} {plant[lag[0]]} is not the nominal one, and its pair (motor_time_constant, "
+                       "motor_lag_decay) is not given: take both from netcatch.params.plant_values")
+    full = {**nominal, **plant}
     return np.ascontiguousarray([full["thrust_coeff"], *full["drag"], full["mass"], full["motor_time_constant"],
-                                 *full["rate_gain"]], np.float64)
+                                 full["motor_lag_decay"], *full["rate_gain"]], np.float64)
 
 
 class Vehicle:

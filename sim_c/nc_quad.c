@@ -8,14 +8,12 @@
 #define SQRT sqrtf
 #define COS cosf
 #define SIN sinf
-#define EXP expf
 #define FABS fabsf
 #else
 #define R(x) ((double)(x))
 #define SQRT sqrt
 #define COS cos
 #define SIN sin
-#define EXP exp
 #define FABS fabs
 #endif
 
@@ -51,14 +49,15 @@ static void nc_cross(const nc_real a[3], const nc_real b[3], nc_real out[3])
 int nc_quad_nominal_plant(int delay_steps, nc_quad_plant *plant)
 {
     if (delay_steps < 0 || delay_steps > NC_QUAD_HISTORY) return -1;
-    const double area[3] = {NC_VEHICLE_DRAG_REF_AREA_M2_0, NC_VEHICLE_DRAG_REF_AREA_M2_1,
-                            NC_VEHICLE_DRAG_REF_AREA_M2_2};
+    /* Drag and motor-lag decay from the header, as netcatch/params.py derives them (the nominal values its
+     * plant_values scales for the JAX model and the ground station), rather than recomputed here. */
     plant->thrust_coeff_n_per_rad_s2 = R(NC_VEHICLE_THRUST_COEFF_N_PER_RAD_S2);
-    for (int i = 0; i < 3; i++)
-        plant->drag_coeff_n_s2_per_m2[i] = R(0.5 * NC_VEHICLE_AIR_DENSITY_KG_M3 * NC_VEHICLE_DRAG_COEFF * area[i]);
+    plant->drag_coeff_n_s2_per_m2[0] = R(NC_DERIVED_DRAG_COEFF_N_S2_PER_M2_0);
+    plant->drag_coeff_n_s2_per_m2[1] = R(NC_DERIVED_DRAG_COEFF_N_S2_PER_M2_1);
+    plant->drag_coeff_n_s2_per_m2[2] = R(NC_DERIVED_DRAG_COEFF_N_S2_PER_M2_2);
     plant->mass_kg = R(NC_VEHICLE_MASS_KG);
     plant->motor_time_constant_s = R(NC_MOTOR_TIME_CONSTANT_S);
-    plant->motor_lag_decay = EXP(-R(NC_SIM_DT_INNER_S) / plant->motor_time_constant_s);
+    plant->motor_lag_decay = R(NC_DERIVED_MOTOR_LAG_DECAY);
     plant->delay_steps = delay_steps;
     plant->rate_gain_1_s[0] = R(NC_AUTOPILOT_RATE_GAIN_1_S_0);
     plant->rate_gain_1_s[1] = R(NC_AUTOPILOT_RATE_GAIN_1_S_1);

@@ -59,7 +59,8 @@ void nc_sim_nominal_plant(double out[NC_SIM_PLANT_SIZE])
     for (int i = 0; i < 3; i++) out[1 + i] = (double)plant.drag_coeff_n_s2_per_m2[i];
     out[4] = (double)plant.mass_kg;
     out[5] = (double)plant.motor_time_constant_s;
-    for (int i = 0; i < 3; i++) out[6 + i] = (double)plant.rate_gain_1_s[i];
+    out[6] = (double)plant.motor_lag_decay;
+    for (int i = 0; i < 3; i++) out[7 + i] = (double)plant.rate_gain_1_s[i];
 }
 
 /* The plant of `given` (NC_SIM_PLANT_SIZE values, NULL: nominal) with delay_steps. */
@@ -69,13 +70,15 @@ static int nc_sim_plant(int delay_steps, const double *given, nc_quad_plant *pla
     if (!given) return 0;
     for (int i = 0; i < NC_SIM_PLANT_SIZE; i++)
         if (!isfinite(given[i])) return -1;
-    if (!(given[4] > 0.0 && given[5] > 0.0 && given[6] > 0.0 && given[7] > 0.0 && given[8] > 0.0)) return -1;
+    if (!(given[4] > 0.0 && given[5] > 0.0 && given[6] > 0.0 && given[6] < 1.0 && given[7] > 0.0 && given[8] > 0.0
+          && given[9] > 0.0))
+        return -1;
     plant->thrust_coeff_n_per_rad_s2 = (nc_real)given[0];
     for (int i = 0; i < 3; i++) plant->drag_coeff_n_s2_per_m2[i] = (nc_real)given[1 + i];
     plant->mass_kg = (nc_real)given[4];
     plant->motor_time_constant_s = (nc_real)given[5];
-    plant->motor_lag_decay = (nc_real)exp(-NC_SIM_DT_INNER_S / given[5]);
-    for (int i = 0; i < 3; i++) plant->rate_gain_1_s[i] = (nc_real)given[6 + i];
+    plant->motor_lag_decay = (nc_real)given[6];
+    for (int i = 0; i < 3; i++) plant->rate_gain_1_s[i] = (nc_real)given[7 + i];
     return 0;
 }
 

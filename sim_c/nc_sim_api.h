@@ -3,8 +3,10 @@
 #define NC_SIM_API_H
 
 #define NC_SIM_STATE_SIZE 17 /* p(3) v(3) q(4) w(3) motors(4) */
-/* An airframe: [k_f, drag_x, drag_y, drag_z, mass, motor time constant, rate gain K_w x3 (its board's rate loop)] */
-#define NC_SIM_PLANT_SIZE 9
+/* An airframe: [k_f, drag_x, drag_y, drag_z, mass, motor time constant tau, motor-lag decay exp(-dt / tau),
+ * rate gain K_w x3 (its board's rate loop)]. The decay comes with tau (netcatch/params.py plant_values), so that
+ * the simulator uses the caller's number rather than computing its own. */
+#define NC_SIM_PLANT_SIZE 10
 
 /* 1 when built with -DNC_SIM_FLOAT32. */
 int nc_sim_is_float32(void);
@@ -17,8 +19,8 @@ const char *nc_sim_params_fingerprint(void);
 int nc_sim_rollout(const double *init, int delay_steps, const double *commands, int n, int inner_steps, double *out);
 /* The nominal airframe's NC_SIM_PLANT_SIZE values. */
 void nc_sim_nominal_plant(double out[NC_SIM_PLANT_SIZE]);
-/* The same with a given plant of NC_SIM_PLANT_SIZE values (NULL: nominal; -1 for one not finite or not positive
- * where it must be). */
+/* The same with a given plant of NC_SIM_PLANT_SIZE values (NULL: nominal; -1 for one not finite, not positive
+ * where it must be, or with a decay outside (0, 1)). */
 int nc_sim_rollout_plant(const double *init, int delay_steps, const double *plant, const double *commands, int n,
                          int inner_steps, double *out);
 

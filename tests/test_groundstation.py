@@ -7,6 +7,7 @@ Unit parts: the vehicle stepping API, the task judgement, the fc_link frame buil
 from __future__ import annotations
 
 import json
+import math
 import os
 import shutil
 import subprocess
@@ -307,6 +308,22 @@ def test_vehicle_steps_continue_the_delay_line():
     rolled, status = bindings.rollout(init, commands)
     assert status == 0
     np.testing.assert_array_equal(np.asarray(stepped), rolled[1:])
+
+
+def test_randomised_airframe_comes_from_the_plant_builder_with_its_motor_lag_decay():
+    """--randomise-airframe: a plant of netcatch.params.plant_values (the training randomisation's builder), its
+    motor-lag decay carried into C beside its time constant, in both builds."""
+    from netcatch.groundstation import vehicle
+
+    p = params_mod.load()
+    plant = vehicle.randomised_plant(p, 3)
+    assert plant["motor_time_constant"] != p.motor.time_constant_s
+    assert plant["motor_lag_decay"] == math.exp(-p.sim.dt_inner_s / plant["motor_time_constant"])
+    np.testing.assert_array_equal(bindings.plant_values(plant)[5:7],
+                                  [plant["motor_time_constant"], plant["motor_lag_decay"]])
+    for float32 in (False, True):
+        airframe = bindings.Vehicle([0.0, 0.0, 2.0, 0.0], plant=plant, float32=float32)
+        assert airframe.step([p.sim.gravity_m_s2, 0.0, 0.0, 0.0], 10) == 0
 
 
 def test_judge_finds_a_catch_and_a_crash():

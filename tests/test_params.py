@@ -7,6 +7,7 @@ import struct
 import subprocess
 import tomllib
 
+import numpy as np
 import pytest
 
 from netcatch import codegen
@@ -27,6 +28,22 @@ def test_derived_values_match_the_spec(params):
     drag = [0.5 * params.vehicle.air_density_kg_m3 * params.vehicle.drag_coeff * a
             for a in params.vehicle.drag_ref_area_m2]
     assert drag == pytest.approx([6.24e-4, 6.24e-4, 6.24e-3])
+
+
+def test_plant_values_scale_the_derived_nominal_plant(params):
+    """One plant builder for the JAX model, the ground station and (its derived values in the header) C."""
+    dt, tau = params.sim.dt_inner_s, params.motor.time_constant_s
+    nominal = params_mod.plant_values(params, 1.0, (1.0, 1.0, 1.0), 1.0, 1.0, math)
+    assert nominal.drag_coeff_n_s2_per_m2 == params.drag_coeff_n_s2_per_m2
+    assert nominal.motor_lag_decay == params.motor_lag_decay == math.exp(-dt / tau)
+    drag_scale = [0.5, 1.0, 1.5]
+    scaled = params_mod.plant_values(params, 1.05, np.array(drag_scale), 0.9, 1.2, np)
+    assert scaled.thrust_coeff_n_per_rad_s2 == pytest.approx(1.05 * params.vehicle.thrust_coeff_n_per_rad_s2)
+    assert scaled.drag_coeff_n_s2_per_m2 == pytest.approx(
+        [k * c for k, c in zip(drag_scale, params.drag_coeff_n_s2_per_m2, strict=True)])
+    assert scaled.mass_kg == pytest.approx(0.9 * params.vehicle.mass_kg)
+    assert scaled.motor_time_constant_s == pytest.approx(1.2 * tau)
+    assert scaled.motor_lag_decay == pytest.approx(math.exp(-dt / (1.2 * tau)), rel=1e-15)
 
 
 def test_params_object_is_immutable_and_hashable(params):

@@ -4,6 +4,7 @@ and `netcatch sim rollout --engine c`."""
 
 from __future__ import annotations
 
+import math
 import os
 import subprocess
 import sys
@@ -11,6 +12,7 @@ import sys
 import numpy as np
 import pytest
 
+from netcatch import params as params_mod
 from netcatch.sim_c import bindings
 from netcatch.training import rollout as rollout_mod
 
@@ -140,6 +142,26 @@ def test_c_airframe_rate_gain_is_the_plants_and_a_bad_one_is_refused(params):
         bindings.rollout(init, cmd, 0, plant={"rate_gain": [0.0, 20.0, 41.0]})
     with pytest.raises(bindings.SimError):
         bindings.plant_values({"rate_gains": [20.0, 20.0, 41.0]})
+
+
+def test_c_plant_carries_its_motor_lag_decay_and_a_bad_one_is_refused(params):
+    """The motor-lag decay exp(-dt / tau) is netcatch.params.plant_values's, the nominal one through the header and a
+    given one in the plant beside its tau: C computes none of its own, and refuses one outside (0, 1)."""
+    nominal = bindings.nominal_plant()
+    assert nominal["drag"] == list(params.drag_coeff_n_s2_per_m2)
+    assert nominal["motor_lag_decay"] == params.motor_lag_decay
+    slow = params_mod.plant_values(params, 1.0, (1.0, 1.0, 1.0), 1.0, 2.0, math)
+    lag = {"motor_time_constant": slow.motor_time_constant_s, "motor_lag_decay": slow.motor_lag_decay}
+    cmd = np.tile([params.sim.gravity_m_s2, 5.0, 0.0, 0.0], (10, 1))
+    init = init_state(params, [0.0, 0.0, 2.0])
+    base, _ = bindings.rollout(init, cmd, 0, inner_steps=1)
+    lagged, _ = bindings.rollout(init, cmd, 0, inner_steps=1, plant=lag)
+    assert 0.0 < np.abs(lagged[-1, 13:] - init[13:]).max() < 0.7 * np.abs(base[-1, 13:] - init[13:]).max()
+    for decay in (0.0, 1.0, float("nan")):
+        with pytest.raises(bindings.SimError):
+            bindings.rollout(init, cmd, 0, plant={**lag, "motor_lag_decay": decay})
+    with pytest.raises(bindings.SimError, match="pair"):
+        bindings.plant_values({"motor_time_constant": slow.motor_time_constant_s})
 
 
 @pytest.mark.parametrize("delay_ms", [0, 10, 20, 25])

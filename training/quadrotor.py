@@ -18,7 +18,7 @@ import jax
 import jax.numpy as jnp
 from flax import struct
 
-from netcatch.params import Params
+from netcatch.params import Params, plant_values
 
 Array = jax.Array
 
@@ -35,7 +35,8 @@ INNER_UNROLL = 1
 
 @struct.dataclass
 class PlantParams:
-    """Per-episode plant values: nominal, or sampled by domain randomisation at reset."""
+    """Per-episode plant values (netcatch.params.plant_values, and the command delay): nominal, or sampled by domain
+    randomisation at reset."""
 
     thrust_coeff_n_per_rad_s2: Array  # () plant k_f (the autopilot keeps the nominal one)
     drag_coeff_n_s2_per_m2: Array  # (3,) 0.5 rho Cd A_ref per body axis, times its scale
@@ -185,17 +186,16 @@ def hover_command(params: Params, dtype: jnp.dtype = jnp.float32) -> Array:
 
 def _plant(params: Params, kf_scale: Array, drag_scale: Array, mass_scale: Array,
            tau_scale: Array, delay_steps: Array, dtype: jnp.dtype) -> PlantParams:
-    v = params.vehicle
-    drag_nominal = jnp.asarray(
-        [0.5 * v.air_density_kg_m3 * v.drag_coeff * area for area in v.drag_ref_area_m2], dtype
-    )
-    tau = params.motor.time_constant_s * tau_scale.astype(dtype)
+    # The scales cast to dtype first: the Python-float parameters then join them in dtype (weak typing).
+    drag = drag_scale.astype(dtype)
+    values = plant_values(params, kf_scale.astype(dtype), tuple(drag[..., i] for i in range(3)),
+                          mass_scale.astype(dtype), tau_scale.astype(dtype), jnp)
     return PlantParams(
-        thrust_coeff_n_per_rad_s2=v.thrust_coeff_n_per_rad_s2 * kf_scale.astype(dtype),
-        drag_coeff_n_s2_per_m2=drag_nominal * drag_scale.astype(dtype),
-        mass_kg=v.mass_kg * mass_scale.astype(dtype),
-        motor_time_constant_s=tau,
-        motor_lag_decay=jnp.exp(-params.sim.dt_inner_s / tau),
+        thrust_coeff_n_per_rad_s2=values.thrust_coeff_n_per_rad_s2,
+        drag_coeff_n_s2_per_m2=jnp.stack(values.drag_coeff_n_s2_per_m2, axis=-1),
+        mass_kg=values.mass_kg,
+        motor_time_constant_s=values.motor_time_constant_s,
+        motor_lag_decay=values.motor_lag_decay,
         delay_steps=delay_steps.astype(jnp.int32),
     )
 
