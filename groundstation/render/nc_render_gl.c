@@ -43,14 +43,20 @@ static void gl_v(const double p[3]) { glVertex3d(p[0], p[1], p[2]); }
 /* marker radius in supersampled pixels */
 static double marker_px(const nc_layout *L) { return (L->h >= 480 ? L->h / 768.0 : 480 / 768.0) * 6.0 * L->ss; }
 
-static void gl_box_edges(double x0, double y0, double z0, double x1, double y1, double z1)
+/* corner i of the box: bit 0 picks x1 over x0, bit 1 y1, bit 2 z1 */
+static void box_corners(double x0, double y0, double z0, double x1, double y1, double z1, double c[8][3])
 {
-    double c[8][3];
     for (int i = 0; i < 8; i++) {
         c[i][0] = i & 1 ? x1 : x0;
         c[i][1] = i & 2 ? y1 : y0;
         c[i][2] = i & 4 ? z1 : z0;
     }
+}
+
+static void gl_box_edges(double x0, double y0, double z0, double x1, double y1, double z1)
+{
+    double c[8][3];
+    box_corners(x0, y0, z0, x1, y1, z1, c);
     glBegin(GL_LINES);
     for (int i = 0; i < 8; i++)
         for (int b = 1; b < 8; b <<= 1)
@@ -65,11 +71,7 @@ static void gl_box_faces(double x0, double y0, double z0, double x1, double y1, 
 {
     static const int faces[6][4] = {{0, 1, 3, 2}, {4, 5, 7, 6}, {0, 1, 5, 4}, {2, 3, 7, 6}, {0, 2, 6, 4}, {1, 3, 7, 5}};
     double c[8][3];
-    for (int i = 0; i < 8; i++) {
-        c[i][0] = i & 1 ? x1 : x0;
-        c[i][1] = i & 2 ? y1 : y0;
-        c[i][2] = i & 4 ? z1 : z0;
-    }
+    box_corners(x0, y0, z0, x1, y1, z1, c);
     glBegin(GL_QUADS);
     for (int f = 0; f < 6; f++)
         for (int k = 0; k < 4; k++) gl_v(c[faces[f][k]]);
