@@ -8,6 +8,7 @@ namespace with a 224.0.0.0/4 route on lo), `memq://` only within one process (un
 
 from __future__ import annotations
 
+import functools
 import importlib
 import subprocess
 import sys
@@ -39,33 +40,26 @@ ON_OCCASION = frozenset({"NC_HOST_STALL"})
 ONLY_WITH_BETAFLIGHT = frozenset({"NC_RC_FRAME"})
 
 
+# The package and each channel's type are looked up once per process (functools.cache): every message sent or
+# received asks for its type, and finding the package again (a file check, sys.path, the import system) took
+# 8.4 us a call.
+@functools.cache
 def types() -> typing.Any:
     """The generated `nclcm` package (built on first use if missing)."""
-    if _loaded:
-        return _loaded[0]
     if not (PYTHON_BINDINGS / "nclcm" / "__init__.py").exists():
         out = subprocess.run(["make", "-s", "lcm"], cwd=REPO, capture_output=True, text=True, timeout=300)
         if out.returncode != 0:
             raise RuntimeError(f"make lcm failed:\n{out.stdout}{out.stderr}")
     if str(PYTHON_BINDINGS) not in sys.path:
         sys.path.insert(0, str(PYTHON_BINDINGS))
-    _loaded.append(importlib.import_module("nclcm"))
-    return _loaded[0]
+    return importlib.import_module("nclcm")
 
 
-# The package and each channel's type, looked up once per process: every message sent or received asks for its
-# type, and finding the package again (a file check, sys.path, the import system) took 85 us a call under cProfile.
-_loaded: list[typing.Any] = []
-_types_by_channel: dict[str, typing.Any] = {}
-
-
+@functools.cache
 def message_type(channel: str) -> typing.Any:
-    found = _types_by_channel.get(channel)
-    if found is None:
-        if channel not in CHANNELS:
-            raise KeyError(f"unknown channel {channel!r}; known: {sorted(CHANNELS)}")
-        found = _types_by_channel[channel] = getattr(types(), CHANNELS[channel])
-    return found
+    if channel not in CHANNELS:
+        raise KeyError(f"unknown channel {channel!r}; known: {sorted(CHANNELS)}")
+    return getattr(types(), CHANNELS[channel])
 
 
 @dataclass
